@@ -1,0 +1,225 @@
+"""Typed parameters: one frozen model per ``params.yaml`` section, unknown keys rejected.
+
+``params.yaml`` is the single source of the values (DVC reads the same file to decide what to
+rerun), so the models here carry types and allowed values but no defaults: a key missing from the
+file is an error, as is a key the model does not know. Every error is one line naming the file and
+the dotted key, e.g. ``params.yaml: train.epoks: unknown key (known: batch_size, epochs, ...)``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from korol.errors import KorolError
+
+__all__ = [
+    "BaseParams",
+    "BuildDatasetParams",
+    "ConfigError",
+    "EvaluateParams",
+    "ExportCamParams",
+    "GenerateDemosParams",
+    "Params",
+    "TrainControllerParams",
+    "TrainParams",
+    "apply_overrides",
+    "load_params",
+]
+
+
+class ConfigError(KorolError, ValueError):
+    """A params file or override is wrong; the message is one line saying what to change."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+PositiveInt = Field(gt=0)
+
+
+class BaseParams(_Section):
+    """``base``: what every stage shares."""
+
+    seed: int = Field(ge=0)
+    tasks: tuple[str, ...] = Field(min_length=1)
+    device: Literal["cpu", "cuda", "auto"]
+
+
+class GenerateDemosParams(_Section):
+    """``generate_demos``: expert rollouts and rendering."""
+
+    num_demos: int = PositiveInt
+    first_seed: int = Field(ge=0)
+    max_attempts: int = PositiveInt  # seeds tried (first_seed, first_seed + 1, ...) for num_demos
+    image_size: int = Field(ge=16)
+    workers: int = PositiveInt
+    expert_dir: str | None  # DAPG policies; null: $KOROL_DAPG_DIR
+
+
+class BuildDatasetParams(_Section):
+    """``build_dataset``: the Zarr store."""
+
+    chunk_frames: int = PositiveInt
+    depth_clip: float = Field(gt=0)  # metres; depth beyond is clipped before scaling
+    val_fraction: float = Field(gt=0, lt=1)
+
+
+class TrainControllerParams(_Section):
+    """``train_controller``: inverse dynamics C(x_t, x_t+1) -> a_t for ADROIT tasks."""
+
+    epochs: int = PositiveInt
+    batch_size: int = PositiveInt
+    lr: float = Field(gt=0)
+    patience: int = PositiveInt
+
+
+class TrainParams(_Section):
+    """``train``: KOROL (Algorithm 1) and KODex."""
+
+    feature_size: int = PositiveInt
+    horizon: int = PositiveInt
+    batch_size: int = PositiveInt
+    epochs: int = PositiveInt
+    iterations_per_epoch: int = PositiveInt
+    refit_every: int = Field(ge=0)  # M of Algorithm 1; 0: fit K once before training only
+    lr: float = Field(gt=0)
+    lr_final_fraction: float = Field(gt=0, le=1)  # linear decay to lr * this at the last epoch
+    backbone: Literal["resnet18", "resnet34", "resnet50"]
+    channels: Literal["rgbd", "rgbd+dct"]
+    ridge: float = Field(ge=0)
+
+
+class EvaluateParams(_Section):
+    """``evaluate``: unseen cases in simulation."""
+
+    cases: int = PositiveInt
+    first_seed: int = Field(ge=0)
+    workers: int = PositiveInt
+    controller_state: Literal["predicted", "measured"]
+    videos: int = Field(ge=0)
+
+
+class ExportCamParams(_Section):
+    """``export_cam``: class activation maps of the learned object features."""
+
+    episode: int = Field(ge=0)
+    frames: int = PositiveInt
+
+
+class Params(_Section):
+    """All of ``params.yaml``."""
+
+    base: BaseParams
+    generate_demos: GenerateDemosParams
+    build_dataset: BuildDatasetParams
+    train_controller: TrainControllerParams
+    train: TrainParams
+    evaluate: EvaluateParams
+    export_cam: ExportCamParams
+
+    @model_validator(mode="after")
+    def _demo_and_test_seeds_disjoint(self) -> Params:
+        demos = self.generate_demos
+        if demos.max_attempts < demos.num_demos:
+            raise ValueError(
+                f"generate_demos.max_attempts={demos.max_attempts} is below "
+                f"num_demos={demos.num_demos}: set max_attempts >= num_demos"
+            )
+        end = demos.first_seed + demos.max_attempts
+        test = self.evaluate
+        if test.first_seed < end and demos.first_seed < test.first_seed + test.cases:
+            raise ValueError(
+                f"evaluate seeds [{test.first_seed}, {test.first_seed + test.cases}) overlap "
+                f"the demo seeds [{demos.first_seed}, {end}): set evaluate.first_seed >= {end}"
+            )
+        return self
+
+
+def _known_keys(model: type[BaseModel], loc: Sequence[Any]) -> list[str]:
+    """Return the field names of the model that ``loc`` (a key path) points into."""
+    for key in loc[:-1]:
+        field = model.model_fields.get(str(key))
+        if field is None or not (
+            isinstance(field.annotation, type) and issubclass(field.annotation, BaseModel)
+        ):
+            return []
+        model = field.annotation
+    return sorted(model.model_fields)
+
+
+def _describe(err: dict[str, Any]) -> str:
+    loc = [str(k) for k in err["loc"]]
+    key = ".".join(loc) or "(top level)"
+    kind = err["type"]
+    if kind == "extra_forbidden":
+        known = _known_keys(Params, err["loc"])
+        return f"{key}: unknown key (known: {', '.join(known)})"
+    if kind == "missing":
+        return f"{key}: missing key"
+    if kind == "value_error":  # from a model validator: the message already says what to do
+        return str(err["ctx"]["error"]) if "ctx" in err else err["msg"]
+    return f"{key}: {err['msg']} (got {err.get('input')!r})"
+
+
+def _set_dotted(tree: dict[str, Any], dotted: str, value: Any) -> None:
+    parts = dotted.split(".")
+    node = tree
+    for part in parts[:-1]:
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise ConfigError(f"--set {dotted}: {part} is not a section")
+        node = child
+    node[parts[-1]] = value
+
+
+def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> dict[str, Any]:
+    """Return a copy of ``raw`` with ``section.key=value`` overrides applied (values are YAML)."""
+    import copy
+
+    tree = copy.deepcopy(raw)
+    for item in overrides:
+        dotted, sep, text = item.partition("=")
+        if not sep or not dotted.strip():
+            raise ConfigError(f"--set {item!r}: expected section.key=value, e.g. train.epochs=5")
+        try:
+            value = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"--set {item!r}: value is not valid YAML ({exc.problem})") from None
+        _set_dotted(tree, dotted.strip(), value)
+    return tree
+
+
+def parse_params(raw: Any, source: str = "params.yaml") -> Params:
+    """Return validated ``Params`` from a parsed YAML tree; ``source`` names it in errors."""
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{source}: expected a mapping of sections, got {type(raw).__name__}")
+    try:
+        return Params.model_validate(raw)
+    except ValidationError as exc:
+        errors = exc.errors()
+        first = _describe(errors[0])
+        more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
+        raise ConfigError(f"{source}: {first}{more}") from None
+
+
+def load_params(path: str | Path = "params.yaml", overrides: Sequence[str] = ()) -> Params:
+    """Return the validated params of a YAML file, with ``--set``-style overrides applied."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: params file not found (pass --params PATH)") from None
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise ConfigError(f"{path}: not valid YAML{where}") from None
+    source = str(path) + (" with --set " + " ".join(overrides) if overrides else "")
+    return parse_params(apply_overrides(raw or {}, overrides), source=source)

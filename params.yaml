@@ -1,0 +1,49 @@
+# Default profile: runs end to end on a 2-core CPU without a GPU.
+# Every key is required and checked (korol/config.py); `--set section.key=value` overrides one.
+base:
+  seed: 0
+  tasks: [door, relocation, insertion]
+  device: cpu            # cpu | cuda | auto
+
+generate_demos:
+  num_demos: 20
+  first_seed: 0
+  max_attempts: 100      # demo seeds are first_seed .. first_seed + max_attempts - 1
+  image_size: 64
+  workers: 2
+  expert_dir: null       # DAPG policies folder; null: $KOROL_DAPG_DIR
+
+build_dataset:
+  chunk_frames: 256
+  depth_clip: 2.0        # metres
+  val_fraction: 0.2
+
+train_controller:
+  epochs: 200
+  batch_size: 256
+  lr: 1.0e-3
+  patience: 20
+
+train:
+  feature_size: 8
+  horizon: 40
+  batch_size: 8
+  epochs: 60
+  iterations_per_epoch: 5
+  refit_every: 20        # M of Algorithm 1; 0: fit K once before training only
+  lr: 1.0e-4
+  lr_final_fraction: 0.1
+  backbone: resnet18
+  channels: rgbd+dct     # rgbd | rgbd+dct
+  ridge: 0.0
+
+evaluate:
+  cases: 50
+  first_seed: 100000
+  workers: 2
+  controller_state: predicted   # predicted (KOROL's reference) | measured (KODex's)
+  videos: 2
+
+export_cam:
+  episode: 0
+  frames: 6

@@ -1,0 +1,34 @@
+"""The ``korol-stage`` command: one subcommand per pipeline stage, in data-flow order."""
+
+from __future__ import annotations
+
+import typer
+
+from stages.build_dataset import build_dataset
+from stages.evaluate import evaluate
+from stages.export_cam import export_cam
+from stages.generate_demos import generate_demos
+from stages.train import train
+from stages.train_controller import train_controller
+
+app = typer.Typer(
+    name="korol-stage",
+    help="KOROL pipeline stages. Each reads params.yaml (--params) and names its inputs and outputs.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+for name, command in [
+    ("generate-demos", generate_demos),
+    ("build-dataset", build_dataset),
+    ("train-controller", train_controller),
+    ("train", train),
+    ("evaluate", evaluate),
+    ("export-cam", export_cam),
+]:
+    app.command(name)(command)
+
+
+def main() -> None:
+    """Entry point of the ``korol-stage`` console script."""
+    app()

@@ -1,0 +1,66 @@
+"""What every stage command shares: the params options, error handling, default paths."""
+
+from __future__ import annotations
+
+import functools
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any, TypeVar
+
+import typer
+
+from korol.config import Params, load_params
+from korol.errors import KorolError
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+EXIT_BAD_INPUT = 2
+EXIT_NOT_IMPLEMENTED = 3
+
+TaskOpt = Annotated[str, typer.Option("--task", help="Task name, e.g. door or insertion.")]
+ParamsOpt = Annotated[
+    Path, typer.Option("--params", help="Params file (YAML).", dir_okay=False)
+]
+SetOpt = Annotated[
+    list[str] | None,
+    typer.Option("--set", help="Override one param, section.key=value (repeatable)."),
+]
+MethodOpt = Annotated[str, typer.Option("--method", help="Method name, e.g. korol or kodex.")]
+
+
+def path_opt(help_text: str) -> Any:
+    """Return a typer option for an input or output path whose default depends on the task."""
+    return typer.Option(help=help_text + " (default: from --task)")
+
+
+def fail(message: str, code: int = EXIT_BAD_INPUT) -> None:
+    """Print ``error: message`` to stderr and exit with ``code`` (no traceback)."""
+    typer.echo(f"error: {message}", err=True)
+    raise typer.Exit(code)
+
+
+def read_params(params: Path, overrides: list[str] | None) -> Params:
+    """Return validated params (errors surface as one line through ``handle_errors``)."""
+    return load_params(params, overrides or ())
+
+
+def handle_errors(func: F) -> F:
+    """Turn a ``KorolError`` raised by a stage into a one-line message and exit code 2."""
+
+    @functools.wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return func(*args, **kwargs)
+        except KorolError as exc:
+            fail(str(exc))
+        except KeyboardInterrupt:
+            typer.echo("interrupted", err=True)
+            sys.exit(130)
+
+    return wrapper  # type: ignore[return-value]
+
+
+def not_implemented(stage: str, area: str) -> None:
+    """Exit non-zero saying which issue area will build this stage."""
+    fail(f"{stage}: not implemented yet ({area})", code=EXIT_NOT_IMPLEMENTED)
