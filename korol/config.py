@@ -8,6 +8,7 @@ the dotted key, e.g. ``params.yaml: train.epoks: unknown key (known: batch_size,
 
 from __future__ import annotations
 
+import difflib
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Literal
@@ -159,7 +160,9 @@ def _describe(err: dict[str, Any]) -> str:
     kind = err["type"]
     if kind == "extra_forbidden":
         known = _known_keys(Params, err["loc"])
-        return f"{key}: unknown key (known: {', '.join(known)})"
+        close = difflib.get_close_matches(loc[-1], known, n=1)
+        hint = f"did you mean {close[0]}? " if close else ""
+        return f"{key}: unknown key ({hint}known: {', '.join(known)})"
     if kind == "missing":
         return f"{key}: missing key"
     if kind == "value_error":  # from a model validator: the message already says what to do
@@ -202,7 +205,8 @@ def parse_params(raw: Any, source: str = "params.yaml") -> Params:
     try:
         return Params.model_validate(raw)
     except ValidationError as exc:
-        errors = exc.errors()
+        # A typo shows as an unknown key and a missing one: name the typo first.
+        errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")
         first = _describe(errors[0])
         more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
         raise ConfigError(f"{source}: {first}{more}") from None

@@ -1,0 +1,31 @@
+"""The DVC skeleton: dvc.yaml parses with the real DVC and has every stage for every task."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+STAGES = ["generate_demos", "build_dataset", "train_controller", "train", "evaluate", "export_cam"]
+
+
+def test_dvc_lists_every_stage_for_every_task(repo: Path) -> None:
+    dvc = Path(sys.executable).parent / "dvc"
+    out = subprocess.run([str(dvc), "stage", "list"], cwd=repo, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    names = {line.split()[0] for line in out.stdout.splitlines() if line.strip()}
+    tasks = yaml.safe_load((repo / "params.yaml").read_text())["base"]["tasks"]
+    for task in tasks:
+        for stage in STAGES:
+            assert any(n == f"{stage}@{task}" or n.startswith(f"{stage}@{task}-") for n in names), (
+                stage, task, sorted(names),
+            )
+
+
+def test_metrics_and_plots_are_declared(repo: Path) -> None:
+    pipeline = yaml.safe_load((repo / "dvc.yaml").read_text())
+    assert "metrics" in pipeline["stages"]["evaluate"]
+    assert "plots" in pipeline["stages"]["train"]
+    assert pipeline["plots"]
