@@ -1,0 +1,303 @@
+"""The four ADROIT hand tasks over gymnasium-robotics 1.4.2 (appendix "Task State Space Design").
+
+Each adapter drives the unwrapped ``AdroitHand*-v1`` env (so no time limit or checker wrappers
+interfere; the horizon is the spec's) and reads states straight from ``model``/``data``:
+
+* door: robot 28 = qpos[:28] (ARTz, ARRx, ARRy, ARRz, 24 hand joints); object 7 = handle position,
+  hinge velocity, door (frame) position. Success: final hinge angle > 1.35 rad.
+* tool: robot 26 = qpos[:26] (ARRx, ARRy, 24 hand joints); object 15 = hammer position, hammer Euler
+  angles, hammer 6-D velocity (clipped to [-1, 1] as in the env's observation), nail position.
+  Success: final nail-to-goal distance < 0.01.
+* relocation: robot 30 = qpos[:30]; object 12 = ball minus target, ball rotation (its 3 hinge
+  angles), ball 6-D velocity; goal 3 = target position. Success: ball within 0.1 of the target
+  on more than 10 steps.
+* reorientation: robot 24 = qpos[:24]; object 12 = pen position, pen direction minus goal
+  direction, pen 6-D velocity; goal 3 = goal direction (unit). Success: cos(pen, goal) > 0.90 on
+  more than 10 steps, the pen never dropped (centre below 0.075 m) and at rest at the end.
+
+State save/restore does not use the env's ``set_env_state`` (broken for hammer and relocate,
+gymnasium-robotics issue 165): ``get_state`` copies qpos, qvel, time and every body position,
+body orientation and site position of the model (where the resets randomise door, nail board,
+ball, target and goal), and ``set_state`` writes them back and runs ``mj_forward``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any, ClassVar
+
+import numpy as np
+
+from korol.tasks.base import Measures, TaskEnv
+from korol.tasks.registry import CameraSpec, TaskSpec, register_task
+
+# The 24 hand joints in qpos order: 2 wrist, then the fingers (little finger and thumb have 5).
+HAND_JOINTS = ("WRJ1", "WRJ0") + tuple(
+    f"{finger}J{k}"
+    for finger, joints in (("FF", 4), ("MF", 4), ("RF", 4), ("LF", 5), ("TH", 5))
+    for k in reversed(range(joints))
+)
+
+# Model fields the resets randomise (copied whole: cheap, and robust to which one a task uses).
+_MODEL_FIELDS = ("body_pos", "body_quat", "site_pos")
+
+
+class AdroitEnv(TaskEnv):
+    """Shared plumbing of the ADROIT adapters; subclasses give the states and the rule."""
+
+    env_id: ClassVar[str]
+
+    def __init__(self, spec: TaskSpec, image_size: int = 64) -> None:
+        super().__init__(spec, image_size)
+        import gymnasium as gym
+        import gymnasium_robotics  # noqa: F401  (registers the AdroitHand envs)
+
+        gym.register_envs(gymnasium_robotics)
+        self.env = gym.make(self.env_id).unwrapped
+        self.model, self.data = self.env.model, self.env.data
+        self._renderer = None
+        self.env.reset(seed=0)  # sets the env's own cached quantities (e.g. the pen's lengths)
+        self._setup()
+
+    def _setup(self) -> None:
+        """Look up the ids a subclass reads; called once after construction."""
+
+    def _site(self, name: str) -> np.ndarray:
+        return self.data.site(name).xpos.copy()
+
+    def _body(self, name: str) -> np.ndarray:
+        return self.data.body(name).xpos.copy()
+
+    def reset(self, seed: int) -> Measures:
+        self.env.reset(seed=int(seed))
+        return self.measures()
+
+    def step(self, action: np.ndarray) -> Measures:
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (self.spec.action_dim,):
+            raise ValueError(
+                f"{self.spec.name}: action must have shape ({self.spec.action_dim},), "
+                f"got {action.shape}"
+            )
+        self.env.step(action)
+        return self.measures()
+
+    def robot_state(self) -> np.ndarray:
+        return self.data.qpos[: self.spec.robot_state_dim].copy()
+
+    def observation(self) -> np.ndarray:
+        return np.asarray(self.env._get_obs(), dtype=np.float64)
+
+    def measures(self) -> dict[str, float]:
+        """Return the task measures that ``success`` reads, at the current state."""
+        raise NotImplementedError
+
+    def render(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._renderer is None:
+            from korol.tasks.render import RgbdRenderer
+
+            self._renderer = RgbdRenderer(self.model, self.image_size, self.spec.camera)
+        return self._renderer.render(self.data)
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        state = {
+            "qpos": self.data.qpos.copy(),
+            "qvel": self.data.qvel.copy(),
+            "time": np.array([self.data.time]),
+        }
+        for name in _MODEL_FIELDS:
+            state[name] = getattr(self.model, name).copy()
+        return state
+
+    def set_state(self, state: Mapping[str, np.ndarray]) -> None:
+        import mujoco
+
+        missing = [k for k in ("qpos", "qvel", "time", *_MODEL_FIELDS) if k not in state]
+        if missing:
+            raise ValueError(f"{self.spec.name}: state lacks {', '.join(missing)}")
+        for name in _MODEL_FIELDS:
+            getattr(self.model, name)[:] = state[name]
+        self.data.qpos[:] = state["qpos"]
+        self.data.qvel[:] = state["qvel"]
+        self.data.time = float(state["time"][0])
+        self.data.qacc_warmstart[:] = 0
+        self.data.ctrl[:] = 0
+        mujoco.mj_forward(self.model, self.data)
+
+    def serialize(self) -> dict[str, Any]:
+        import gymnasium_robotics
+        import mujoco
+
+        return {
+            "task": self.spec.name,
+            "env_id": self.env_id,
+            "image_size": self.image_size,
+            "versions": {
+                "mujoco": mujoco.__version__,
+                "gymnasium_robotics": gymnasium_robotics.__version__,
+            },
+        }
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        self.env.close()
+
+
+class DoorEnv(AdroitEnv):
+    env_id = "AdroitHandDoor-v1"
+
+    def _setup(self) -> None:
+        hinge = self.model.joint("door_hinge")
+        self._hinge_qpos = int(hinge.qposadr[0])
+        self._hinge_dof = int(hinge.dofadr[0])
+
+    def object_state(self) -> np.ndarray:
+        return np.concatenate([
+            self._site("S_handle"),
+            [self.data.qvel[self._hinge_dof]],
+            self.model.body("frame").pos.copy(),
+        ])
+
+    def measures(self) -> dict[str, float]:
+        return {"hinge": float(self.data.qpos[self._hinge_qpos])}
+
+    def success(self, history: Sequence[Measures]) -> bool:
+        return bool(history) and history[-1]["hinge"] > 1.35
+
+
+class ToolEnv(AdroitEnv):
+    env_id = "AdroitHandHammer-v1"
+
+    def object_state(self) -> np.ndarray:
+        from gymnasium_robotics.utils.rotations import quat2euler
+
+        return np.concatenate([
+            self._body("Object"),
+            quat2euler(self.data.body("Object").xquat.copy()),
+            np.clip(self.data.qvel[-6:], -1.0, 1.0),
+            self._site("S_target"),
+        ])
+
+    def measures(self) -> dict[str, float]:
+        return {"nail_dist": float(np.linalg.norm(self._site("S_target") - self._site("nail_goal")))}
+
+    def success(self, history: Sequence[Measures]) -> bool:
+        return bool(history) and history[-1]["nail_dist"] < 0.01
+
+
+class RelocationEnv(AdroitEnv):
+    env_id = "AdroitHandRelocate-v1"
+
+    def object_state(self) -> np.ndarray:
+        return np.concatenate([
+            self._body("Object") - self._site("target"),
+            self.data.qpos[33:36],
+            self.data.qvel[30:36],
+        ])
+
+    def goal(self) -> np.ndarray:
+        return self._site("target")
+
+    def measures(self) -> dict[str, float]:
+        return {"ball_dist": float(np.linalg.norm(self._body("Object") - self._site("target")))}
+
+    def success(self, history: Sequence[Measures]) -> bool:
+        return sum(m["ball_dist"] < 0.1 for m in history) > 10
+
+
+PEN_DROP_HEIGHT = 0.075  # m; the env's own "dropped" threshold (reward penalty)
+PEN_REST_LIN_SPEED = 0.1  # m/s: "at rest" at the final step (pen centre)
+PEN_REST_ANG_SPEED = 1.0  # rad/s: a pen held still in the fingers still turns a little
+
+
+class ReorientationEnv(AdroitEnv):
+    env_id = "AdroitHandPen-v1"
+
+    def _direction(self, top: str, bottom: str) -> np.ndarray:
+        d = self._site(top) - self._site(bottom)
+        return d / np.linalg.norm(d)
+
+    def object_state(self) -> np.ndarray:
+        return np.concatenate([
+            self._body("Object"),
+            self._direction("object_top", "object_bottom") - self.goal(),
+            self.data.qvel[-6:],
+        ])
+
+    def goal(self) -> np.ndarray:
+        return self._direction("target_top", "target_bottom")
+
+    def measures(self) -> dict[str, float]:
+        vel = self.data.qvel[-6:]
+        return {
+            "cos": float(self._direction("object_top", "object_bottom") @ self.goal()),
+            "pen_z": float(self._body("Object")[2]),
+            "lin_speed": float(np.linalg.norm(vel[:3])),
+            "ang_speed": float(np.linalg.norm(vel[3:])),
+        }
+
+    def success(self, history: Sequence[Measures]) -> bool:
+        if not history:
+            return False
+        aligned = sum(m["cos"] > 0.90 for m in history) > 10
+        dropped = min(m["pen_z"] for m in history) < PEN_DROP_HEIGHT
+        last = history[-1]
+        at_rest = last["lin_speed"] < PEN_REST_LIN_SPEED and last["ang_speed"] < PEN_REST_ANG_SPEED
+        return aligned and not dropped and at_rest
+
+
+def _register() -> None:
+    common = dict(suite="adroit", actuation="inverse_dynamics", expert="dapg")
+    register_task(TaskSpec(
+        name="door", robot_state_dim=28, object_state_dim=7, goal_dim=0, action_dim=28,
+        horizon=70,
+        camera=CameraSpec(lookat=(-0.15, -0.05, 0.2), distance=1.2, azimuth=70.0, elevation=-30.0),
+        success_rule="final door hinge angle > 1.35 rad",
+        adapter="korol.tasks.adroit:DoorEnv",
+        robot_state_names=("ARTz", "ARRx", "ARRy", "ARRz", *HAND_JOINTS),
+        object_state_names=("handle_x", "handle_y", "handle_z", "hinge_vel",
+                            "door_x", "door_y", "door_z"),
+        **common,
+    ))
+    register_task(TaskSpec(
+        name="tool", robot_state_dim=26, object_state_dim=15, goal_dim=0, action_dim=26,
+        horizon=50,
+        camera=CameraSpec(lookat=(0.0, -0.1, 0.12), distance=0.75, azimuth=20.0, elevation=-30.0),
+        success_rule="final nail-to-goal distance < 0.01",
+        adapter="korol.tasks.adroit:ToolEnv",
+        robot_state_names=("ARRx", "ARRy", *HAND_JOINTS),
+        object_state_names=("hammer_x", "hammer_y", "hammer_z", "hammer_rx", "hammer_ry",
+                            "hammer_rz", "hammer_vx", "hammer_vy", "hammer_vz", "hammer_wx",
+                            "hammer_wy", "hammer_wz", "nail_x", "nail_y", "nail_z"),
+        **common,
+    ))
+    register_task(TaskSpec(
+        name="relocation", robot_state_dim=30, object_state_dim=12, goal_dim=3, action_dim=30,
+        horizon=100,
+        camera=CameraSpec(lookat=(0.0, 0.0, 0.15), distance=1.1, azimuth=90.0, elevation=-40.0),
+        success_rule="ball within 0.1 of the target on more than 10 steps",
+        adapter="korol.tasks.adroit:RelocationEnv",
+        robot_state_names=("ARTx", "ARTy", "ARTz", "ARRx", "ARRy", "ARRz", *HAND_JOINTS),
+        object_state_names=("ball_minus_target_x", "ball_minus_target_y", "ball_minus_target_z",
+                            "ball_rx", "ball_ry", "ball_rz", "ball_vx", "ball_vy", "ball_vz",
+                            "ball_wx", "ball_wy", "ball_wz"),
+        **common,
+    ))
+    register_task(TaskSpec(
+        name="reorientation", robot_state_dim=24, object_state_dim=12, goal_dim=3, action_dim=24,
+        horizon=100,
+        camera=CameraSpec(lookat=(0.0, -0.2, 0.25), distance=0.5, azimuth=-45.0, elevation=-30.0),
+        success_rule=("cos(pen, goal) > 0.90 on more than 10 steps, pen not dropped, "
+                      "pen at rest at the end"),
+        adapter="korol.tasks.adroit:ReorientationEnv",
+        robot_state_names=HAND_JOINTS,
+        object_state_names=("pen_x", "pen_y", "pen_z", "dir_minus_goal_x", "dir_minus_goal_y",
+                            "dir_minus_goal_z", "pen_vx", "pen_vy", "pen_vz", "pen_wx",
+                            "pen_wy", "pen_wz"),
+        **common,
+    ))
+
+
+_register()
