@@ -7,6 +7,8 @@ STAMP := $(VENV)/.korol-installed
 # Offscreen MuJoCo rendering without a GPU: EGL over Mesa's llvmpipe.
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
+# The DAPG expert policies: the workspace's copy when there is one (else they are fetched).
+export KOROL_DAPG_DIR ?= $(firstword $(wildcard $(CURDIR)/../shared/experts/dapg /work/shared/experts/dapg))
 DEBIAN_PACKAGES := libegl1 libgl1 libgl1-mesa-dri libglib2.0-0
 
 .PHONY: help setup sysdeps test test-all repro bench-koopman clean-venv

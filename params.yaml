@@ -10,6 +10,7 @@ generate_demos:
   first_seed: 0
   max_attempts: 100      # demo seeds are first_seed .. first_seed + max_attempts - 1
   image_size: 64
+  horizon: null          # null: each task's own (door 70, tool 50, relocation 100, reorientation 100)
   workers: 2
   expert_dir: null       # DAPG policies folder; null: $KOROL_DAPG_DIR
 

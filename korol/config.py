@@ -59,8 +59,9 @@ class GenerateDemosParams(_Section):
     first_seed: int = Field(ge=0)
     max_attempts: int = PositiveInt  # seeds tried (first_seed, first_seed + 1, ...) for num_demos
     image_size: int = Field(ge=16)
+    horizon: int | None = Field(gt=0)  # null: each task's own horizon
     workers: int = PositiveInt
-    expert_dir: str | None  # DAPG policies; null: $KOROL_DAPG_DIR
+    expert_dir: str | None  # DAPG policies; null: $KOROL_DAPG_DIR, else fetch from upstream
 
 
 class BuildDatasetParams(_Section):

@@ -14,7 +14,10 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Protocol
 
-__all__ = ["MlflowTracker", "NullTracker", "Tracker", "default_tracking_uri", "flatten", "git_commit"]
+__all__ = [
+    "MlflowTracker", "NullTracker", "Tracker", "default_tracking_uri", "flatten", "git_commit",
+    "make_tracker",
+]
 
 
 class Tracker(Protocol):
@@ -162,3 +165,13 @@ class MlflowTracker:
         client = self._require_run()
         for key, value in tags.items():
             client.set_tag(self.run_id, key, str(value))
+
+
+def make_tracker(experiment: str, run_name: str, enabled: bool = True, **tags: str) -> Tracker:
+    """Return an MLflow tracker for one run, or a ``NullTracker`` when tracking is off.
+
+    Tracking is off when ``enabled`` is false or ``$KOROL_TRACKING`` is ``off``.
+    """
+    if not enabled or os.environ.get("KOROL_TRACKING", "").lower() in {"off", "0", "false"}:
+        return NullTracker()
+    return MlflowTracker(experiment, run_name, tags=tags)

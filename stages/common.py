@@ -26,6 +26,9 @@ SetOpt = Annotated[
     list[str] | None,
     typer.Option("--set", help="Override one param, section.key=value (repeatable)."),
 ]
+TrackOpt = Annotated[
+    bool, typer.Option("--track/--no-track", help="Log the run to MLflow ($KOROL_TRACKING=off too).")
+]
 MethodOpt = Annotated[str, typer.Option("--method", help="Method name, e.g. korol or kodex.")]
 
 

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from stages.common import ParamsOpt, SetOpt, TaskOpt, handle_errors, not_implemented, read_params
+from stages.common import ParamsOpt, SetOpt, TaskOpt, TrackOpt, handle_errors, read_params
 
 
 @handle_errors
@@ -16,7 +16,37 @@ def generate_demos(
     out: Annotated[Path | None, typer.Option(help="Episode folder (default: data/demos/<task>).")] = None,
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
+    track: TrackOpt = True,
 ) -> None:
     """Roll out the task's expert, render RGB-D, keep successful episodes."""
-    read_params(params, set_)
-    not_implemented("generate-demos", "ADROIT tasks and DAPG experts; Kinova tasks")
+    from korol.experts.generate import DemoConfig, generate_demos as run
+    from korol.tasks import get_task
+    from korol.tracking import make_tracker
+
+    cfg = read_params(params, set_).generate_demos
+    spec = get_task(task)
+    out = out or Path("data/demos") / task
+    demo_cfg = DemoConfig(
+        num_demos=cfg.num_demos, first_seed=cfg.first_seed, max_attempts=cfg.max_attempts,
+        image_size=cfg.image_size, horizon=cfg.horizon, workers=cfg.workers,
+        expert_options={"expert_dir": cfg.expert_dir} if cfg.expert_dir else {},
+    )
+    with make_tracker(task, "generate-demos", enabled=track, stage="generate-demos") as tracker:
+        tracker.log_params({"generate_demos": cfg.model_dump(), "task": task})
+        report = run(task, out, demo_cfg)
+        tracker.log_metrics({
+            "demo_yield": report.yield_rate, "demos_kept": len(report.kept),
+            "sim_steps_per_s": report.sim_steps_per_s,
+            "render_frames_per_s": report.render_frames_per_s,
+            "bytes_per_episode": report.bytes_per_episode,
+        })
+    if report.generated == 0:
+        typer.echo(f"{task}: {out} already holds the {len(report.kept)} demos; nothing to do")
+        return
+    typer.echo(
+        f"{task}: {len(report.kept)} demos in {out} (expert {spec.expert}; yield "
+        f"{len(report.kept)}/{len(report.kept) + len(report.rejected)} seeds; "
+        f"{report.generated} rolled out now, {report.sim_steps_per_s:.0f} sim steps/s, "
+        f"{report.render_frames_per_s:.0f} render frames/s at {cfg.image_size}px, "
+        f"{report.bytes_per_episode / 1024:.0f} KiB/episode)"
+    )

@@ -13,6 +13,27 @@ os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
 REPO = Path(__file__).resolve().parents[1]
 
 
+def _find_dapg_dir() -> Path | None:
+    """The DAPG policies: $KOROL_DAPG_DIR, ../shared beside the checkout, or this workspace's."""
+    candidates = [os.environ.get("KOROL_DAPG_DIR"), REPO.parent / "shared/experts/dapg",
+                  "/work/shared/experts/dapg"]
+    for candidate in candidates:
+        if candidate and (Path(candidate) / "door-v0.pickle").is_file():
+            return Path(candidate)
+    return None
+
+
+DAPG_DIR = _find_dapg_dir()
+
+
+@pytest.fixture
+def dapg_dir() -> Path:
+    """The folder of the DAPG pickles (tests that need it skip, saying why, without it)."""
+    if DAPG_DIR is None:
+        pytest.skip("DAPG policies not found: set KOROL_DAPG_DIR to ../shared/experts/dapg")
+    return DAPG_DIR
+
+
 @pytest.fixture(scope="session", autouse=True)
 def _small_thread_pools() -> None:
     import torch

@@ -18,7 +18,8 @@ interfere; the horizon is the spec's) and reads states straight from ``model``/`
 State save/restore does not use the env's ``set_env_state`` (broken for hammer and relocate,
 gymnasium-robotics issue 165): ``get_state`` copies qpos, qvel, time and every body position,
 body orientation and site position of the model (where the resets randomise door, nail board,
-ball, target and goal), and ``set_state`` writes them back and runs ``mj_forward``.
+ball, target and goal), plus activations and the solver's warm start, and ``set_state`` writes
+them back and runs ``mj_forward``, so stepping on from a restored state repeats the original.
 """
 
 from __future__ import annotations
@@ -103,6 +104,9 @@ class AdroitEnv(TaskEnv):
         state = {
             "qpos": self.data.qpos.copy(),
             "qvel": self.data.qvel.copy(),
+            "act": self.data.act.copy(),
+            # the solver's warm start: without it the next step differs in the last digits
+            "qacc_warmstart": self.data.qacc_warmstart.copy(),
             "time": np.array([self.data.time]),
         }
         for name in _MODEL_FIELDS:
@@ -112,16 +116,17 @@ class AdroitEnv(TaskEnv):
     def set_state(self, state: Mapping[str, np.ndarray]) -> None:
         import mujoco
 
-        missing = [k for k in ("qpos", "qvel", "time", *_MODEL_FIELDS) if k not in state]
+        missing = [k for k in ("qpos", "qvel", "act", "qacc_warmstart", "time", *_MODEL_FIELDS)
+                   if k not in state]
         if missing:
             raise ValueError(f"{self.spec.name}: state lacks {', '.join(missing)}")
         for name in _MODEL_FIELDS:
             getattr(self.model, name)[:] = state[name]
         self.data.qpos[:] = state["qpos"]
         self.data.qvel[:] = state["qvel"]
+        self.data.act[:] = state["act"]
+        self.data.qacc_warmstart[:] = state["qacc_warmstart"]
         self.data.time = float(state["time"][0])
-        self.data.qacc_warmstart[:] = 0
-        self.data.ctrl[:] = 0
         mujoco.mj_forward(self.model, self.data)
 
     def serialize(self) -> dict[str, Any]:

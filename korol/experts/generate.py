@@ -1,0 +1,260 @@
+"""Demonstration generation: roll out a task's expert from seeds, keep the successful episodes.
+
+Seeds ``first_seed, first_seed + 1, ...`` are tried in order until ``num_demos`` episodes meet
+the task's success rule (at most ``max_attempts`` seeds). The kept set is the first
+``num_demos`` successful seeds, so it does not depend on the number of worker processes. Each
+episode is written atomically as soon as it is done; ``manifest.json`` records the rejected
+seeds, so a rerun after a kill only rolls out what is missing, and a finished folder is a no-op.
+A folder generated with other settings (image size, horizon, task spec) is cleared first.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import time
+from collections.abc import Iterator
+from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from korol.data.episodes import DEPTH_SCALE, Episode, episode_path, read_episode, write_episode
+from korol.errors import KorolError
+from korol.experts import Expert, make_expert
+from korol.tasks.base import TaskEnv
+from korol.tasks.registry import TaskSpec, get_task
+
+__all__ = ["DemoConfig", "DemoReport", "generate_demos", "rollout_expert"]
+
+MANIFEST = "manifest.json"
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """What ``generate_demos`` needs; ``horizon=None`` takes the task's own."""
+
+    num_demos: int
+    first_seed: int
+    max_attempts: int
+    image_size: int
+    horizon: int | None = None
+    workers: int = 1
+    expert_options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class DemoReport:
+    """Summary of a generation run (also written into the manifest)."""
+
+    task: str
+    kept: list[int]
+    rejected: list[int]
+    generated: int  # episodes rolled out by this run (0 when the folder was complete)
+    sim_steps_per_s: float
+    render_frames_per_s: float
+    bytes_per_episode: float
+
+    @property
+    def yield_rate(self) -> float:
+        tried = len(self.kept) + len(self.rejected)
+        return len(self.kept) / tried if tried else float("nan")
+
+
+def rollout_expert(env: TaskEnv, expert: Expert, seed: int, horizon: int) -> tuple[Episode, dict[str, float]]:
+    """Return one rendered expert episode from ``seed`` and its timings (sim and render seconds)."""
+    sim_s = render_s = 0.0
+    start = time.perf_counter()
+    history = [env.reset(seed)]
+    expert.reset(env, seed)
+    initial_state = env.get_state()
+    robot, objects, goals, actions, rgbs, depths = [], [], [], [], [], []
+    sim_s += time.perf_counter() - start
+    for t in range(horizon + 1):
+        robot.append(env.robot_state())
+        objects.append(env.object_state())
+        goals.append(env.goal())
+        start = time.perf_counter()
+        rgb, depth = env.render()
+        render_s += time.perf_counter() - start
+        rgbs.append(rgb)
+        depths.append(np.round(np.asarray(depth, np.float64) * DEPTH_SCALE).clip(0, 65535).astype(np.uint16))
+        if t == horizon:
+            break
+        start = time.perf_counter()
+        action = np.asarray(expert.act(env), dtype=np.float64)
+        history.append(env.step(action))
+        actions.append(action)
+        sim_s += time.perf_counter() - start
+    episode = Episode(
+        seed=int(seed),
+        robot_state=np.asarray(robot, np.float64),
+        action=np.asarray(actions, np.float64).reshape(horizon, -1),
+        object_state=np.asarray(objects, np.float64),
+        goal=np.asarray(goals, np.float64).reshape(horizon + 1, -1),
+        rgb=np.asarray(rgbs, np.uint8),
+        depth_mm=np.asarray(depths, np.uint16),
+        measures={k: np.array([m[k] for m in history], np.float64) for k in history[0]},
+        initial_state=initial_state,
+        success=bool(env.success(history[1:])),
+        spec=env.spec.to_dict(),
+        env=env.serialize(),
+    )
+    return episode, {"sim_s": sim_s, "render_s": render_s, "steps": horizon, "frames": horizon + 1}
+
+
+# --- worker processes: one env, renderer and expert each, reused for every seed ---------------
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(task: str, image_size: int, expert_options: dict[str, Any]) -> None:
+    import torch
+
+    torch.set_num_threads(1)
+    spec = get_task(task)
+    _WORKER["env"] = spec.make_env(image_size=image_size)
+    _WORKER["expert"] = make_expert(spec, **expert_options)
+
+
+def _worker_rollout(seed: int, horizon: int) -> tuple[Episode, dict[str, float]]:
+    return rollout_expert(_WORKER["env"], _WORKER["expert"], seed, horizon)
+
+
+def _fingerprint(spec: TaskSpec, cfg: DemoConfig, horizon: int) -> dict[str, Any]:
+    """Return what every episode in a folder must share, as it reads back from JSON."""
+    fingerprint = {"spec": spec.to_dict(), "image_size": cfg.image_size, "horizon": horizon}
+    return json.loads(json.dumps(fingerprint))
+
+
+def _read_manifest(out: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads((out / MANIFEST).read_text())
+    except FileNotFoundError:
+        return None
+    except json.JSONDecodeError:
+        return {}  # unreadable: treat as foreign, regenerate
+
+
+def _write_json(path: Path, data: dict[str, Any]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1, sort_keys=True))
+    os.replace(tmp, path)
+
+
+def _prepare_folder(out: Path, fingerprint: dict[str, Any]) -> tuple[set[int], set[int]]:
+    """Return (seeds with episode files, rejected seeds) usable from an earlier run."""
+    out.mkdir(parents=True, exist_ok=True)
+    for tmp in out.glob("*.tmp"):
+        tmp.unlink()
+    manifest = _read_manifest(out)
+    files = sorted(out.glob("episode_*.npz"))
+    if manifest is not None and manifest.get("fingerprint") != fingerprint:
+        print(f"{out}: episodes were generated with other settings; regenerating them")
+        for f in files:
+            f.unlink()
+        return set(), set()
+    done = set()
+    for f in files:
+        try:
+            done.add(read_episode(f).seed)
+        except KorolError:
+            f.unlink()  # a file from a killed writer cannot be here (atomic), but be safe
+    rejected = set(manifest.get("rejected", [])) if manifest else set()
+    return done, rejected
+
+
+def _rollouts(task: str, cfg: DemoConfig, seeds: list[int], horizon: int) -> Iterator[tuple[Episode, dict[str, float]]]:
+    """Yield rollouts of ``seeds`` in order, from ``cfg.workers`` processes (or this one)."""
+    if cfg.workers <= 1:
+        _init_worker(task, cfg.image_size, cfg.expert_options)
+        try:
+            for seed in seeds:
+                yield _worker_rollout(seed, horizon)
+        finally:
+            _WORKER.pop("env").close()
+        return
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(cfg.workers, mp_context=ctx, initializer=_init_worker,
+                             initargs=(task, cfg.image_size, cfg.expert_options)) as pool:
+        pending: list[Future] = []
+        queue = iter(seeds)
+        try:
+            while True:
+                while len(pending) < 2 * cfg.workers:
+                    seed = next(queue, None)
+                    if seed is None:
+                        break
+                    pending.append(pool.submit(_worker_rollout, seed, horizon))
+                if not pending:
+                    return
+                yield pending.pop(0).result()
+        finally:
+            for fut in pending:
+                fut.cancel()
+
+
+def generate_demos(task: str, out: str | Path, cfg: DemoConfig, progress: bool = True) -> DemoReport:
+    """Fill ``out`` with the first ``cfg.num_demos`` successful expert episodes of ``task``."""
+    from tqdm import tqdm
+
+    spec = get_task(task)
+    out = Path(out)
+    horizon = cfg.horizon or spec.horizon
+    fingerprint = _fingerprint(spec, cfg, horizon)
+    done, rejected = _prepare_folder(out, fingerprint)
+    seeds = list(range(cfg.first_seed, cfg.first_seed + cfg.max_attempts))
+
+    def selection() -> list[int]:
+        return [s for s in seeds if s in done][: cfg.num_demos]
+
+    # Seeds to roll out: in order, skipping known ones, until enough could be kept.
+    todo = [s for s in seeds if s not in done and s not in rejected]
+    needed = cfg.num_demos - len(selection())
+    timings = {"sim_s": 0.0, "render_s": 0.0, "steps": 0, "frames": 0}
+    generated = 0
+    bar = tqdm(total=cfg.num_demos, initial=len(selection()), desc=f"{task} demos",
+               disable=not progress, unit="ep")
+    if needed > 0:
+        for episode, t in _rollouts(task, cfg, todo, horizon):
+            generated += 1
+            for k in timings:
+                timings[k] += t[k]
+            if episode.success:
+                episode.generator = {**asdict(cfg), "horizon": horizon}
+                write_episode(out, episode)
+                done.add(episode.seed)
+                bar.update(1)
+            else:
+                rejected.add(episode.seed)
+            _write_json(out / MANIFEST, {"fingerprint": fingerprint, "rejected": sorted(rejected)})
+            if len(selection()) >= cfg.num_demos and all(
+                s in done or s in rejected for s in seeds if s <= max(selection())
+            ):
+                break
+    bar.close()
+    kept = selection()
+    # The folder holds exactly the selected demos (e.g. after num_demos was lowered).
+    for f in out.glob("episode_*.npz"):
+        if int(f.stem.split("_")[1]) not in kept:
+            f.unlink()
+    sizes = [episode_path(out, s).stat().st_size for s in kept]
+    report = DemoReport(
+        task=task, kept=kept,
+        rejected=sorted(s for s in rejected if not kept or s < max(kept)),
+        generated=generated,
+        sim_steps_per_s=timings["steps"] / timings["sim_s"] if timings["sim_s"] else float("nan"),
+        render_frames_per_s=timings["frames"] / timings["render_s"] if timings["render_s"] else float("nan"),
+        bytes_per_episode=float(np.mean(sizes)) if sizes else 0.0,
+    )
+    _write_json(out / MANIFEST, {"fingerprint": fingerprint, "rejected": sorted(rejected),
+                                 "kept": kept, "complete": len(kept) >= cfg.num_demos})
+    if len(kept) < cfg.num_demos:
+        raise KorolError(
+            f"{task}: only {len(kept)} of {cfg.num_demos} episodes met the success rule in "
+            f"{cfg.max_attempts} seeds (yield {report.yield_rate:.0%}); raise "
+            "generate_demos.max_attempts or lower num_demos"
+        )
+    return report
