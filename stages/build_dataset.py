@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from stages.common import ParamsOpt, SetOpt, TaskOpt, handle_errors, not_implemented, read_params
+from stages.common import ParamsOpt, SetOpt, TaskOpt, TrackOpt, handle_errors, read_params
 
 
 @handle_errors
@@ -17,7 +17,29 @@ def build_dataset(
     out: Annotated[Path | None, typer.Option(help="Zarr store (default: data/datasets/<task>.zarr).")] = None,
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
+    track: TrackOpt = True,
 ) -> None:
     """Write the task's Zarr store: states, actions, RGB-D, precomputed DCT channels."""
-    read_params(params, set_)
-    not_implemented("build-dataset", "Zarr dataset build and window sampler")
+    from korol.data.store import build_store, open_store
+    from korol.tasks import get_task
+    from korol.tracking import make_tracker
+
+    p = read_params(params, set_)
+    cfg = p.build_dataset
+    get_task(task)
+    demos = demos or Path("data/demos") / task
+    out = out or Path("data/datasets") / f"{task}.zarr"
+    with make_tracker(task, "build-dataset", enabled=track, stage="build-dataset") as tracker:
+        tracker.log_params({"build_dataset": cfg.model_dump(), "base.seed": p.base.seed, "task": task})
+        report = build_store(task, demos, out, depth_clip=cfg.depth_clip, chunk_frames=cfg.chunk_frames,
+                             val_fraction=cfg.val_fraction, seed=p.base.seed)
+        store = open_store(out, task=task)
+        tracker.log_metrics({"episodes": report.episodes, "frames": report.frames,
+                             "store_mb": report.bytes / 1e6, "build_frames_per_s": report.frames / report.seconds,
+                             "compression_ratio": report.raw_bytes / report.bytes})
+    typer.echo(
+        f"{task}: {out} holds {report.episodes} episodes, {report.frames} frames "
+        f"({len(store.train_episodes)} train / {len(store.val_episodes)} val episodes); "
+        f"{report.bytes / 1e6:.1f} MB ({report.bytes / report.frames / 1024:.1f} KiB/frame, "
+        f"{report.raw_bytes / report.bytes:.1f}x compressed), {report.frames / report.seconds:.0f} frames/s"
+    )

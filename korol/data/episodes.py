@@ -33,7 +33,8 @@ import numpy as np
 
 from korol.errors import KorolError
 
-__all__ = ["DEPTH_SCALE", "Episode", "episode_path", "read_episode", "write_episode"]
+__all__ = ["DEPTH_SCALE", "Episode", "EpisodeInfo", "episode_path", "read_episode",
+           "read_episode_info", "write_episode"]
 
 DEPTH_SCALE = 1000.0  # depth_mm = round(depth_m * DEPTH_SCALE)
 _ARRAYS = {
@@ -142,3 +143,36 @@ def read_episode(path: str | Path) -> Episode:
     )
     episode.validate()
     return episode
+
+
+@dataclass(frozen=True)
+class EpisodeInfo:
+    """What an episode file holds, read from its headers without decompressing the images."""
+
+    seed: int
+    task: str
+    frames: int  # T + 1
+    image_shape: tuple[int, int]
+
+
+def _member_shape(archive: zipfile.ZipFile, key: str) -> tuple[int, ...]:
+    with archive.open(f"{key}.npy") as member:
+        version = np.lib.format.read_magic(member)
+        shape, _, _ = np.lib.format._read_array_header(member, version)
+    return tuple(shape)
+
+
+def read_episode_info(path: str | Path) -> EpisodeInfo:
+    """Return the seed, task, length and image size of an episode file (cheap)."""
+    path = Path(path)
+    try:
+        with zipfile.ZipFile(path) as archive, np.load(path, allow_pickle=False) as z:
+            frames = _member_shape(archive, "robot_state")[0]
+            image_shape = _member_shape(archive, "rgb")[1:3]
+            spec = json.loads(str(z["spec"]))
+            return EpisodeInfo(int(z["seed"]), spec.get("name", "?"), frames, image_shape)
+    except FileNotFoundError:
+        raise KorolError(f"{path}: episode file not found") from None
+    except (zipfile.BadZipFile, KeyError, ValueError, OSError, EOFError) as exc:
+        raise KorolError(f"{path}: not a readable episode file ({exc}); delete it and rerun "
+                         "generate-demos to redo it") from None

@@ -1,0 +1,1 @@
+"""Data: episode files, the Zarr store, DCT channels, window sampler, splits."""
