@@ -119,6 +119,21 @@ def _init_worker(task: str, image_size: int, expert_options: dict[str, Any]) -> 
     _WORKER["expert"] = make_expert(spec, **expert_options)
 
 
+def _close_worker() -> None:
+    """Free the worker's renderer before interpreter shutdown (EGL cannot clean up after it)."""
+    env = _WORKER.pop("env", None)
+    if env is not None:
+        env.close()
+
+
+def _init_pool_worker(task: str, image_size: int, expert_options: dict[str, Any]) -> None:
+    import atexit
+
+    _init_worker(task, image_size, expert_options)
+    _WORKER["env"].render()  # make the GL context now, so its own atexit teardown runs after ours
+    atexit.register(_close_worker)
+
+
 def _worker_rollout(seed: int, horizon: int) -> tuple[Episode, dict[str, float]]:
     return rollout_expert(_WORKER["env"], _WORKER["expert"], seed, horizon)
 
@@ -174,10 +189,10 @@ def _rollouts(task: str, cfg: DemoConfig, seeds: list[int], horizon: int) -> Ite
             for seed in seeds:
                 yield _worker_rollout(seed, horizon)
         finally:
-            _WORKER.pop("env").close()
+            _close_worker()
         return
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(cfg.workers, mp_context=ctx, initializer=_init_worker,
+    with ProcessPoolExecutor(cfg.workers, mp_context=ctx, initializer=_init_pool_worker,
                              initargs=(task, cfg.image_size, cfg.expert_options)) as pool:
         pending: list[Future] = []
         queue = iter(seeds)
