@@ -1,14 +1,21 @@
 # The pipeline of ../shared/DESIGN.md "Data flow", one stage per `korol-stage` command.
-# Stages not built yet exit with "not implemented yet"; later issues replace them.
+# Tasks and methods come from params.yaml (base.tasks, base.methods).
 stages:
   generate_demos:
     foreach: ${base.tasks}
     do:
       cmd: korol-stage generate-demos --task ${item} --out data/demos/${item}
-      deps: [stages/generate_demos.py, korol/config.py]
-      params: [base.seed, generate_demos]
+      deps:
+        - stages/generate_demos.py
+        - korol/tasks
+        - korol/experts
+        - korol/data/episodes.py
+      params:
+        - generate_demos
       outs:
-        - data/demos/${item}
+        # persist: a rerun after a kill keeps the finished episodes and rolls out the rest
+        - data/demos/${item}:
+            persist: true
 
   build_dataset:
     foreach: ${base.tasks}
@@ -18,8 +25,14 @@ stages:
         --demos data/demos/${item} --out data/datasets/${item}.zarr
       deps:
         - stages/build_dataset.py
+        - korol/data/store.py
+        - korol/data/dct.py
+        - korol/data/split.py
+        - korol/data/episodes.py
         - data/demos/${item}
-      params: [build_dataset]
+      params:
+        - base.seed
+        - build_dataset
       outs:
         - data/datasets/${item}.zarr
 
@@ -29,64 +42,72 @@ stages:
       cmd: >-
         korol-stage train-controller --task ${item}
         --dataset data/datasets/${item}.zarr --out models/${item}/controller.pt
+        --metrics metrics/${item}/controller.json
       deps:
         - stages/train_controller.py
+        - korol/training/controller.py
+        - korol/models/controller.py
+        - korol/evaluation/execute.py
+        - korol/tasks
         - data/datasets/${item}.zarr
-      params: [base.seed, train_controller]
+      params:
+        - base.seed
+        - train_controller
       outs:
         - models/${item}/controller.pt
+      metrics:
+        - metrics/${item}/controller.json:
+            cache: false
+      plots:
+        - metrics/${item}/controller_loss.csv:
+            cache: false
+            x: epoch
+            y: val_loss
 
   train:
     matrix:
       task: ${base.tasks}
-      method: [kodex, korol]
+      method: ${base.methods}
     cmd: >-
       korol-stage train --task ${item.task} --method ${item.method}
       --dataset data/datasets/${item.task}.zarr --out models/${item.task}/${item.method}.pt
+      --metrics metrics/${item.task}/${item.method}_train.json
     deps:
       - stages/train.py
+      - korol/training/methods.py
+      - korol/training/${item.method}.py
+      - korol/koopman.py
       - data/datasets/${item.task}.zarr
-    params: [base.seed, train]
+    params:
+      - base.seed
+      - train
     outs:
       - models/${item.task}/${item.method}.pt
-    plots:
-      - plots/train/${item.task}/${item.method}.csv:
+    metrics:
+      - metrics/${item.task}/${item.method}_train.json:
           cache: false
 
   evaluate:
     matrix:
       task: ${base.tasks}
-      method: [kodex, korol]
+      method: ${base.methods}
     cmd: >-
       korol-stage evaluate --task ${item.task} --method ${item.method}
       --model models/${item.task}/${item.method}.pt --controller models/${item.task}/controller.pt
-      --out metrics/${item.task}/${item.method}.json
+      --out metrics/${item.task}/${item.method}.json --videos plots/rollouts/${item.task}/${item.method}
     deps:
       - stages/evaluate.py
+      - korol/evaluation
+      - korol/training/methods.py
+      - korol/training/${item.method}.py
+      - korol/tasks
       - models/${item.task}/${item.method}.pt
       - models/${item.task}/controller.pt
-    params: [base.seed, evaluate]
+    params:
+      - evaluate
+      - generate_demos.image_size
     metrics:
       - metrics/${item.task}/${item.method}.json:
           cache: false
-
-  export_cam:
-    foreach: ${base.tasks}
-    do:
-      cmd: >-
-        korol-stage export-cam --task ${item} --model models/${item}/korol.pt
-        --dataset data/datasets/${item}.zarr --out plots/cam/${item}
-      deps:
-        - stages/export_cam.py
-        - models/${item}/korol.pt
-        - data/datasets/${item}.zarr
-      params: [export_cam]
-      outs:
-        - plots/cam/${item}
-
-plots:
-  - train_loss:
-      template: linear
-      x: epoch
-      y:
-        plots/train/door/korol.csv: [train_loss, val_loss]
+    outs:
+      - plots/rollouts/${item.task}/${item.method}

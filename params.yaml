@@ -3,6 +3,7 @@
 base:
   seed: 0
   tasks: [door, relocation, insertion]
+  methods: [kodex]
   device: cpu            # cpu | cuda | auto
 
 generate_demos:
@@ -20,10 +21,10 @@ build_dataset:
   val_fraction: 0.2
 
 train_controller:
-  epochs: 200
+  epochs: 1000
   batch_size: 256
   lr: 1.0e-3
-  patience: 20
+  patience: 50           # epochs without a better validation loss before stopping
 
 train:
   feature_size: 8

@@ -49,6 +49,7 @@ class BaseParams(_Section):
 
     seed: int = Field(ge=0)
     tasks: tuple[str, ...] = Field(min_length=1)
+    methods: tuple[str, ...] = Field(min_length=1)  # what dvc.yaml trains and evaluates per task
     device: Literal["cpu", "cuda", "auto"]
 
 

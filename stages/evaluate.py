@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from stages.common import MethodOpt, ParamsOpt, SetOpt, TaskOpt, handle_errors, not_implemented, read_params
+from stages.common import MethodOpt, ParamsOpt, SetOpt, TaskOpt, TrackOpt, handle_errors, read_params
 
 
 @handle_errors
@@ -17,9 +18,48 @@ def evaluate(
     model: Annotated[Path | None, typer.Option(help="Checkpoint (default: models/<task>/<method>.pt).")] = None,
     controller: Annotated[Path | None, typer.Option(help="Controller (default: models/<task>/controller.pt).")] = None,
     out: Annotated[Path | None, typer.Option(help="Metrics JSON (default: metrics/<task>/<method>.json).")] = None,
+    videos: Annotated[Path | None, typer.Option(help="Rollout GIFs (default: plots/rollouts/<task>/<method>).")] = None,
+    cases: Annotated[int | None, typer.Option(help="Number of unseen cases (default: evaluate.cases).")] = None,
+    workers: Annotated[int | None, typer.Option(help="Worker processes (default: evaluate.workers).")] = None,
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
+    track: TrackOpt = True,
 ) -> None:
     """Run the method on unseen seeds; success rate with a 95% interval."""
-    read_params(params, set_)
-    not_implemented("evaluate", "inverse-dynamics controller, evaluate, KODex")
+    from korol.errors import KorolError
+    from korol.evaluation.evaluate import EvalConfig, evaluate as run
+    from korol.tasks import get_task
+    from korol.tracking import make_tracker
+    from korol.training.methods import get_method
+
+    p = read_params(params, set_)
+    cfg = p.evaluate
+    spec = get_task(task)
+    get_method(method)
+    model = model or Path("models") / task / f"{method}.pt"
+    controller = controller or Path("models") / task / "controller.pt"
+    out = out or Path("metrics") / task / f"{method}.json"
+    if not model.is_file():
+        raise KorolError(f"{model}: model checkpoint not found (run korol-stage train --task {task} --method {method})")
+    if spec.actuation == "inverse_dynamics" and not controller.is_file():
+        raise KorolError(f"{controller}: controller not found (run korol-stage train-controller --task {task})")
+    n_cases = cases or cfg.cases
+    seeds = list(range(cfg.first_seed, cfg.first_seed + n_cases))
+    eval_cfg = EvalConfig(task=task, method=method, model=str(model), controller=str(controller),
+                          controller_state=cfg.controller_state, image_size=p.generate_demos.image_size)
+    video_dir = videos or Path("plots/rollouts") / task / method
+    with make_tracker(task, f"evaluate-{method}", enabled=track, stage="evaluate", method=method) as tracker:
+        tracker.log_params({"evaluate": {**cfg.model_dump(), "cases": n_cases}, "task": task, "method": method})
+        results = run(eval_cfg, seeds, workers=workers or cfg.workers, videos=cfg.videos, video_dir=video_dir)
+        tracker.log_metrics({k: results[k] for k in ("success_rate", "ci95_low", "ci95_high",
+                                                      "mean_plan_s", "mean_sim_s")})
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(results, indent=1))
+        tracker.log_artifact(out)
+        for video in results["videos"]:
+            tracker.log_artifact(video, "videos")
+    typer.echo(
+        f"{task}: {method} succeeded in {results['successes']}/{results['cases']} unseen cases "
+        f"({results['success_rate']:.1%}, 95% CI {results['ci95_low']:.1%}-{results['ci95_high']:.1%}; "
+        f"seeds {seeds[0]}..{seeds[-1]}, controller sees the {cfg.controller_state} state) -> {out}"
+    )

@@ -1,13 +1,14 @@
-"""``korol-stage train``: KOROL (Algorithm 1) or a baseline such as KODex."""
+"""``korol-stage train``: a registered method (KOROL, KODex, ...) on a task's store."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from stages.common import MethodOpt, ParamsOpt, SetOpt, TaskOpt, handle_errors, not_implemented, read_params
+from stages.common import MethodOpt, ParamsOpt, SetOpt, TaskOpt, TrackOpt, handle_errors, read_params
 
 
 @handle_errors
@@ -16,9 +17,29 @@ def train(
     method: MethodOpt = "korol",
     dataset: Annotated[Path | None, typer.Option(help="Zarr store (default: data/datasets/<task>.zarr).")] = None,
     out: Annotated[Path | None, typer.Option(help="Checkpoint (default: models/<task>/<method>.pt).")] = None,
+    metrics: Annotated[Path | None, typer.Option(help="Metrics JSON (default: metrics/<task>/<method>_train.json).")] = None,
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
+    track: TrackOpt = True,
 ) -> None:
     """Train a method's model (KOROL: feature extractor and Koopman operator)."""
-    read_params(params, set_)
-    not_implemented("train", "KOROL training, Algorithm 1; KODex baseline")
+    from korol.data.store import open_store
+    from korol.tasks import get_task
+    from korol.tracking import make_tracker
+    from korol.training.methods import get_method
+
+    p = read_params(params, set_)
+    get_task(task)
+    impl = get_method(method)
+    store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
+    out = out or Path("models") / task / f"{method}.pt"
+    metrics = metrics or Path("metrics") / task / f"{method}_train.json"
+    with make_tracker(task, f"train-{method}", enabled=track, stage="train", method=method) as tracker:
+        tracker.log_params({"train": p.train.model_dump(), "base.seed": p.base.seed, "task": task,
+                            "method": method})
+        summary = impl.fit(store, p, out, tracker)
+        tracker.log_metrics(summary)
+    metrics.parent.mkdir(parents=True, exist_ok=True)
+    metrics.write_text(json.dumps({"task": task, "method": method, **summary}, indent=1))
+    shown = ", ".join(f"{k} {v:.4g}" for k, v in summary.items())
+    typer.echo(f"{task}: {method} model {out} ({shown})")

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import csv
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from stages.common import ParamsOpt, SetOpt, TaskOpt, handle_errors, not_implemented, read_params
+from stages.common import ParamsOpt, SetOpt, TaskOpt, TrackOpt, handle_errors, read_params
 
 
 @handle_errors
@@ -15,9 +16,60 @@ def train_controller(
     task: TaskOpt,
     dataset: Annotated[Path | None, typer.Option(help="Zarr store (default: data/datasets/<task>.zarr).")] = None,
     out: Annotated[Path | None, typer.Option(help="Checkpoint (default: models/<task>/controller.pt).")] = None,
+    metrics: Annotated[Path | None, typer.Option(help="Metrics JSON (default: metrics/<task>/controller.json).")] = None,
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
+    track: TrackOpt = True,
 ) -> None:
     """Fit the inverse-dynamics MLP on consecutive robot states (ADROIT tasks)."""
-    read_params(params, set_)
-    not_implemented("train-controller", "inverse-dynamics controller, evaluate, KODex")
+    import json
+
+    import numpy as np
+
+    from korol.data.store import open_store
+    from korol.models.controller import save_controller
+    from korol.tasks import get_task
+    from korol.tracking import make_tracker
+    from korol.training.controller import fit_controller, replay_success
+
+    p = read_params(params, set_)
+    cfg = p.train_controller
+    spec = get_task(task)
+    out = out or Path("models") / task / "controller.pt"
+    metrics = metrics or Path("metrics") / task / "controller.json"
+    metrics.parent.mkdir(parents=True, exist_ok=True)
+    if spec.actuation == "pose_tracking":
+        save_controller(out, None, task)
+        metrics.write_text(json.dumps({"task": task, "kind": "pose_tracking"}, indent=1))
+        typer.echo(f"{task}: pose tracking executes plans directly; no controller to train ({out})")
+        return
+    store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
+    with make_tracker(task, "train-controller", enabled=track, stage="train-controller") as tracker:
+        tracker.log_params({"train_controller": cfg.model_dump(), "base.seed": p.base.seed, "task": task})
+        fit = fit_controller(store, epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr,
+                             patience=cfg.patience, seed=p.base.seed)
+        for row in fit.history:
+            tracker.log_metrics({"train_loss": row["train_loss"], "val_loss": row["val_loss"]}, step=row["epoch"])
+        with spec.make_env(image_size=16) as env:
+            replay = {mode: replay_success(env, store, store.val_episodes, fit.model, mode)
+                      for mode in ("predicted", "measured")}
+        save_controller(out, fit.model, task, best_epoch=fit.best_epoch, best_val_loss=fit.best_val_loss)
+        summary = {
+            "task": task, "kind": "inverse_dynamics", "epochs_run": len(fit.history),
+            "best_epoch": fit.best_epoch, "train_loss": fit.history[fit.best_epoch]["train_loss"],
+            "val_loss": fit.best_val_loss,
+            **{f"replay_success_{m}": float(np.mean(r)) for m, r in replay.items()},
+            "replay_episodes": len(store.val_episodes),
+        }
+        tracker.log_metrics({k: v for k, v in summary.items() if isinstance(v, float)})
+    metrics.write_text(json.dumps(summary, indent=1))
+    loss_csv = metrics.with_name("controller_loss.csv")
+    with loss_csv.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=["epoch", "train_loss", "val_loss"])
+        writer.writeheader()
+        writer.writerows(fit.history)
+    typer.echo(
+        f"{task}: controller {out} (best epoch {fit.best_epoch} of {len(fit.history)}, val MSE "
+        f"{fit.best_val_loss:.4f}); replay success on {len(store.val_episodes)} validation demos: "
+        f"predicted {summary['replay_success_predicted']:.0%}, measured {summary['replay_success_measured']:.0%}"
+    )

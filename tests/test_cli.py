@@ -31,12 +31,12 @@ def test_each_stage_takes_task_params_and_paths(stage: str) -> None:
     assert "--out" in result.output
 
 
-@pytest.mark.parametrize("stage", STAGES)
-def test_unbuilt_stages_exit_non_zero_saying_not_implemented(stage: str, repo: Path, monkeypatch) -> None:
-    monkeypatch.chdir(repo)
-    result = runner.invoke(app, [stage, "--task", "door"])
-    if result.exit_code == 0:
-        pytest.skip(f"{stage} is built")
+UNBUILT = ["export-cam"]
+
+
+@pytest.mark.parametrize("stage", UNBUILT)
+def test_unbuilt_stages_exit_non_zero_saying_not_implemented(stage: str, repo: Path) -> None:
+    result = runner.invoke(app, [stage, "--task", "door", "--params", str(repo / "params.yaml")])
     assert result.exit_code == EXIT_NOT_IMPLEMENTED
     assert "not implemented yet" in result.output
     assert isinstance(result.exception, SystemExit)  # no traceback

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import yaml
 
-STAGES = ["generate_demos", "build_dataset", "train_controller", "train", "evaluate", "export_cam"]
+STAGES = ["generate_demos", "build_dataset", "train_controller", "train", "evaluate"]
 
 
 def test_dvc_lists_every_stage_for_every_task(repo: Path) -> None:
@@ -27,5 +27,4 @@ def test_dvc_lists_every_stage_for_every_task(repo: Path) -> None:
 def test_metrics_and_plots_are_declared(repo: Path) -> None:
     pipeline = yaml.safe_load((repo / "dvc.yaml").read_text())
     assert "metrics" in pipeline["stages"]["evaluate"]
-    assert "plots" in pipeline["stages"]["train"]
-    assert pipeline["plots"]
+    assert "plots" in pipeline["stages"]["train_controller"]["do"]

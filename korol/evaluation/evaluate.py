@@ -1,0 +1,189 @@
+"""Evaluation on unseen cases: plan, execute, apply the task's rule; rates with Wilson intervals.
+
+Each case is a seed (disjoint from the demo seeds). The planner sees the freshly reset case
+(KODex: its measured robot and object states; KOROL: its first image), plans the task's horizon,
+and the plan is executed open loop (``korol.evaluation.execute``). Cases run in worker processes
+when asked; results are ordered by seed, so they equal the serial run's.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from korol.evaluation.execute import execute_plan
+from korol.models.controller import load_controller
+from korol.tasks.base import TaskEnv
+from korol.tasks.registry import get_task
+from korol.training.controller import make_policy_controller
+from korol.training.methods import get_method
+
+__all__ = ["CaseResult", "EvalConfig", "evaluate", "wilson_interval"]
+
+
+def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Return the Wilson score interval (95% by default) of a success rate."""
+    if n == 0:
+        return (0.0, 1.0)
+    p = successes / n
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return (max(0.0, centre - half), min(1.0, centre + half))
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Everything a worker needs to rebuild the evaluation (paths, not objects)."""
+
+    task: str
+    method: str
+    model: str
+    controller: str | None
+    controller_state: str
+    image_size: int
+    horizon: int | None = None  # None: the task's
+
+
+@dataclass
+class CaseResult:
+    """One case: its seed, outcome, final measures and timings."""
+
+    seed: int
+    success: bool
+    final: dict[str, float]
+    plan_s: float
+    sim_s: float
+
+
+class _RecordingEnv:
+    """Delegates to an env and renders a frame after every reset and step (for videos)."""
+
+    def __init__(self, env: TaskEnv) -> None:
+        self._env, self.frames = env, []
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._env, name)
+
+    def reset(self, seed: int):
+        self.frames = []
+        out = self._env.reset(seed)
+        self.frames.append(self._env.render()[0])
+        return out
+
+    def step(self, action):
+        out = self._env.step(action)
+        self.frames.append(self._env.render()[0])
+        return out
+
+
+class _Runner:
+    def __init__(self, cfg: EvalConfig) -> None:
+        self.cfg = cfg
+        self.spec = get_task(cfg.task)
+        self.env = self.spec.make_env(image_size=cfg.image_size)
+        self.planner = get_method(cfg.method).load(Path(cfg.model), self.spec)
+        model = load_controller(cfg.controller, cfg.task) if cfg.controller else None
+        self.controller = (make_policy_controller(self.env, model, cfg.controller_state)
+                           if model is not None else None)
+
+    def run(self, seed: int, video: Path | None = None) -> CaseResult:
+        horizon = self.cfg.horizon or self.spec.horizon
+        start = time.perf_counter()
+        self.env.reset(seed)
+        plan = self.planner.plan(self.env, horizon)
+        plan_s = time.perf_counter() - start
+        env = _RecordingEnv(self.env) if video is not None else self.env
+        start = time.perf_counter()
+        if np.all(np.isfinite(plan)):
+            history = execute_plan(env, seed, plan, controller=self.controller)
+            success = bool(self.env.success(history))
+            final = dict(history[-1])
+        else:  # a diverged rollout is a failed case, not a crash
+            success, final = False, {"plan_diverged": 1.0}
+        sim_s = time.perf_counter() - start
+        if video is not None and getattr(env, "frames", None):
+            import imageio.v2 as imageio
+
+            video.parent.mkdir(parents=True, exist_ok=True)
+            imageio.mimsave(video, env.frames, duration=0.05, loop=0)
+        return CaseResult(int(seed), success, final, plan_s, sim_s)
+
+    def close(self) -> None:
+        self.env.close()
+
+
+_WORKER: dict[str, _Runner] = {}
+
+
+def _init_worker(cfg: EvalConfig) -> None:
+    import atexit
+
+    import torch
+
+    torch.set_num_threads(1)
+    _WORKER["runner"] = _Runner(cfg)
+    _WORKER["runner"].env.render()  # GL context first, so its teardown runs after ours
+    atexit.register(_WORKER["runner"].close)
+
+
+def _run_case(seed: int, video: str | None) -> CaseResult:
+    return _WORKER["runner"].run(seed, Path(video) if video else None)
+
+
+def evaluate(
+    cfg: EvalConfig,
+    seeds: list[int],
+    workers: int = 1,
+    videos: int = 0,
+    video_dir: Path | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run every case and return the results dict written to ``metrics/<task>/<method>.json``."""
+    from tqdm import tqdm
+
+    video_for = {s: str(video_dir / f"case_{s}.gif") for s in seeds[:videos]} if video_dir else {}
+    bar = tqdm(total=len(seeds), desc=f"{cfg.task} {cfg.method}", disable=not progress, unit="case")
+    results: list[CaseResult] = []
+    if workers <= 1:
+        runner = _Runner(cfg)
+        try:
+            for seed in seeds:
+                video = video_for.get(seed)
+                results.append(runner.run(seed, Path(video) if video else None))
+                bar.update(1)
+        finally:
+            runner.close()
+    else:
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(cfg,)) as pool:
+            futures = [pool.submit(_run_case, s, video_for.get(s)) for s in seeds]
+            for fut in futures:
+                results.append(fut.result())
+                bar.update(1)
+    bar.close()
+    results.sort(key=lambda r: r.seed)
+    k, n = sum(r.success for r in results), len(results)
+    lo, hi = wilson_interval(k, n)
+    return {
+        "task": cfg.task,
+        "method": cfg.method,
+        "controller_state": cfg.controller_state,
+        "cases": n,
+        "successes": k,
+        "success_rate": k / n if n else float("nan"),
+        "ci95_low": lo,
+        "ci95_high": hi,
+        "mean_plan_s": float(np.mean([r.plan_s for r in results])),
+        "mean_sim_s": float(np.mean([r.sim_s for r in results])),
+        "seeds": {"first": min(seeds), "last": max(seeds)},
+        "per_case": [asdict(r) for r in results],
+        "videos": sorted(video_for.values()),
+    }

@@ -1,0 +1,1 @@
+"""Models: the inverse-dynamics controller MLP and KOROL's image encoder."""

@@ -1,0 +1,86 @@
+"""KODex (Han et al., 2023): a Koopman operator on ground-truth object states, the paper's
+"Koopman Operator w GT" baseline. K is fitted by least squares (eq. 2) on
+``lift(robot_state, object_state)`` over the training episodes; a plan is the unlifted rollout
+of K from the case's initial robot and object states.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from korol.config import Params
+from korol.data.store import Store
+from korol.errors import KorolError
+from korol.koopman import fit_operator, lift, lifted_dim, rollout, unlift
+from korol.tasks.base import TaskEnv
+from korol.tasks.registry import TaskSpec
+from korol.tracking import Tracker
+
+__all__ = ["KodexMethod", "KodexPlanner", "plan_errors"]
+
+
+class KodexPlanner:
+    """Plans with a fitted K from the env's measured initial robot and object states."""
+
+    def __init__(self, K: np.ndarray, n: int, m: int) -> None:
+        self.K, self.n, self.m = K, n, m
+
+    def plan_from(self, x0: np.ndarray, o0: np.ndarray, horizon: int) -> np.ndarray:
+        """Return the plan ``(horizon + 1, n)`` from initial states x0 (n,) and o0 (m,)."""
+        z0 = lift(np.asarray(x0, np.float64), np.asarray(o0, np.float64))
+        return unlift(rollout(self.K, z0, horizon), self.n)
+
+    def plan(self, env: TaskEnv, horizon: int) -> np.ndarray:
+        return self.plan_from(env.robot_state(), env.object_state(), horizon)
+
+
+def plan_errors(planner: KodexPlanner, store: Store, episodes) -> np.ndarray:
+    """Return the RMS robot-state error of each episode's plan against its demo (E,)."""
+    errors = []
+    for e in episodes:
+        x, o = store.episode(int(e), "robot_state"), store.episode(int(e), "object_state")
+        plan = planner.plan_from(x[0], o[0], len(x) - 1)
+        errors.append(float(np.sqrt(np.mean((plan - x) ** 2))))
+    return np.asarray(errors)
+
+
+class KodexMethod:
+    name = "kodex"
+
+    def fit(self, store: Store, params: Params, out: Path, tracker: Tracker) -> dict[str, float]:
+        trajectories = (
+            lift(store.episode(int(e), "robot_state").astype(np.float64),
+                 store.episode(int(e), "object_state").astype(np.float64))
+            for e in store.train_episodes
+        )
+        K, info = fit_operator(trajectories, ridge=params.train.ridge, return_info=True)
+        n = store.array("robot_state").shape[1]
+        m = store.array("object_state").shape[1]
+        planner = KodexPlanner(K, n, m)
+        metrics = {
+            "spectral_radius": info.spectral_radius, "condition_number": info.condition_number,
+            "rank": info.rank, "lifted_dim": lifted_dim(n, m), "fit_residual_rms": info.residual_rms,
+            "train_plan_rms": float(plan_errors(planner, store, store.train_episodes).mean()),
+            "val_plan_rms": float(plan_errors(planner, store, store.val_episodes).mean()),
+        }
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(out.name + ".tmp")
+        torch.save({"method": self.name, "task": store.task, "n": n, "m": m,
+                    "K": torch.from_numpy(K), "fit": asdict(info), "ridge": params.train.ridge}, tmp)
+        tmp.replace(out)
+        return metrics
+
+    def load(self, path: Path, spec: TaskSpec) -> KodexPlanner:
+        path = Path(path)
+        if not path.is_file():
+            raise KorolError(f"{path}: model checkpoint not found (run korol-stage train "
+                             f"--task {spec.name} --method {self.name})")
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+        if payload.get("method") != self.name or payload.get("task") != spec.name:
+            raise KorolError(f"{path}: a {payload.get('method')!r} model of task "
+                             f"{payload.get('task')!r}, not {self.name!r} of {spec.name!r}")
+        return KodexPlanner(payload["K"].numpy(), payload["n"], payload["m"])

@@ -1,0 +1,129 @@
+"""Controller, KODex and evaluate: a known inverse model, then the loop on real door demos."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from korol.data.episodes import Episode, write_episode
+from korol.data.store import build_store, open_store
+from korol.evaluation.evaluate import EvalConfig, evaluate, wilson_interval
+from korol.experts.generate import DemoConfig, generate_demos
+from korol.models.controller import load_controller, save_controller
+from korol.training.controller import controller_pairs, fit_controller
+from stages.cli import app
+
+
+def _linear_demos(folder: Path, rng: np.random.Generator, A: np.ndarray, B: np.ndarray) -> None:
+    n = A.shape[0]
+    for seed in range(8):
+        x = [rng.uniform(-1, 1, n)]
+        actions = rng.uniform(-1, 1, (40, n))
+        for a in actions:
+            x.append(A @ x[-1] + B @ a)
+        x = np.asarray(x)
+        write_episode(folder, Episode(
+            seed=seed, robot_state=x, action=actions, object_state=np.zeros((41, 1)),
+            goal=np.zeros((41, 0)), rgb=np.zeros((41, 8, 8, 3), np.uint8),
+            depth_mm=np.zeros((41, 8, 8), np.uint16), measures={}, initial_state={},
+            success=True, spec={"name": "door", "goal_dim": 0}))
+
+
+def test_controller_learns_a_linear_inverse_model(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    n = 3
+    A = np.eye(n) * 0.9 + rng.normal(size=(n, n)) * 0.05
+    B = np.eye(n) * 0.5 + rng.normal(size=(n, n)) * 0.05
+    _linear_demos(tmp_path / "demos", rng, A, B)
+    build_store("door", tmp_path / "demos", tmp_path / "s.zarr", depth_clip=2.0, chunk_frames=64,
+                val_fraction=0.25, seed=0, progress=False)
+    store = open_store(tmp_path / "s.zarr")
+    fit = fit_controller(store, epochs=400, batch_size=64, lr=3e-3, patience=400, seed=0)
+    x, xn, a = controller_pairs(store, store.val_episodes)
+    with torch.no_grad():
+        pred = fit.model(torch.from_numpy(x), torch.from_numpy(xn)).numpy()
+    rmse = float(np.sqrt(np.mean((pred - a) ** 2)))
+    assert rmse < 0.05, rmse  # actions are U(-1, 1): std 0.58
+    assert fit.history[fit.best_epoch]["val_loss"] < 0.01
+
+    save_controller(tmp_path / "c.pt", fit.model, "door")
+    payload = torch.load(tmp_path / "c.pt", weights_only=True)  # plain data only
+    assert payload["kind"] == "inverse_dynamics"
+    again = load_controller(tmp_path / "c.pt", task="door")
+    np.testing.assert_allclose(again.act(x[0], xn[0]), fit.model.act(x[0], xn[0]))
+
+
+def test_wilson_interval_known_values() -> None:
+    lo, hi = wilson_interval(20, 20)
+    assert hi == 1.0 and lo == pytest.approx(0.8389, abs=1e-4)
+    lo, hi = wilson_interval(5, 10)
+    assert (lo, hi) == (pytest.approx(0.2366, abs=1e-4), pytest.approx(0.7634, abs=1e-4))
+
+
+@pytest.fixture(scope="module")
+def door_models(tmp_path_factory, request) -> dict[str, Path]:
+    from tests.conftest import DAPG_DIR
+
+    if DAPG_DIR is None:
+        pytest.skip("DAPG policies not found: set KOROL_DAPG_DIR")
+    root = tmp_path_factory.mktemp("door")
+    generate_demos("door", root / "demos", DemoConfig(
+        num_demos=4, first_seed=0, max_attempts=8, image_size=16,
+        expert_options={"expert_dir": str(DAPG_DIR)}), progress=False)
+    build_store("door", root / "demos", root / "door.zarr", depth_clip=2.0, chunk_frames=64,
+                val_fraction=0.25, seed=0, progress=False)
+    return {"root": root, "store": root / "door.zarr"}
+
+
+def _params(repo: Path, *extra: str) -> list[str]:
+    return ["--params", str(repo / "params.yaml"), "--no-track",
+            "--set", "train_controller.epochs=30", "--set", "evaluate.videos=1", *extra]
+
+
+@pytest.mark.sim
+def test_evaluate_kodex_end_to_end_and_workers_match_serial(door_models, repo: Path) -> None:
+    root, store = door_models["root"], door_models["store"]
+    runner = CliRunner()
+    result = runner.invoke(app, ["train-controller", "--task", "door", "--dataset", str(store),
+                                 "--out", str(root / "controller.pt"), "--metrics", str(root / "c.json"),
+                                 *_params(repo)])
+    assert result.exit_code == 0, result.output
+    summary = json.loads((root / "c.json").read_text())
+    assert {"val_loss", "replay_success_predicted", "replay_success_measured"} <= summary.keys()
+    result = runner.invoke(app, ["train", "--task", "door", "--method", "kodex", "--dataset", str(store),
+                                 "--out", str(root / "kodex.pt"), "--metrics", str(root / "k.json"),
+                                 *_params(repo)])
+    assert result.exit_code == 0, result.output
+    assert json.loads((root / "k.json").read_text())["lifted_dim"] == 546
+
+    args = ["evaluate", "--task", "door", "--method", "kodex", "--model", str(root / "kodex.pt"),
+            "--controller", str(root / "controller.pt"), "--cases", "2"]
+    serial = runner.invoke(app, [*args, "--out", str(root / "serial.json"), "--workers", "1",
+                                 "--videos", str(root / "videos"), *_params(repo)])
+    assert serial.exit_code == 0, serial.output
+    metrics = json.loads((root / "serial.json").read_text())
+    assert metrics["cases"] == 2 and 0 <= metrics["success_rate"] <= 1
+    assert metrics["ci95_low"] <= metrics["success_rate"] <= metrics["ci95_high"]
+    assert [c["seed"] for c in metrics["per_case"]] == [100000, 100001]
+    assert len(metrics["videos"]) == 1 and Path(metrics["videos"][0]).stat().st_size > 1000
+
+    cfg = EvalConfig(task="door", method="kodex", model=str(root / "kodex.pt"),
+                     controller=str(root / "controller.pt"), controller_state="predicted", image_size=16)
+    parallel = evaluate(cfg, [100000, 100001], workers=2, progress=False)
+    for a, b in zip(metrics["per_case"], parallel["per_case"]):
+        assert (a["seed"], a["success"], a["final"]) == (b["seed"], b["success"], b["final"])
+
+
+def test_unknown_method_and_missing_model_are_one_line_errors(repo: Path, tmp_path: Path) -> None:
+    runner = CliRunner()
+    result = runner.invoke(app, ["evaluate", "--task", "door", "--method", "bc", *_params(repo)])
+    assert result.exit_code == 2 and "unknown method 'bc'; known methods: kodex" in result.output
+    result = runner.invoke(app, ["evaluate", "--task", "door", "--method", "kodex",
+                                 "--model", str(tmp_path / "none.pt"), *_params(repo)])
+    assert result.exit_code == 2 and "model checkpoint not found" in result.output
+    assert len(result.output.strip().splitlines()) == 1
