@@ -1,0 +1,57 @@
+"""Carry out a planned robot-state sequence in a task's simulator (DESIGN.md "Execution").
+
+How a plan becomes actions is the task spec's ``actuation``:
+
+* ``pose_tracking`` (Kinova): the adapter's action *is* a robot-state target, tracked by an
+  absolute OSC (``korol.tasks.kinova.adapter``), so step t sends the planned state ``plan[t+1]``.
+* ``inverse_dynamics`` (ADROIT): a learned controller ``C(x_t, x_t+1) -> a_t`` turns consecutive
+  planned states into an action, ``a_t = controller(plan[t], plan[t+1])``.
+
+Execution is open loop, as in the paper: the plan is fixed before the first step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from korol.errors import KorolError
+from korol.tasks.base import Measures, TaskEnv
+
+__all__ = ["Controller", "execute_plan"]
+
+Controller = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+def execute_plan(env: TaskEnv, seed: int, plan: np.ndarray,
+                 controller: Controller | None = None) -> list[Measures]:
+    """Return the measures of each step after resetting ``env`` to ``seed`` and executing ``plan``.
+
+    ``plan`` is ``(T+1, n)``: the planned robot states from the initial one, so T steps are taken.
+    Pass the result to ``env.success``.
+    """
+    spec = env.spec
+    plan = np.asarray(plan, dtype=np.float64)
+    if plan.ndim != 2 or plan.shape[1] != spec.robot_state_dim or len(plan) < 2:
+        raise KorolError(f"{spec.name}: a plan must have shape (T+1, {spec.robot_state_dim}) "
+                         f"with T >= 1, got {plan.shape}")
+    if not np.all(np.isfinite(plan)):
+        raise KorolError(f"{spec.name}: the plan has non-finite values")
+    if spec.actuation == "inverse_dynamics":
+        if controller is None:
+            raise KorolError(f"{spec.name}: actuation is inverse_dynamics, so executing a plan "
+                             "needs a controller C(x_t, x_t+1) -> a_t (train-controller makes one)")
+    elif spec.actuation == "pose_tracking":
+        if controller is not None:
+            raise KorolError(f"{spec.name}: actuation is pose_tracking (the planned states are the "
+                             "actions); pass no controller")
+    else:
+        raise KorolError(f"{spec.name}: unknown actuation {spec.actuation!r}")
+
+    env.reset(seed)
+    history = []
+    for t in range(len(plan) - 1):
+        action = plan[t + 1] if controller is None else controller(plan[t], plan[t + 1])
+        history.append(env.step(np.asarray(action, dtype=np.float64)))
+    return history
