@@ -37,6 +37,16 @@ __all__ = ["DEPTH_SCALE", "Episode", "EpisodeInfo", "episode_path", "read_episod
            "read_episode_info", "write_episode"]
 
 DEPTH_SCALE = 1000.0  # depth_mm = round(depth_m * DEPTH_SCALE)
+
+
+def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
+    """Return depth in metres as uint16 millimetres (rounded, clipped to the uint16 range)."""
+    return np.round(np.asarray(depth_m, np.float64) * DEPTH_SCALE).clip(0, 65535).astype(np.uint16)
+
+
+def mm_to_metres(depth_mm: np.ndarray) -> np.ndarray:
+    """Return uint16 millimetres as float32 metres (the one conversion every reader uses)."""
+    return depth_mm.astype(np.float32) / np.float32(DEPTH_SCALE)
 _ARRAYS = {
     "robot_state": np.float64, "action": np.float64, "object_state": np.float64,
     "goal": np.float64, "rgb": np.uint8, "depth_mm": np.uint16,
@@ -68,7 +78,7 @@ class Episode:
     @property
     def depth(self) -> np.ndarray:
         """Depth in metres, float32 (T+1, H, W)."""
-        return self.depth_mm.astype(np.float32) / DEPTH_SCALE
+        return mm_to_metres(self.depth_mm)
 
     def validate(self) -> None:
         """Raise ``KorolError`` if the arrays disagree in length or dtype."""

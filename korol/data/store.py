@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 
 from korol.data.dct import dct2, normalise_rgbd
-from korol.data.episodes import Episode, read_episode, read_episode_info
+from korol.data.episodes import Episode, depth_to_mm, mm_to_metres, read_episode, read_episode_info
 from korol.data.split import split_episodes
 from korol.errors import KorolError
 
@@ -61,6 +61,16 @@ def _codecs(dtype: str) -> list[Any]:
 def quantise_depth(depth_m: np.ndarray, clip: float) -> np.ndarray:
     """Return depth in metres as uint8 steps of ``clip / 255`` (clipped at ``clip``)."""
     return np.round(np.clip(depth_m, 0.0, clip) * (255.0 / clip)).astype(np.uint8)
+
+
+def rgbd_from_render(rgb: np.ndarray, depth_m: np.ndarray, clip: float) -> np.ndarray:
+    """Return a live render (rgb (H, W, 3) uint8, depth (H, W) metres) as stored uint8 (4, H, W).
+
+    Depth is rounded to millimetres first, as the episode files do, so the result equals what a
+    demo frame of the same scene gives.
+    """
+    depth = mm_to_metres(depth_to_mm(depth_m))
+    return np.concatenate([np.moveaxis(rgb, -1, 0), quantise_depth(depth, clip)[None]], axis=0)
 
 
 def episode_rgbd(episode: Episode, clip: float) -> np.ndarray:

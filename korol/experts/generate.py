@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from korol.data.episodes import DEPTH_SCALE, Episode, episode_path, read_episode, write_episode
+from korol.data.episodes import Episode, depth_to_mm, episode_path, read_episode, write_episode
 from korol.errors import KorolError
 from korol.experts import Expert, make_expert
 from korol.tasks.base import TaskEnv
@@ -81,7 +81,7 @@ def rollout_expert(env: TaskEnv, expert: Expert, seed: int, horizon: int) -> tup
         rgb, depth = env.render()
         render_s += time.perf_counter() - start
         rgbs.append(rgb)
-        depths.append(np.round(np.asarray(depth, np.float64) * DEPTH_SCALE).clip(0, 65535).astype(np.uint16))
+        depths.append(depth_to_mm(depth))
         if t == horizon:
             break
         start = time.perf_counter()
