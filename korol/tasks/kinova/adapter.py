@@ -1,0 +1,198 @@
+"""``TaskEnv`` adapters over the robosuite Kinova tasks of ``korol.tasks.kinova.envs``.
+
+Robot state (n = 7): grip-site position (3, world metres); orientation (3) as the rotation vector
+of ``R_site @ R_REF.T``, the world-frame rotation from the home orientation ``R_REF`` (gripper
+pointing straight down, fingers closing along world y) to the current one, so a pure turn of
+``yaw`` about the vertical reads ``(0, 0, yaw)``; it is continuous while the gripper stays within
+180 degrees of pointing down, which is the whole workspace here. Gripper opening (1) in [0, 1]
+(finger gap / 8 cm).
+
+Action (7) = the robot state to track next: ``step(a)`` sends robosuite's absolute OSC the target
+position ``a[:3]`` (clipped to ``WORKSPACE``), orientation ``Rotation.from_rotvec(a[3:6]) * R_REF``,
+and a gripper command *close* when ``a[6] < GRIPPER_CLOSE_BELOW`` (else open). The Panda gripper
+only sees the sign of its command, and holding a 4 cm object reads an opening of ~0.5, so a
+replayed opening closes below 0.9 of fully open and opens above it. Experts and ``execute_plan``
+therefore speak the same language: a planned robot state is an action.
+
+State save/restore copies MuJoCo's full integration state (``mj_getState``), the model's body
+poses (the fixed target frame / sorter are placed there) and the gripper's command, so a restored
+env steps exactly as the saved one.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping, Sequence
+from typing import Any, ClassVar
+
+import numpy as np
+
+from korol.errors import KorolError
+from korol.tasks.base import Measures, TaskEnv
+from korol.tasks.kinova import rules
+from korol.tasks.registry import TaskSpec
+
+__all__ = ["CubeInsertionEnv", "GRIPPER_CLOSE_BELOW", "KinovaEnv", "R_REF", "TeapotPickupEnv",
+           "ToyRelocationEnv", "WORKSPACE"]
+
+# Home grip-site orientation (columns: site x, y, z axes in world): site z points down.
+R_REF = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+GRIPPER_CLOSE_BELOW = 0.9
+# Position targets are clipped to this box (m, world): a wild plan cannot throw the arm around.
+WORKSPACE = np.array([[-0.40, -0.40, 0.80], [0.35, 0.40, 1.30]])
+_MODEL_FIELDS = ("body_pos", "body_quat")
+
+
+class KinovaEnv(TaskEnv):
+    """Shared adapter; a subclass names its robosuite env and applies its success rule."""
+
+    env_name: ClassVar[str]
+
+    def __init__(self, spec: TaskSpec, image_size: int = 64, osc_kp: float = 300.0,
+                 control_freq: float = 20.0) -> None:
+        super().__init__(spec, image_size)
+        os.environ.setdefault("MUJOCO_GL", "egl")
+        import robosuite
+
+        from korol.tasks.kinova import envs  # noqa: F401  (registers the env classes)
+
+        self.osc_kp, self.control_freq = float(osc_kp), float(control_freq)
+        self.env = robosuite.make(self.env_name, robots="Kinova3", osc_kp=self.osc_kp,
+                                  control_freq=self.control_freq)
+        self._model, self._data = self.env.sim.model._model, self.env.sim.data._data
+        self._renderer = None
+        import mujoco
+        from scipy.spatial.transform import Rotation
+
+        self._mujoco, self._rotation = mujoco, Rotation
+
+    def _refresh(self) -> None:
+        # robosuite's lite physics ends a step after integration, with positions, contacts and
+        # sites still those of the last substep's start; recompute them so that states, measures
+        # and frames belong to the current qpos (and equal those after ``set_state``).
+        self._mujoco.mj_forward(self._model, self._data)
+
+    # -- episode ----------------------------------------------------------------------------
+    def reset(self, seed: int) -> Measures:
+        self.env.episode_rng = np.random.default_rng(int(seed))
+        self.env.reset()
+        self._refresh()
+        return self.env.measures()
+
+    def osc_action(self, target: np.ndarray) -> np.ndarray:
+        """Return robosuite's absolute OSC action (7,) for a 7-D robot-state target."""
+        target = np.asarray(target, dtype=np.float64)
+        pos = np.clip(target[:3], WORKSPACE[0], WORKSPACE[1])
+        ori = (self._rotation.from_rotvec(target[3:6]) * self._rotation.from_matrix(R_REF))
+        grip = 1.0 if target[6] < GRIPPER_CLOSE_BELOW else -1.0
+        return np.concatenate([pos, ori.as_rotvec(), [grip]])
+
+    def step(self, action: np.ndarray) -> Measures:
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != (self.spec.action_dim,):
+            raise KorolError(f"{self.spec.name}: action must have shape ({self.spec.action_dim},) "
+                             f"(a robot-state target), got {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise KorolError(f"{self.spec.name}: action has non-finite values: {action}")
+        self.env.step(self.osc_action(action))
+        self._refresh()
+        return self.env.measures()
+
+    # -- states -----------------------------------------------------------------------------
+    def robot_state(self) -> np.ndarray:
+        pos, mat = self.env.site_pose()
+        rotvec = self._rotation.from_matrix(mat @ R_REF.T).as_rotvec()
+        return np.concatenate([pos, rotvec, [self.env.gripper_opening()]])
+
+    def object_state(self) -> np.ndarray:
+        return self.env.object_state()
+
+    def layout(self) -> dict[str, Any]:
+        """Return the privileged poses of this episode (for scripted experts)."""
+        return self.env.layout()
+
+    def observation(self) -> np.ndarray:
+        """Return robot state and ground-truth object state, concatenated (n + m,)."""
+        return np.concatenate([self.robot_state(), self.object_state()])
+
+    def render(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._renderer is None:
+            from korol.tasks.render import RgbdRenderer
+
+            # robosuite models draw every collision geom (group 0) over its visual twin: move
+            # them to a hidden group (drawing only; contacts use contype/conaffinity). The frames
+            # then show the real colours and render ~1.7x faster.
+            collision = self._model.geom_group == 0
+            self._model.geom_group[collision] = 3
+            self._renderer = RgbdRenderer(self._model, self.image_size, self.spec.camera)
+        return self._renderer.render(self._data)
+
+    def get_state(self) -> dict[str, np.ndarray]:
+        import mujoco
+
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        physics = np.empty(mujoco.mj_stateSize(self._model, spec))
+        mujoco.mj_getState(self._model, self._data, physics, spec)
+        state = {"physics": physics,
+                 "gripper_action": np.asarray(self.env.gripper.current_action, float).copy()}
+        for name in _MODEL_FIELDS:
+            state[name] = getattr(self._model, name).copy()
+        return state
+
+    def set_state(self, state: Mapping[str, np.ndarray]) -> None:
+        import mujoco
+
+        missing = [k for k in ("physics", "gripper_action", *_MODEL_FIELDS) if k not in state]
+        if missing:
+            raise KorolError(f"{self.spec.name}: state lacks {', '.join(missing)}")
+        spec = mujoco.mjtState.mjSTATE_INTEGRATION
+        physics = np.asarray(state["physics"], dtype=np.float64)
+        if physics.shape != (mujoco.mj_stateSize(self._model, spec),):
+            raise KorolError(f"{self.spec.name}: state 'physics' has shape {physics.shape}, "
+                             "not this model's")
+        for name in _MODEL_FIELDS:
+            getattr(self._model, name)[:] = state[name]
+        mujoco.mj_setState(self._model, self._data, physics, spec)
+        self._refresh()
+        self.env.gripper.current_action = np.array(state["gripper_action"], dtype=float)
+
+    def serialize(self) -> dict[str, Any]:
+        import mujoco
+        import robosuite
+
+        return {
+            "task": self.spec.name,
+            "env_name": self.env_name,
+            "image_size": self.image_size,
+            "kwargs": {"osc_kp": self.osc_kp, "control_freq": self.control_freq},
+            "robot": "Kinova3",
+            "gripper": "PandaGripper",
+            "versions": {"robosuite": robosuite.__version__, "mujoco": mujoco.__version__},
+        }
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+        self.env.close()
+
+
+class ToyRelocationEnv(KinovaEnv):
+    env_name = "KorolToyRelocation"
+
+    def success(self, history: Sequence[Measures]) -> bool:
+        return bool(history) and rules.toy_released_in_target(history[-1])
+
+
+class TeapotPickupEnv(KinovaEnv):
+    env_name = "KorolTeapotPickup"
+
+    def success(self, history: Sequence[Measures]) -> bool:
+        return rules.pickup_success(history)
+
+
+class CubeInsertionEnv(KinovaEnv):
+    env_name = "KorolCubeInsertion"
+
+    def success(self, history: Sequence[Measures]) -> bool:
+        return bool(history) and rules.cube_in_sorter(history[-1])
