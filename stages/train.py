@@ -18,6 +18,7 @@ def train(
     dataset: Annotated[Path | None, typer.Option(help="Zarr store (default: data/datasets/<task>.zarr).")] = None,
     out: Annotated[Path | None, typer.Option(help="Checkpoint (default: models/<task>/<method>.pt).")] = None,
     metrics: Annotated[Path | None, typer.Option(help="Metrics JSON (default: metrics/<task>/<method>_train.json).")] = None,
+    plots: Annotated[Path | None, typer.Option(help="Folder for loss curves (default: plots/train/<task>).")] = None,
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
     track: TrackOpt = True,
@@ -37,7 +38,7 @@ def train(
     with make_tracker(task, f"train-{method}", enabled=track, stage="train", method=method) as tracker:
         tracker.log_params({"train": p.train.model_dump(), "base.seed": p.base.seed, "task": task,
                             "method": method})
-        summary = impl.fit(store, p, out, tracker)
+        summary = impl.fit(store, p, out, tracker, plots_dir=plots or Path("plots/train") / task)
         tracker.log_metrics(summary)
     metrics.parent.mkdir(parents=True, exist_ok=True)
     metrics.write_text(json.dumps({"task": task, "method": method, **summary}, indent=1))

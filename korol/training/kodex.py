@@ -51,7 +51,8 @@ def plan_errors(planner: KodexPlanner, store: Store, episodes) -> np.ndarray:
 class KodexMethod:
     name = "kodex"
 
-    def fit(self, store: Store, params: Params, out: Path, tracker: Tracker) -> dict[str, float]:
+    def fit(self, store: Store, params: Params, out: Path, tracker: Tracker,
+            plots_dir: Path | None = None) -> dict[str, float]:
         trajectories = (
             lift(store.episode(int(e), "robot_state").astype(np.float64),
                  store.episode(int(e), "object_state").astype(np.float64))

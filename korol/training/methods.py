@@ -32,8 +32,10 @@ class Planner(Protocol):
 class Method(Protocol):
     name: str
 
-    def fit(self, store: Store, params: Params, out: Path, tracker: Tracker) -> dict[str, float]:
-        """Train on the store's training episodes, write the checkpoint ``out``, return metrics."""
+    def fit(self, store: Store, params: Params, out: Path, tracker: Tracker,
+            plots_dir: Path | None = None) -> dict[str, float]:
+        """Train on the store's training episodes, write the checkpoint ``out`` (and curves such
+        as ``plots_dir/<method>.csv`` where the method has them), return metrics."""
         ...
 
     def load(self, path: Path, spec: TaskSpec) -> Planner:
@@ -43,6 +45,7 @@ class Method(Protocol):
 
 _METHODS: dict[str, str] = {
     "kodex": "korol.training.kodex:KodexMethod",
+    "korol": "korol.training.korol:KorolMethod",
 }
 
 

@@ -1,0 +1,341 @@
+"""KOROL training, Algorithm 1 of the paper: the object-feature extractor f_theta learned through
+the rollout of a Koopman operator K that is refitted on its features every M epochs.
+
+* Before training and every ``refit_every`` (M) epochs: encode every training frame (eval mode,
+  no grad), fit K by least squares on ``lift(robot_state, feature)`` (``refit_operator``; lines
+  2-3 and 16-20 of Algorithm 1). ``refit_every = 0`` fits K once only (the M = infinity ablation).
+* Each iteration: sample windows (episode, t0) of ``horizon`` N steps; o_0 = f_theta(y_t0),
+  z_0 = lift(x_t0, o_0), z_{t+1} = K z_t; loss = L1 of the unlifted robot states against the
+  demo's, summed over the horizon and the state (eq. 5 with the reference's L1), averaged over the
+  batch; gradients flow through the powers of K into f_theta (``train_epoch``).
+* Adam (betas 0.9, 0.999), learning rate decayed linearly to ``lr * lr_final_fraction``.
+
+Every epoch writes ``latest.pt`` (encoder, K, optimiser, scheduler, epoch, RNG states, resolved
+params, history); a rerun with the same params and data resumes from it and ends with the same
+weights as an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from korol.config import Params, TrainParams
+from korol.data.dct import model_input
+from korol.data.sampler import window_index
+from korol.data.store import Store, rgbd_from_render
+from korol.errors import KorolError
+from korol.koopman import FitInfo, fit_operator, lift, lifted_dim, rollout, spectral_radius, unlift
+from korol.models.encoder import ObjectEncoder
+from korol.tasks.base import TaskEnv
+from korol.tasks.registry import TaskSpec
+from korol.tracking import Tracker
+
+__all__ = ["KorolMethod", "KorolPlanner", "KorolTrainer"]
+
+
+def resolve_device(name: str) -> torch.device:
+    """Return the torch device of ``base.device`` (``auto``: CUDA when there is one)."""
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda" and not torch.cuda.is_available():
+        raise KorolError("base.device is cuda but no CUDA device is visible: set base.device=cpu")
+    return torch.device(name)
+
+
+def build_encoder(cfg: TrainParams, store: Store) -> ObjectEncoder:
+    """Return a fresh encoder for the store's images, standardised with its training stats."""
+    with_dct = cfg.channels == "rgbd+dct"
+    size = store.array("rgbd").shape[-1]
+    goal_dim = store.array("goal").shape[1] if store.has("goal") else 0
+    encoder = ObjectEncoder(8 if with_dct else 4, cfg.feature_size, size, goal_dim, cfg.backbone)
+    rgbd = store.stats("rgbd")
+    mean = [torch.as_tensor(rgbd["mean"] / 255.0).view(4, 1, 1).expand(4, size, size)]
+    std = [torch.as_tensor(rgbd["std"] / 255.0).view(4, 1, 1).expand(4, size, size)]
+    if with_dct:
+        dct = store.stats("dct")
+        mean.append(torch.as_tensor(dct["mean"]))
+        std.append(torch.as_tensor(dct["std"]))
+    encoder.set_normalisation(torch.cat(mean), torch.cat(std))
+    return encoder
+
+
+@dataclass
+class _Frames:
+    """The store's arrays in memory, as the trainer reads them."""
+
+    rgbd: np.ndarray  # (T, 4, H, W) uint8
+    dct: np.ndarray | None  # (T, 4, H, W) float16
+    goal: np.ndarray  # (T, g) float32
+    robot: np.ndarray  # (T, n) float32
+    starts: np.ndarray
+    ends: np.ndarray
+
+    def images(self, frames: np.ndarray) -> torch.Tensor:
+        dct = self.dct[frames] if self.dct is not None else None
+        return torch.from_numpy(model_input(self.rgbd[frames], dct, with_dct=self.dct is not None))
+
+
+@dataclass
+class KorolTrainer:
+    """State of one KOROL training run; see the module docstring for the algorithm."""
+
+    store: Store
+    cfg: TrainParams
+    seed: int
+    device: torch.device = field(default_factory=lambda: torch.device("cpu"))
+    encode_batch: int = 64
+
+    def __post_init__(self) -> None:
+        torch.manual_seed(self.seed)
+        self.rng = np.random.default_rng(self.seed)
+        s = self.store
+        self.frames = _Frames(
+            rgbd=np.asarray(s.array("rgbd")[:]),
+            dct=np.asarray(s.array("dct")[:]) if self.cfg.channels == "rgbd+dct" else None,
+            goal=np.asarray(s.array("goal")[:]) if s.has("goal") else np.zeros((s.n_frames, 0), np.float32),
+            robot=np.asarray(s.array("robot_state")[:]),
+            starts=s.episode_starts, ends=s.episode_ends,
+        )
+        self.n = self.frames.robot.shape[1]
+        self.encoder = build_encoder(self.cfg, s).to(self.device)
+        self.optimiser = torch.optim.Adam(self.encoder.parameters(), lr=self.cfg.lr, betas=(0.9, 0.999))
+        final = self.cfg.lr_final_fraction
+        epochs = self.cfg.epochs
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimiser, lambda e: 1.0 - (1.0 - final) * min(e, epochs) / max(epochs, 1))
+        lengths = s.episode_ends - s.episode_starts
+        # N of eq. 5, shortened to the shortest episode if need be (one N for train and val)
+        self.horizon = int(min(self.cfg.horizon, lengths.min() - 1))
+        self.train_windows = window_index(s.episode_ends, s.train_episodes, self.horizon)
+        self.val_windows = window_index(s.episode_ends, s.val_episodes, self.horizon)
+        self.K = torch.zeros(0)
+        self.fit_info: FitInfo | None = None
+        self.epoch = 0
+        self.history: list[dict[str, float]] = []
+
+    # --- Algorithm 1, lines 2-3 and 16-20 ------------------------------------------------------
+    @torch.no_grad()
+    def encode(self, frames: np.ndarray) -> np.ndarray:
+        """Return the object features (len(frames), m) of stored frames, eval mode."""
+        self.encoder.eval()
+        out = []
+        for start in range(0, len(frames), self.encode_batch):
+            idx = frames[start:start + self.encode_batch]
+            goal = torch.from_numpy(self.frames.goal[idx]).to(self.device) if self.frames.goal.shape[1] else None
+            out.append(self.encoder(self.frames.images(idx).to(self.device), goal).double().cpu().numpy())
+        return np.concatenate(out)
+
+    def refit_operator(self) -> FitInfo:
+        """Encode every training frame and refit K on lift(robot state, feature)."""
+        trajectories = []
+        for e in self.store.train_episodes:
+            frames = np.arange(self.frames.starts[e], self.frames.ends[e])
+            trajectories.append(lift(self.frames.robot[frames].astype(np.float64), self.encode(frames)))
+        K, info = fit_operator(trajectories, ridge=self.cfg.ridge, return_info=True)
+        self.K = torch.from_numpy(K).float().to(self.device)
+        self.fit_info = info
+        return info
+
+    # --- Algorithm 1, lines 5-15 ---------------------------------------------------------------
+    def window_loss(self, windows: np.ndarray) -> torch.Tensor:
+        """Return the mean over windows of the L1 rollout error summed over horizon and state."""
+        horizon = self.horizon
+        t0 = self.frames.starts[windows[:, 0]] + windows[:, 1]
+        steps = t0[:, None] + np.arange(horizon + 1)[None]  # (B, N+1) frame indices
+        x = torch.from_numpy(self.frames.robot[steps]).to(self.device)  # (B, N+1, n)
+        goal = torch.from_numpy(self.frames.goal[t0]).to(self.device) if self.frames.goal.shape[1] else None
+        feature = self.encoder(self.frames.images(t0).to(self.device), goal)  # (B, m)
+        z = rollout(self.K, lift(x[:, 0], feature), horizon)  # (B, N+1, p)
+        return (unlift(z[:, 1:], self.n) - x[:, 1:]).abs().sum(dim=(1, 2)).mean()
+
+    def train_epoch(self) -> float:
+        """Run ``iterations_per_epoch`` optimiser steps; return the mean training loss."""
+        self.encoder.train()
+        losses = []
+        for _ in range(self.cfg.iterations_per_epoch):
+            pick = self.rng.integers(0, len(self.train_windows), self.cfg.batch_size)
+            loss = self.window_loss(self.train_windows[pick])
+            self.optimiser.zero_grad()
+            loss.backward()
+            self.optimiser.step()
+            losses.append(loss.item())
+        self.scheduler.step()
+        return float(np.mean(losses))
+
+    @torch.no_grad()
+    def validate(self, max_windows: int = 256) -> float:
+        """Return the rollout loss on (a fixed, evenly spaced subset of) validation windows."""
+        self.encoder.eval()
+        idx = np.linspace(0, len(self.val_windows) - 1, min(max_windows, len(self.val_windows))).astype(int)
+        losses = [self.window_loss(self.val_windows[idx[i:i + 64]]).item() * len(idx[i:i + 64])
+                  for i in range(0, len(idx), 64)]
+        return float(np.sum(losses) / len(idx))
+
+    # --- checkpoints ---------------------------------------------------------------------------
+    def state(self) -> dict[str, Any]:
+        return {
+            "encoder": self.encoder.state_dict(), "encoder_config": self.encoder.config,
+            "K": self.K.detach().cpu().double(), "optimiser": self.optimiser.state_dict(),
+            "scheduler": self.scheduler.state_dict(), "epoch": self.epoch,
+            "numpy_rng": _rng_state(self.rng), "torch_rng": torch.get_rng_state(),
+            "history": self.history,
+        }
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self.encoder.load_state_dict(state["encoder"])
+        self.K = state["K"].float().to(self.device)
+        self.optimiser.load_state_dict(state["optimiser"])
+        self.scheduler.load_state_dict(state["scheduler"])
+        self.epoch = int(state["epoch"])
+        self.rng = _rng_from_state(state["numpy_rng"])
+        torch.set_rng_state(state["torch_rng"])
+        self.history = list(state["history"])
+
+
+def _rng_state(rng: np.random.Generator) -> dict[str, Any]:
+    s = rng.bit_generator.state
+    return {"bit_generator": s["bit_generator"], "state": int(s["state"]["state"]),
+            "inc": int(s["state"]["inc"]), "has_uint32": int(s["has_uint32"]), "uinteger": int(s["uinteger"])}
+
+
+def _rng_from_state(d: dict[str, Any]) -> np.random.Generator:
+    rng = np.random.default_rng()
+    rng.bit_generator.state = {"bit_generator": d["bit_generator"],
+                               "state": {"state": d["state"], "inc": d["inc"]},
+                               "has_uint32": d["has_uint32"], "uinteger": d["uinteger"]}
+    return rng
+
+
+def _save(path: Path, payload: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(payload, tmp)
+    tmp.replace(path)
+
+
+def _fingerprint(params: Params, store: Store) -> dict[str, Any]:
+    """What a resumed run must share with the one that wrote latest.pt."""
+    return {"train": params.train.model_dump(), "seed": params.base.seed,
+            "sources": dict(sorted(store.attrs["sources"].items()))}
+
+
+HISTORY_FIELDS = ["epoch", "train_loss", "val_loss", "refit", "spectral_radius", "condition_number",
+                  "images_per_s", "lr"]
+
+
+def train_korol(store: Store, params: Params, out: Path, tracker: Tracker,
+                checkpoint_dir: Path | None = None, history_csv: Path | None = None,
+                stop_after: int | None = None) -> dict[str, float]:
+    """Run Algorithm 1 (resuming from ``checkpoint_dir/latest.pt`` when it matches) and write
+    ``out`` (encoder + K + config); return the final metrics. ``stop_after`` ends the run after
+    that many epochs in total without writing ``out`` (to test resuming)."""
+    cfg = params.train
+    device = resolve_device(params.base.device)
+    checkpoint_dir = checkpoint_dir or out.with_suffix(".ckpt")
+    latest = checkpoint_dir / "latest.pt"
+    trainer = KorolTrainer(store, cfg, params.base.seed, device)
+    fingerprint = _fingerprint(params, store)
+    if latest.is_file():
+        saved = torch.load(latest, map_location=device, weights_only=True)
+        if saved.get("fingerprint") == fingerprint:
+            trainer.load_state(saved["state"])
+            print(f"resuming KOROL training from {latest} after epoch {trainer.epoch}")
+        else:
+            print(f"{latest} was written with other params or data; starting afresh")
+    if trainer.epoch == 0:
+        info = trainer.refit_operator()
+        trainer.history.append(_row(0, float("nan"), trainer.validate(), True, info, float("nan"),
+                                    trainer.scheduler.get_last_lr()[0]))
+    for row in trainer.history[-1:]:
+        tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=int(row["epoch"]))
+    while trainer.epoch < cfg.epochs:
+        if stop_after is not None and trainer.epoch >= stop_after:
+            return {}
+        start = time.perf_counter()
+        lr = trainer.scheduler.get_last_lr()[0]
+        train_loss = trainer.train_epoch()
+        images_per_s = cfg.batch_size * cfg.iterations_per_epoch / (time.perf_counter() - start)
+        trainer.epoch += 1
+        refit = cfg.refit_every > 0 and trainer.epoch % cfg.refit_every == 0
+        info = trainer.refit_operator() if refit else trainer.fit_info
+        row = _row(trainer.epoch, train_loss, trainer.validate(), refit, info, images_per_s, lr)
+        trainer.history.append(row)
+        tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=trainer.epoch)
+        _save(latest, {"fingerprint": fingerprint, "state": trainer.state()})
+    if history_csv is not None:
+        history_csv.parent.mkdir(parents=True, exist_ok=True)
+        with history_csv.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=HISTORY_FIELDS)
+            writer.writeheader()
+            writer.writerows(trainer.history)
+    _save(out, {"method": "korol", "task": store.task, "n": trainer.n, "encoder": trainer.encoder.state_dict(),
+                "encoder_config": trainer.encoder.config, "K": trainer.K.detach().cpu().double(),
+                "channels": cfg.channels, "depth_clip": store.depth_clip, "epochs": trainer.epoch})
+    final = trainer.history[-1]
+    refits = sum(1 for r in trainer.history if r["refit"])
+    return {"final_train_loss": final["train_loss"], "final_val_loss": final["val_loss"],
+            "initial_val_loss": trainer.history[0]["val_loss"], "refits": refits,
+            "spectral_radius": spectral_radius(trainer.K), "epochs": trainer.epoch,
+            "images_per_s": float(np.nanmean([r["images_per_s"] for r in trainer.history]))}
+
+
+def _row(epoch: int, train_loss: float, val_loss: float, refit: bool, info: FitInfo | None,
+         images_per_s: float, lr: float) -> dict[str, float]:
+    return {"epoch": epoch, "train_loss": train_loss, "val_loss": val_loss, "refit": float(refit),
+            "spectral_radius": info.spectral_radius if info else float("nan"),
+            "condition_number": info.condition_number if info else float("nan"),
+            "images_per_s": images_per_s, "lr": lr}
+
+
+class KorolPlanner:
+    """Plans from the env's current frame: o_0 = f_theta(y_0), K rolls the lifted state out."""
+
+    def __init__(self, encoder: ObjectEncoder, K: np.ndarray, n: int, channels: str, depth_clip: float) -> None:
+        self.encoder, self.n = encoder.eval(), n
+        self.K = np.asarray(K, np.float64)
+        self.with_dct, self.depth_clip = channels == "rgbd+dct", depth_clip
+
+    @torch.no_grad()
+    def feature(self, env: TaskEnv) -> np.ndarray:
+        """Return the object feature (m,) of the env's current camera frame."""
+        rgb, depth = env.render()
+        image = model_input(rgbd_from_render(rgb, depth, self.depth_clip), with_dct=self.with_dct)
+        goal = env.goal()
+        goal_t = torch.from_numpy(goal.astype(np.float32))[None] if goal.size else None
+        return self.encoder(torch.from_numpy(image)[None], goal_t)[0].double().numpy()
+
+    def plan(self, env: TaskEnv, horizon: int) -> np.ndarray:
+        z0 = lift(env.robot_state(), self.feature(env))
+        return unlift(rollout(self.K, z0, horizon), self.n)
+
+
+class KorolMethod:
+    name = "korol"
+
+    def fit(self, store: Store, params: Params, out: Path, tracker: Tracker,
+            plots_dir: Path | None = None) -> dict[str, float]:
+        history = plots_dir / "korol.csv" if plots_dir is not None else None
+        return train_korol(store, params, Path(out), tracker, history_csv=history)
+
+    def load(self, path: Path, spec: TaskSpec) -> KorolPlanner:
+        path = Path(path)
+        if not path.is_file():
+            raise KorolError(f"{path}: model checkpoint not found (run korol-stage train "
+                             f"--task {spec.name} --method korol)")
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+        if payload.get("method") != self.name or payload.get("task") != spec.name:
+            raise KorolError(f"{path}: a {payload.get('method')!r} model of task "
+                             f"{payload.get('task')!r}, not korol of {spec.name!r}")
+        encoder = ObjectEncoder(**payload["encoder_config"])
+        encoder.load_state_dict(payload["encoder"])
+        K = payload["K"].numpy()
+        if K.shape[0] != lifted_dim(payload["n"], payload["encoder_config"]["feature_size"]):
+            raise KorolError(f"{path}: K and the encoder disagree in size; retrain")
+        return KorolPlanner(encoder, K, payload["n"], payload["channels"], payload["depth_clip"])
