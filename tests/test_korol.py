@@ -1,0 +1,103 @@
+"""KOROL: the harmonic embedding, encoder input paths, learning on a synthetic task, and resume."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from korol.config import load_params
+from korol.data.store import open_store
+from korol.models.encoder import HarmonicEmbedding, ObjectEncoder
+from korol.tracking import NullTracker
+from korol.training.korol import KorolMethod, train_korol
+from tests.synthetic import blob_image, make_blob_store
+
+
+def test_harmonic_embedding_matches_its_formula() -> None:
+    x = torch.tensor([[0.3, -1.2, 2.0]])
+    out = HarmonicEmbedding(2)(x)[0]
+    assert out.shape == (15,)
+    expected = [math.sin(v * f) for v in (0.3, -1.2, 2.0) for f in (1, 2)]
+    expected += [math.cos(v * f) for v in (0.3, -1.2, 2.0) for f in (1, 2)]
+    expected += [0.3, -1.2, 2.0]
+    np.testing.assert_allclose(out.numpy(), expected, rtol=1e-6)
+
+
+@pytest.mark.parametrize(("channels", "goal_dim"), [(4, 0), (8, 0), (8, 3)])
+def test_encoder_input_paths(channels: int, goal_dim: int) -> None:
+    enc = ObjectEncoder(channels, feature_size=8, image_size=32, goal_dim=goal_dim).eval()
+    image = torch.rand(2, channels, 32, 32)
+    goal = torch.rand(2, goal_dim) if goal_dim else None
+    assert enc(image, goal).shape == (2, 8)
+    assert enc.feature_map(image).shape == (2, 512, 1, 1)
+    assert enc.head[0].in_features == 512 + (15 if goal_dim else 0)
+    if goal_dim:  # the goal changes the feature
+        assert not torch.allclose(enc(image, goal), enc(image, goal + 1))
+
+
+def _params(tmp: Path, *extra: str):
+    repo = Path(__file__).resolve().parents[1]
+    return load_params(repo / "params.yaml", [
+        "train.horizon=8", "train.channels=rgbd+dct", "train.lr=1.0e-3", "train.batch_size=8",
+        "train.iterations_per_epoch=4", *extra])
+
+
+@pytest.fixture(scope="module")
+def blob_store(tmp_path_factory):
+    root = tmp_path_factory.mktemp("blob")
+    return open_store(make_blob_store(root, episodes=12, steps=16, size=16))
+
+
+@pytest.mark.slow
+def test_training_beats_k_fitted_on_the_frozen_random_encoder(blob_store, tmp_path: Path) -> None:
+    params = _params(tmp_path, "train.epochs=12", "train.refit_every=4")
+    metrics = train_korol(blob_store, params, tmp_path / "k.pt", NullTracker())
+    # epoch 0 is the frozen random encoder with K fitted on its features
+    assert metrics["final_val_loss"] < 0.5 * metrics["initial_val_loss"], metrics
+
+
+def test_resume_after_a_kill_ends_with_the_same_weights(blob_store, tmp_path: Path) -> None:
+    params = _params(tmp_path, "train.epochs=2", "train.refit_every=1")
+    train_korol(blob_store, params, tmp_path / "a.pt", NullTracker(), checkpoint_dir=tmp_path / "a")
+    # "killed" after epoch 1: latest.pt holds epoch 1; the rerun resumes from it
+    assert train_korol(blob_store, params, tmp_path / "b.pt", NullTracker(), checkpoint_dir=tmp_path / "b",
+                       stop_after=1) == {}
+    assert torch.load(tmp_path / "b" / "latest.pt", weights_only=True)["state"]["epoch"] == 1
+    train_korol(blob_store, params, tmp_path / "b.pt", NullTracker(), checkpoint_dir=tmp_path / "b")
+    a = torch.load(tmp_path / "a.pt", weights_only=True)
+    b = torch.load(tmp_path / "b.pt", weights_only=True)
+    assert torch.equal(a["K"], b["K"])
+    for key, value in a["encoder"].items():
+        assert torch.equal(value, b["encoder"][key]), key
+
+
+def test_planner_reads_a_live_frame_like_a_stored_one(blob_store, tmp_path: Path) -> None:
+    from korol.data.dct import model_input
+    from korol.tasks import get_task
+
+    params = _params(tmp_path, "train.epochs=1", "train.refit_every=0")
+    train_korol(blob_store, params, tmp_path / "k.pt", NullTracker())
+    planner = KorolMethod().load(tmp_path / "k.pt", get_task("door"))
+    g = blob_store.episode(0, "object_state")[0].astype(np.float64)
+
+    class FrameEnv:  # episode 0's scene, rendered live (depth in metres, not yet rounded)
+        def render(self):
+            rgb, depth_mm = blob_image(g, 16)
+            return rgb, depth_mm.astype(np.float64) / 1000.0 + 1e-5
+
+        def goal(self):
+            return np.zeros(0)
+
+        def robot_state(self):
+            return blob_store.episode(0, "robot_state")[0].astype(np.float64)
+
+    stored = model_input(blob_store.episode(0, "rgbd")[:1], blob_store.episode(0, "dct")[:1])
+    with torch.no_grad():
+        expected = planner.encoder(torch.from_numpy(stored))[0].double().numpy()
+    np.testing.assert_array_equal(planner.feature(FrameEnv()), expected)
+    plan = planner.plan(FrameEnv(), 5)
+    assert plan.shape == (6, 2) and np.all(np.isfinite(plan))
