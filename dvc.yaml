@@ -71,21 +71,29 @@ stages:
     cmd: >-
       korol-stage train --task ${item.task} --method ${item.method}
       --dataset data/datasets/${item.task}.zarr --out models/${item.task}/${item.method}.pt
-      --metrics metrics/${item.task}/${item.method}_train.json
+      --metrics metrics/${item.task}/${item.method}_train.json --plots plots/train/${item.task}
     deps:
       - stages/train.py
       - korol/training/methods.py
       - korol/training/${item.method}.py
       - korol/koopman.py
+      - korol/models/encoder.py
+      - korol/data/dct.py
+      - korol/data/sampler.py
       - data/datasets/${item.task}.zarr
     params:
       - base.seed
+      - base.device
       - train
     outs:
       - models/${item.task}/${item.method}.pt
     metrics:
       - metrics/${item.task}/${item.method}_train.json:
           cache: false
+    plots:
+      - plots/train/${item.task}/${item.method}.csv:
+          cache: false
+          x: epoch
 
   evaluate:
     matrix:
@@ -95,15 +103,16 @@ stages:
       korol-stage evaluate --task ${item.task} --method ${item.method}
       --model models/${item.task}/${item.method}.pt --controller models/${item.task}/controller.pt
       --out metrics/${item.task}/${item.method}.json --videos plots/rollouts/${item.task}/${item.method}
-    deps:
+    deps: &evaluate_deps
       - stages/evaluate.py
       - korol/evaluation
       - korol/training/methods.py
       - korol/training/${item.method}.py
+      - korol/models/encoder.py
       - korol/tasks
       - models/${item.task}/${item.method}.pt
       - models/${item.task}/controller.pt
-    params:
+    params: &evaluate_params
       - evaluate
       - generate_demos.image_size
     metrics:
@@ -111,3 +120,22 @@ stages:
           cache: false
     outs:
       - plots/rollouts/${item.task}/${item.method}
+
+  evaluate_closed_loop:
+    # not in the reference: re-encode the current frame and re-plan every k steps
+    matrix:
+      task: ${base.tasks}
+      method: ${base.methods}
+    cmd: >-
+      korol-stage evaluate --task ${item.task} --method ${item.method}
+      --model models/${item.task}/${item.method}.pt --controller models/${item.task}/controller.pt
+      --out metrics/${item.task}/${item.method}_closed_loop.json
+      --videos plots/rollouts/${item.task}/${item.method}_closed_loop
+      --set evaluate.replan_every=${evaluate.closed_loop_replan_every}
+    deps: *evaluate_deps
+    params: *evaluate_params
+    metrics:
+      - metrics/${item.task}/${item.method}_closed_loop.json:
+          cache: false
+    outs:
+      - plots/rollouts/${item.task}/${item.method}_closed_loop

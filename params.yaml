@@ -3,7 +3,7 @@
 base:
   seed: 0
   tasks: [door, relocation, insertion]
-  methods: [kodex]
+  methods: [kodex, korol]
   device: cpu            # cpu | cuda | auto
 
 generate_demos:
@@ -44,6 +44,8 @@ evaluate:
   first_seed: 100000
   workers: 2
   controller_state: predicted   # predicted (KOROL's reference) | measured (KODex's)
+  replan_every: 0        # 0: open loop (the reference); k: closed loop, re-plan every k steps
+  closed_loop_replan_every: 10   # the evaluate_closed_loop stage of dvc.yaml
   videos: 2
 
 export_cam:

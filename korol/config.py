@@ -105,6 +105,8 @@ class EvaluateParams(_Section):
     first_seed: int = Field(ge=0)
     workers: int = PositiveInt
     controller_state: Literal["predicted", "measured"]
+    replan_every: int = Field(ge=0)  # 0: open loop, as the reference; k: re-plan every k steps
+    closed_loop_replan_every: int = PositiveInt  # what dvc.yaml's evaluate_closed_loop stage uses
     videos: int = Field(ge=0)
 
 

@@ -46,7 +46,8 @@ def evaluate(
     n_cases = cases or cfg.cases
     seeds = list(range(cfg.first_seed, cfg.first_seed + n_cases))
     eval_cfg = EvalConfig(task=task, method=method, model=str(model), controller=str(controller),
-                          controller_state=cfg.controller_state, image_size=p.generate_demos.image_size)
+                          controller_state=cfg.controller_state, image_size=p.generate_demos.image_size,
+                          replan_every=cfg.replan_every)
     video_dir = videos or Path("plots/rollouts") / task / method
     with make_tracker(task, f"evaluate-{method}", enabled=track, stage="evaluate", method=method) as tracker:
         tracker.log_params({"evaluate": {**cfg.model_dump(), "cases": n_cases}, "task": task, "method": method})
@@ -61,5 +62,6 @@ def evaluate(
     typer.echo(
         f"{task}: {method} succeeded in {results['successes']}/{results['cases']} unseen cases "
         f"({results['success_rate']:.1%}, 95% CI {results['ci95_low']:.1%}-{results['ci95_high']:.1%}; "
-        f"seeds {seeds[0]}..{seeds[-1]}, controller sees the {cfg.controller_state} state) -> {out}"
+        f"seeds {seeds[0]}..{seeds[-1]}, controller sees the {cfg.controller_state} state, "
+        f"{'open loop' if not cfg.replan_every else f're-planning every {cfg.replan_every} steps'}) -> {out}"
     )

@@ -18,7 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from korol.evaluation.execute import execute_plan
+from korol.errors import KorolError
+from korol.evaluation.execute import execute_closed_loop, execute_plan
 from korol.models.controller import load_controller
 from korol.tasks.base import TaskEnv
 from korol.tasks.registry import get_task
@@ -50,6 +51,7 @@ class EvalConfig:
     controller_state: str
     image_size: int
     horizon: int | None = None  # None: the task's
+    replan_every: int = 0  # 0: open loop (the reference); k: closed loop, replanning every k steps
 
 
 @dataclass
@@ -102,11 +104,16 @@ class _Runner:
         plan_s = time.perf_counter() - start
         env = _RecordingEnv(self.env) if video is not None else self.env
         start = time.perf_counter()
-        if np.all(np.isfinite(plan)):
-            history = execute_plan(env, seed, plan, controller=self.controller)
-            success = bool(self.env.success(history))
-            final = dict(history[-1])
-        else:  # a diverged rollout is a failed case, not a crash
+        try:
+            if self.cfg.replan_every:
+                history = execute_closed_loop(env, seed, self.planner, horizon, self.cfg.replan_every,
+                                              controller=self.controller)
+            else:
+                history = execute_plan(env, seed, plan, controller=self.controller)
+            success, final = bool(self.env.success(history)), dict(history[-1])
+        except KorolError as exc:  # a diverged rollout is a failed case, not a crash
+            if "non-finite" not in str(exc):
+                raise
             success, final = False, {"plan_diverged": 1.0}
         sim_s = time.perf_counter() - start
         if video is not None and getattr(env, "frames", None):
@@ -176,6 +183,7 @@ def evaluate(
         "task": cfg.task,
         "method": cfg.method,
         "controller_state": cfg.controller_state,
+        "replan_every": cfg.replan_every,
         "cases": n,
         "successes": k,
         "success_rate": k / n if n else float("nan"),

@@ -19,7 +19,7 @@ import numpy as np
 from korol.errors import KorolError
 from korol.tasks.base import Measures, TaskEnv
 
-__all__ = ["Controller", "execute_plan"]
+__all__ = ["Controller", "execute_closed_loop", "execute_plan"]
 
 Controller = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -54,4 +54,29 @@ def execute_plan(env: TaskEnv, seed: int, plan: np.ndarray,
     for t in range(len(plan) - 1):
         action = plan[t + 1] if controller is None else controller(plan[t], plan[t + 1])
         history.append(env.step(np.asarray(action, dtype=np.float64)))
+    return history
+
+
+def execute_closed_loop(env: TaskEnv, seed: int, planner, horizon: int, replan_every: int,
+                        controller: Controller | None = None) -> list[Measures]:
+    """Return the measures of each step of a closed-loop run: every ``replan_every`` steps the
+    planner plans the rest of the horizon again from the env's *current* frame and measured
+    robot state (KOROL re-encodes the image; KODex re-reads the object state), and the next
+    ``replan_every`` steps of that plan are executed as ``execute_plan`` would.
+
+    None of the reference implementations has this; ``replan_every >= horizon`` is open loop.
+    """
+    if replan_every < 1:
+        raise KorolError(f"replan_every must be >= 1, got {replan_every}")
+    env.reset(seed)
+    history: list[Measures] = []
+    t = 0
+    while t < horizon:
+        plan = np.asarray(planner.plan(env, horizon - t), dtype=np.float64)
+        if not np.all(np.isfinite(plan)):
+            raise KorolError(f"{env.spec.name}: the plan diverged (non-finite) at step {t}")
+        for k in range(min(replan_every, horizon - t)):
+            action = plan[k + 1] if controller is None else controller(plan[k], plan[k + 1])
+            history.append(env.step(np.asarray(action, dtype=np.float64)))
+        t += replan_every
     return history

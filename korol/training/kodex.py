@@ -68,6 +68,11 @@ class KodexMethod:
             "train_plan_rms": float(plan_errors(planner, store, store.train_episodes).mean()),
             "val_plan_rms": float(plan_errors(planner, store, store.val_episodes).mean()),
         }
+        if plots_dir is not None:  # a one-row "curve": the closed-form fit has no epochs
+            plots_dir.mkdir(parents=True, exist_ok=True)
+            (plots_dir / f"{self.name}.csv").write_text(
+                "epoch,train_plan_rms,val_plan_rms\n"
+                f"0,{metrics['train_plan_rms']},{metrics['val_plan_rms']}\n")
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = out.with_name(out.name + ".tmp")
         torch.save({"method": self.name, "task": store.task, "n": n, "m": m,
