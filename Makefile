@@ -4,6 +4,8 @@ PYTHON ?= python3.11
 VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.korol-installed
+# dvc.yaml's commands call korol-stage: the venv's bin comes first on PATH.
+export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
 # Offscreen MuJoCo rendering without a GPU: EGL over Mesa's llvmpipe.
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
@@ -11,13 +13,17 @@ export PYOPENGL_PLATFORM ?= egl
 export KOROL_DAPG_DIR ?= $(firstword $(wildcard $(CURDIR)/../shared/experts/dapg /work/shared/experts/dapg))
 DEBIAN_PACKAGES := libegl1 libgl1 libgl1-mesa-dri libglib2.0-0
 
-.PHONY: help setup sysdeps test test-all repro bench-koopman clean-venv
+.PHONY: help setup sysdeps test test-all repro bench bench-koopman bench-demos bench-dataset bench-korol clean-venv
 
 help:
 	@echo "make test           run the default test suite (sets everything up first)"
 	@echo "make repro          run the whole pipeline: dvc repro"
 	@echo "make test-all       tests including the slow ones"
+	@echo "make bench          every benchmark below (after make repro: they read its data)"
 	@echo "make bench-koopman  time the Koopman fit at p = 633"
+	@echo "make bench-demos    expert yield, sim and render speed, 50 seeds per ADROIT task"
+	@echo "make bench-dataset  store build and sampler throughput against raw reads"
+	@echo "make bench-korol    a KOROL training step against the encoder alone"
 
 setup: sysdeps $(STAMP)
 
@@ -47,8 +53,19 @@ test-all: setup
 repro: setup
 	$(VENV)/bin/dvc repro
 
+bench: bench-koopman bench-dataset bench-korol bench-demos
+
 bench-koopman: setup
 	$(PY) bench/koopman.py
+
+bench-demos: setup
+	$(PY) bench/demos.py door tool relocation reorientation
+
+bench-dataset: setup
+	$(PY) bench/dataset.py --demos data/demos/door --task door
+
+bench-korol: setup
+	$(PY) bench/korol.py --store data/datasets/door.zarr
 
 clean-venv:
 	rm -rf $(VENV)

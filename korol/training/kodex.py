@@ -14,11 +14,11 @@ import torch
 
 from korol.config import Params
 from korol.data.store import Store
-from korol.errors import KorolError
 from korol.koopman import fit_operator, lift, lifted_dim, rollout, unlift
 from korol.tasks.base import TaskEnv
 from korol.tasks.registry import TaskSpec
 from korol.tracking import Tracker
+from korol.training.methods import load_checkpoint
 
 __all__ = ["KodexMethod", "KodexPlanner", "plan_errors"]
 
@@ -81,12 +81,5 @@ class KodexMethod:
         return metrics
 
     def load(self, path: Path, spec: TaskSpec) -> KodexPlanner:
-        path = Path(path)
-        if not path.is_file():
-            raise KorolError(f"{path}: model checkpoint not found (run korol-stage train "
-                             f"--task {spec.name} --method {self.name})")
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-        if payload.get("method") != self.name or payload.get("task") != spec.name:
-            raise KorolError(f"{path}: a {payload.get('method')!r} model of task "
-                             f"{payload.get('task')!r}, not {self.name!r} of {spec.name!r}")
+        payload = load_checkpoint(path, self.name, spec)
         return KodexPlanner(payload["K"].numpy(), payload["n"], payload["m"])

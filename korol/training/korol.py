@@ -36,6 +36,7 @@ from korol.models.encoder import ObjectEncoder
 from korol.tasks.base import TaskEnv
 from korol.tasks.registry import TaskSpec
 from korol.tracking import Tracker
+from korol.training.methods import load_checkpoint
 
 __all__ = ["KorolMethod", "KorolPlanner", "KorolTrainer"]
 
@@ -325,14 +326,7 @@ class KorolMethod:
         return train_korol(store, params, Path(out), tracker, history_csv=history)
 
     def load(self, path: Path, spec: TaskSpec) -> KorolPlanner:
-        path = Path(path)
-        if not path.is_file():
-            raise KorolError(f"{path}: model checkpoint not found (run korol-stage train "
-                             f"--task {spec.name} --method korol)")
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-        if payload.get("method") != self.name or payload.get("task") != spec.name:
-            raise KorolError(f"{path}: a {payload.get('method')!r} model of task "
-                             f"{payload.get('task')!r}, not korol of {spec.name!r}")
+        payload = load_checkpoint(path, self.name, spec)
         encoder = ObjectEncoder(**payload["encoder_config"])
         encoder.load_state_dict(payload["encoder"])
         K = payload["K"].numpy()

@@ -18,7 +18,7 @@ from korol.tasks.base import TaskEnv
 from korol.tasks.registry import TaskSpec
 from korol.tracking import Tracker
 
-__all__ = ["Method", "Planner", "get_method", "list_methods", "register_method"]
+__all__ = ["Method", "Planner", "get_method", "list_methods", "load_checkpoint", "register_method"]
 
 
 class Planner(Protocol):
@@ -67,3 +67,22 @@ def get_method(name: str) -> Method:
     module, _, cls = target.partition(":")
     method: Any = getattr(importlib.import_module(module), cls)()
     return method
+
+
+def load_checkpoint(path: Path, method: str, spec: TaskSpec) -> dict[str, Any]:
+    """Return a method checkpoint's payload (plain data, ``weights_only``), checking that it is
+    ``method``'s model of ``spec``'s task; errors say which command makes the right one."""
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise KorolError(f"{path}: model checkpoint not found (run korol-stage train "
+                         f"--task {spec.name} --method {method})")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:  # torch raises several types for a foreign or broken file
+        raise KorolError(f"{path}: not a loadable checkpoint ({exc})") from None
+    if payload.get("method") != method or payload.get("task") != spec.name:
+        raise KorolError(f"{path}: a {payload.get('method')!r} model of task {payload.get('task')!r}, "
+                         f"not {method!r} of {spec.name!r}")
+    return payload

@@ -1,0 +1,85 @@
+"""Benchmark: a KOROL training step against the encoder's own forward + backward.
+
+Usage: ``python bench/korol.py [--store data/datasets/door.zarr] [--steps 20]``. Prints images/s
+of (a) the encoder alone (forward + backward of a batch of the store's image size), (b) a full
+training step (data, encoder, lift, 40-step rollout, L1 loss, backward, Adam), and the time of
+the data loading and of the lift + rollout + backward on their own, per batch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from korol.config import load_params
+from korol.data.store import open_store
+from korol.koopman import lift, rollout, unlift
+from korol.training.korol import KorolTrainer
+
+
+def _rate(fn, steps: int) -> float:
+    fn()  # warm-up
+    start = time.perf_counter()
+    for _ in range(steps):
+        fn()
+    return (time.perf_counter() - start) / steps
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--store", default="data/datasets/door.zarr")
+    parser.add_argument("--params", default="params.yaml")
+    parser.add_argument("--steps", type=int, default=20)
+    args = parser.parse_args()
+    torch.set_num_threads(2)
+    params = load_params(args.params)
+    cfg = params.train
+    trainer = KorolTrainer(open_store(args.store), cfg, params.base.seed)
+    trainer.refit_operator()
+    b, n = cfg.batch_size, trainer.n
+    pick = trainer.train_windows[np.arange(b) % len(trainer.train_windows)]
+    t0 = trainer.frames.starts[pick[:, 0]] + pick[:, 1]
+    images = trainer.frames.images(t0)
+    goal = torch.from_numpy(trainer.frames.goal[t0]) if trainer.frames.goal.shape[1] else None
+    trainer.encoder.train()
+
+    def encoder_only():
+        trainer.encoder.zero_grad()
+        trainer.encoder(images, goal).sum().backward()
+
+    def full_step():
+        loss = trainer.window_loss(trainer.train_windows[trainer.rng.integers(0, len(trainer.train_windows), b)])
+        trainer.optimiser.zero_grad()
+        loss.backward()
+        trainer.optimiser.step()
+
+    def data_only():
+        w = trainer.train_windows[trainer.rng.integers(0, len(trainer.train_windows), b)]
+        starts = trainer.frames.starts[w[:, 0]] + w[:, 1]
+        trainer.frames.images(starts)
+        torch.from_numpy(trainer.frames.robot[starts[:, None] + np.arange(trainer.horizon + 1)])
+
+    x = torch.from_numpy(trainer.frames.robot[t0])
+    feature = torch.randn(b, cfg.feature_size, requires_grad=True)
+
+    def rollout_only():
+        z = rollout(trainer.K, lift(x, feature), trainer.horizon)
+        unlift(z, n).abs().sum().backward()
+
+    enc_s, step_s = _rate(encoder_only, args.steps), _rate(full_step, args.steps)
+    data_s, roll_s = _rate(data_only, args.steps), _rate(rollout_only, args.steps)
+    size = images.shape[-1]
+    print(f"image {images.shape[1]}x{size}x{size}, batch {b}, horizon {trainer.horizon}, "
+          f"p = {trainer.K.shape[0]}, backbone {cfg.backbone}, {torch.get_num_threads()} threads")
+    print(f"encoder forward+backward  {b / enc_s:7.1f} images/s  ({enc_s * 1e3:6.1f} ms/batch)")
+    print(f"full training step        {b / step_s:7.1f} images/s  ({step_s * 1e3:6.1f} ms/batch): "
+          f"{enc_s / step_s:.2f}x the encoder's rate")
+    print(f"  data loading            {data_s * 1e3:7.1f} ms/batch ({data_s / enc_s:.1%} of the encoder)")
+    print(f"  lift+rollout+backward   {roll_s * 1e3:7.1f} ms/batch ({roll_s / enc_s:.1%} of the encoder)")
+
+
+if __name__ == "__main__":
+    main()
