@@ -38,9 +38,11 @@ def train_controller(
     out = out or Path("models") / task / "controller.pt"
     metrics = metrics or Path("metrics") / task / "controller.json"
     metrics.parent.mkdir(parents=True, exist_ok=True)
+    loss_csv = metrics.with_name("controller_loss.csv")
     if spec.actuation == "pose_tracking":
         save_controller(out, None, task)
         metrics.write_text(json.dumps({"task": task, "kind": "pose_tracking"}, indent=1))
+        loss_csv.write_text("epoch,train_loss,val_loss\n")  # no curve: nothing is trained
         typer.echo(f"{task}: pose tracking executes plans directly; no controller to train ({out})")
         return
     store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
@@ -63,7 +65,6 @@ def train_controller(
         }
         tracker.log_metrics({k: v for k, v in summary.items() if isinstance(v, float)})
     metrics.write_text(json.dumps(summary, indent=1))
-    loss_csv = metrics.with_name("controller_loss.csv")
     with loss_csv.open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=["epoch", "train_loss", "val_loss"])
         writer.writeheader()
