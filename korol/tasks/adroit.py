@@ -10,7 +10,7 @@ interfere; the horizon is the spec's) and reads states straight from ``model``/`
   Success: final nail-to-goal distance < 0.01.
 * relocation: robot 30 = qpos[:30]; object 12 = ball minus target, ball rotation (its 3 hinge
   angles), ball 6-D velocity; goal 3 = target position. Success: ball within 0.1 of the target
-  on more than 10 steps.
+  on more than 10 steps. The ball starts at x = y = 0 as in the reference (``ball_start``).
 * reorientation: robot 24 = qpos[:24]; object 12 = pen position, pen direction minus goal
   direction, pen 6-D velocity; goal 3 = goal direction (unit). Success: cos(pen, goal) > 0.90 on
   more than 10 steps, the pen never dropped (centre below 0.075 m) and at rest at the end.
@@ -193,7 +193,27 @@ class ToolEnv(AdroitEnv):
 
 
 class RelocationEnv(AdroitEnv):
+    """``ball_start="fixed"`` puts the ball at x = y = 0 after every reset, as the reference does
+    (gymnasium-robotics draws it from x U(-0.15, 0.15), y U(-0.15, 0.3)); ``"env"`` keeps the
+    env's draw. The object state holds only ball *minus target*, so with a drawn ball start no
+    method can see where the ball is (KODex: 4% success on 50 cases, 20 demos, measured)."""
+
     env_id = "AdroitHandRelocate-v1"
+
+    def __init__(self, spec: TaskSpec, image_size: int = 64, ball_start: str = "fixed") -> None:
+        if ball_start not in ("fixed", "env"):
+            raise ValueError(f"relocation: ball_start must be 'fixed' or 'env', got {ball_start!r}")
+        self.ball_start = ball_start
+        super().__init__(spec, image_size)
+
+    def reset(self, seed: int) -> Measures:
+        import mujoco
+
+        self.env.reset(seed=int(seed))
+        if self.ball_start == "fixed":
+            self.model.body("Object").pos[:2] = 0.0
+            mujoco.mj_forward(self.model, self.data)
+        return self.measures()
 
     def object_state(self) -> np.ndarray:
         return np.concatenate([
@@ -283,7 +303,7 @@ def _register() -> None:
         horizon=100,
         camera=CameraSpec(lookat=(0.0, 0.0, 0.15), distance=1.1, azimuth=90.0, elevation=-40.0),
         success_rule="ball within 0.1 of the target on more than 10 steps",
-        adapter="korol.tasks.adroit:RelocationEnv",
+        adapter="korol.tasks.adroit:RelocationEnv", adapter_kwargs={"ball_start": "fixed"},
         robot_state_names=("ARTx", "ARTy", "ARTz", "ARRx", "ARRy", "ARRz", *HAND_JOINTS),
         object_state_names=("ball_minus_target_x", "ball_minus_target_y", "ball_minus_target_z",
                             "ball_rx", "ball_ry", "ball_rz", "ball_vx", "ball_vy", "ball_vz",
