@@ -65,7 +65,7 @@ bench-dataset: setup
 	$(PY) bench/dataset.py --demos data/demos/door --task door
 
 bench-korol: setup
-	$(PY) bench/korol.py --store data/datasets/door.zarr
+	$(PY) bench/korol_step.py --store data/datasets/door.zarr
 
 clean-venv:
 	rm -rf $(VENV)

@@ -1,6 +1,6 @@
 """Benchmark: a KOROL training step against the encoder's own forward + backward.
 
-Usage: ``python bench/korol.py [--store data/datasets/door.zarr] [--steps 20]``. Prints images/s
+Usage: ``python bench/korol_step.py [--store data/datasets/door.zarr] [--steps 20]``. Prints images/s
 of (a) the encoder alone (forward + backward of a batch of the store's image size), (b) a full
 training step (data, encoder, lift, 40-step rollout, L1 loss, backward, Adam), and the time of
 the data loading and of the lift + rollout + backward on their own, per batch.
