@@ -118,6 +118,14 @@ def test_evaluate_kodex_end_to_end_and_workers_match_serial(door_models, repo: P
     for a, b in zip(metrics["per_case"], parallel["per_case"]):
         assert (a["seed"], a["success"], a["final"]) == (b["seed"], b["success"], b["final"])
 
+    # closed loop that never re-plans is open loop, exactly; re-planning runs and changes the run
+    from dataclasses import replace
+
+    never = evaluate(replace(cfg, replan_every=70), [100000], progress=False)["per_case"][0]
+    assert never["final"] == metrics["per_case"][0]["final"]
+    often = evaluate(replace(cfg, replan_every=7), [100000], progress=False)
+    assert often["replan_every"] == 7 and often["per_case"][0]["final"] != never["final"]
+
 
 def test_unknown_method_and_missing_model_are_one_line_errors(repo: Path, tmp_path: Path) -> None:
     runner = CliRunner()
@@ -127,3 +135,12 @@ def test_unknown_method_and_missing_model_are_one_line_errors(repo: Path, tmp_pa
                                  "--model", str(tmp_path / "none.pt"), *_params(repo)])
     assert result.exit_code == 2 and "model checkpoint not found" in result.output
     assert len(result.output.strip().splitlines()) == 1
+
+
+def test_pose_tracking_tasks_record_that_no_controller_is_trained(repo: Path, tmp_path: Path) -> None:
+    result = CliRunner().invoke(app, ["train-controller", "--task", "insertion", "--out", str(tmp_path / "c.pt"),
+                                      "--metrics", str(tmp_path / "c.json"), *_params(repo)])
+    assert result.exit_code == 0, result.output
+    assert json.loads((tmp_path / "c.json").read_text())["kind"] == "pose_tracking"
+    assert load_controller(tmp_path / "c.pt", task="insertion") is None
+    assert (tmp_path / "controller_loss.csv").read_text().startswith("epoch,")
