@@ -3,7 +3,8 @@
 Usage: ``python bench/korol_step.py [--store data/datasets/door.zarr] [--steps 20]``. Prints images/s
 of (a) the encoder alone (forward + backward of a batch of the store's image size), (b) a full
 training step (data, encoder, lift, 40-step rollout, L1 loss, backward, Adam), and the time of
-the data loading and of the lift + rollout + backward on their own, per batch.
+the data loading and of the lift + rollout + backward on their own, per batch, and the time of
+one refit of K (encode every training frame, then the least-squares fit).
 """
 
 from __future__ import annotations
@@ -38,7 +39,11 @@ def main() -> None:
     params = load_params(args.params)
     cfg = params.train
     trainer = KorolTrainer(open_store(args.store), cfg, params.base.seed)
+    start = time.perf_counter()
     trainer.refit_operator()
+    refit_s = time.perf_counter() - start
+    train_frames = int(sum(trainer.store.episode_ends[e] - trainer.store.episode_starts[e]
+                           for e in trainer.store.train_episodes))
     b, n = cfg.batch_size, trainer.n
     pick = trainer.train_windows[np.arange(b) % len(trainer.train_windows)]
     t0 = trainer.frames.starts[pick[:, 0]] + pick[:, 1]
@@ -79,6 +84,8 @@ def main() -> None:
           f"{enc_s / step_s:.2f}x the encoder's rate")
     print(f"  data loading            {data_s * 1e3:7.1f} ms/batch ({data_s / enc_s:.1%} of the encoder)")
     print(f"  lift+rollout+backward   {roll_s * 1e3:7.1f} ms/batch ({roll_s / enc_s:.1%} of the encoder)")
+    print(f"refit of K                {refit_s:7.1f} s (encode {train_frames} training frames, fit p = "
+          f"{trainer.K.shape[0]}): {train_frames / refit_s:.0f} frames/s")
 
 
 if __name__ == "__main__":
