@@ -97,7 +97,7 @@ def test_evaluate_kodex_end_to_end_and_workers_match_serial(door_models, repo: P
     assert {"val_loss", "replay_success_predicted", "replay_success_measured"} <= summary.keys()
     result = runner.invoke(app, ["train", "--task", "door", "--method", "kodex", "--dataset", str(store),
                                  "--out", str(root / "kodex.pt"), "--metrics", str(root / "k.json"),
-                                 *_params(repo)])
+                                 "--plots", str(root / "plots"), *_params(repo)])
     assert result.exit_code == 0, result.output
     assert json.loads((root / "k.json").read_text())["lifted_dim"] == 546
 
