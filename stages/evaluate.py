@@ -49,7 +49,9 @@ def evaluate(
                           controller_state=cfg.controller_state, image_size=p.generate_demos.image_size,
                           replan_every=cfg.replan_every)
     video_dir = videos or Path("plots/rollouts") / task / method
-    with make_tracker(task, f"evaluate-{method}", enabled=track, stage="evaluate", method=method) as tracker:
+    run_name = f"evaluate-{method}" + (f"-replan{cfg.replan_every}" if cfg.replan_every else "")
+    with make_tracker(task, run_name, enabled=track, stage="evaluate", method=method,
+                      replan_every=str(cfg.replan_every)) as tracker:
         tracker.log_params({"evaluate": {**cfg.model_dump(), "cases": n_cases}, "task": task, "method": method})
         results = run(eval_cfg, seeds, workers=workers or cfg.workers, videos=cfg.videos, video_dir=video_dir)
         tracker.log_metrics({k: results[k] for k in ("success_rate", "ci95_low", "ci95_high",
