@@ -56,7 +56,6 @@ class AdroitEnv(TaskEnv):
         gym.register_envs(gymnasium_robotics)
         self.env = gym.make(self.env_id).unwrapped
         self.model, self.data = self.env.model, self.env.data
-        self._renderer = None
         self.env.reset(seed=0)  # sets the env's own cached quantities (e.g. the pen's lengths)
         self._setup()
 
@@ -94,11 +93,7 @@ class AdroitEnv(TaskEnv):
         raise NotImplementedError
 
     def render(self) -> tuple[np.ndarray, np.ndarray]:
-        if self._renderer is None:
-            from korol.tasks.render import RgbdRenderer
-
-            self._renderer = RgbdRenderer(self.model, self.image_size, self.spec.camera)
-        return self._renderer.render(self.data)
+        return self._render_mujoco(self.model, self.data)
 
     def get_state(self) -> dict[str, np.ndarray]:
         state = {
@@ -144,9 +139,7 @@ class AdroitEnv(TaskEnv):
         }
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        self._close_renderer()
         self.env.close()
 
 

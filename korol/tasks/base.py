@@ -27,6 +27,24 @@ class TaskEnv(ABC):
     def __init__(self, spec: TaskSpec, image_size: int = 64) -> None:
         self.spec = spec
         self.image_size = image_size
+        self._renderer = None
+
+    def _render_mujoco(self, model, data) -> tuple[np.ndarray, np.ndarray]:
+        """Render a MuJoCo model/data pair from the spec's camera with one lazily made renderer."""
+        if self._renderer is None:
+            from korol.tasks.render import RgbdRenderer
+
+            self._prepare_render(model)
+            self._renderer = RgbdRenderer(model, self.image_size, self.spec.camera)
+        return self._renderer.render(data)
+
+    def _prepare_render(self, model) -> None:
+        """Adjust the model's drawing options once, before the renderer is made."""
+
+    def _close_renderer(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
 
     @abstractmethod
     def reset(self, seed: int) -> Measures:

@@ -60,7 +60,6 @@ class KinovaEnv(TaskEnv):
         self.env = robosuite.make(self.env_name, robots="Kinova3", osc_kp=self.osc_kp,
                                   control_freq=self.control_freq)
         self._model, self._data = self.env.sim.model._model, self.env.sim.data._data
-        self._renderer = None
         import mujoco
         from scipy.spatial.transform import Rotation
 
@@ -115,17 +114,14 @@ class KinovaEnv(TaskEnv):
         """Return robot state and ground-truth object state, concatenated (n + m,)."""
         return np.concatenate([self.robot_state(), self.object_state()])
 
-    def render(self) -> tuple[np.ndarray, np.ndarray]:
-        if self._renderer is None:
-            from korol.tasks.render import RgbdRenderer
+    def _prepare_render(self, model) -> None:
+        # robosuite models draw every collision geom (group 0) over its visual twin: move them to
+        # a hidden group (drawing only; contacts use contype/conaffinity). The frames then show
+        # the real colours and render ~1.7x faster.
+        model.geom_group[model.geom_group == 0] = 3
 
-            # robosuite models draw every collision geom (group 0) over its visual twin: move
-            # them to a hidden group (drawing only; contacts use contype/conaffinity). The frames
-            # then show the real colours and render ~1.7x faster.
-            collision = self._model.geom_group == 0
-            self._model.geom_group[collision] = 3
-            self._renderer = RgbdRenderer(self._model, self.image_size, self.spec.camera)
-        return self._renderer.render(self._data)
+    def render(self) -> tuple[np.ndarray, np.ndarray]:
+        return self._render_mujoco(self._model, self._data)
 
     def get_state(self) -> dict[str, np.ndarray]:
         import mujoco
@@ -171,9 +167,7 @@ class KinovaEnv(TaskEnv):
         }
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        self._close_renderer()
         self.env.close()
 
 
