@@ -63,21 +63,25 @@ def quantise_depth(depth_m: np.ndarray, clip: float) -> np.ndarray:
     return np.round(np.clip(depth_m, 0.0, clip) * (255.0 / clip)).astype(np.uint8)
 
 
+def rgbd_from_mm(rgb: np.ndarray, depth_mm: np.ndarray, clip: float) -> np.ndarray:
+    """Return RGB (..., H, W, 3) uint8 and depth (..., H, W) uint16 mm as stored uint8 RGB-D
+    (..., 4, H, W): the one conversion demo frames and live renders both go through."""
+    depth = quantise_depth(mm_to_metres(depth_mm), clip)[..., None, :, :]
+    return np.concatenate([np.moveaxis(rgb, -1, -3), depth], axis=-3)
+
+
 def rgbd_from_render(rgb: np.ndarray, depth_m: np.ndarray, clip: float) -> np.ndarray:
     """Return a live render (rgb (H, W, 3) uint8, depth (H, W) metres) as stored uint8 (4, H, W).
 
     Depth is rounded to millimetres first, as the episode files do, so the result equals what a
     demo frame of the same scene gives.
     """
-    depth = mm_to_metres(depth_to_mm(depth_m))
-    return np.concatenate([np.moveaxis(rgb, -1, 0), quantise_depth(depth, clip)[None]], axis=0)
+    return rgbd_from_mm(rgb, depth_to_mm(depth_m), clip)
 
 
 def episode_rgbd(episode: Episode, clip: float) -> np.ndarray:
     """Return an episode's frames as uint8 RGB-D ``(T+1, 4, H, W)``."""
-    rgb = np.moveaxis(episode.rgb, -1, 1)  # (T+1, 3, H, W)
-    depth = quantise_depth(episode.depth, clip)[:, None]
-    return np.concatenate([rgb, depth], axis=1)
+    return rgbd_from_mm(episode.rgb, episode.depth_mm, clip)
 
 
 def episode_frames(episode: Episode, clip: float) -> dict[str, np.ndarray]:
