@@ -18,8 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from korol.errors import KorolError
-from korol.evaluation.execute import execute_closed_loop, execute_plan
+from korol.evaluation.execute import PlanDiverged, execute_closed_loop, execute_plan
 from korol.models.controller import load_controller
 from korol.tasks.base import TaskEnv
 from korol.tasks.registry import get_task
@@ -86,6 +85,20 @@ class _RecordingEnv:
         return out
 
 
+class _TimedPlanner:
+    """Delegates to a planner and adds up the seconds spent planning."""
+
+    def __init__(self, planner) -> None:
+        self.planner, self.seconds = planner, 0.0
+
+    def plan(self, env: TaskEnv, horizon: int) -> np.ndarray:
+        start = time.perf_counter()
+        try:
+            return self.planner.plan(env, horizon)
+        finally:
+            self.seconds += time.perf_counter() - start
+
+
 class _Runner:
     def __init__(self, cfg: EvalConfig) -> None:
         self.cfg = cfg
@@ -98,24 +111,22 @@ class _Runner:
 
     def run(self, seed: int, video: Path | None = None) -> CaseResult:
         horizon = self.cfg.horizon or self.spec.horizon
-        start = time.perf_counter()
-        self.env.reset(seed)
-        plan = self.planner.plan(self.env, horizon)
-        plan_s = time.perf_counter() - start
         env = _RecordingEnv(self.env) if video is not None else self.env
+        planner = _TimedPlanner(self.planner)
         start = time.perf_counter()
         try:
-            if self.cfg.replan_every:
-                history = execute_closed_loop(env, seed, self.planner, horizon, self.cfg.replan_every,
+            if self.cfg.replan_every:  # plans from inside the run, every k steps
+                history = execute_closed_loop(env, seed, planner, horizon, self.cfg.replan_every,
                                               controller=self.controller)
             else:
+                self.env.reset(seed)
+                plan = planner.plan(self.env, horizon)
                 history = execute_plan(env, seed, plan, controller=self.controller)
             success, final = bool(self.env.success(history)), dict(history[-1])
-        except KorolError as exc:  # a diverged rollout is a failed case, not a crash
-            if "non-finite" not in str(exc):
-                raise
+        except PlanDiverged:  # a diverged rollout is a failed case, not a crash
             success, final = False, {"plan_diverged": 1.0}
-        sim_s = time.perf_counter() - start
+        sim_s = time.perf_counter() - start - planner.seconds
+        plan_s = planner.seconds
         if video is not None and getattr(env, "frames", None):
             import imageio.v2 as imageio
 

@@ -19,9 +19,13 @@ import numpy as np
 from korol.errors import KorolError
 from korol.tasks.base import Measures, TaskEnv
 
-__all__ = ["Controller", "execute_closed_loop", "execute_plan"]
+__all__ = ["Controller", "PlanDiverged", "execute_closed_loop", "execute_plan"]
 
 Controller = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+class PlanDiverged(KorolError):
+    """A plan holds non-finite values (the Koopman rollout blew up): the case fails."""
 
 
 def execute_plan(env: TaskEnv, seed: int, plan: np.ndarray,
@@ -37,7 +41,7 @@ def execute_plan(env: TaskEnv, seed: int, plan: np.ndarray,
         raise KorolError(f"{spec.name}: a plan must have shape (T+1, {spec.robot_state_dim}) "
                          f"with T >= 1, got {plan.shape}")
     if not np.all(np.isfinite(plan)):
-        raise KorolError(f"{spec.name}: the plan has non-finite values")
+        raise PlanDiverged(f"{spec.name}: the plan has non-finite values")
     if spec.actuation == "inverse_dynamics":
         if controller is None:
             raise KorolError(f"{spec.name}: actuation is inverse_dynamics, so executing a plan "
@@ -74,7 +78,7 @@ def execute_closed_loop(env: TaskEnv, seed: int, planner, horizon: int, replan_e
     while t < horizon:
         plan = np.asarray(planner.plan(env, horizon - t), dtype=np.float64)
         if not np.all(np.isfinite(plan)):
-            raise KorolError(f"{env.spec.name}: the plan diverged (non-finite) at step {t}")
+            raise PlanDiverged(f"{env.spec.name}: the plan diverged (non-finite) at step {t}")
         for k in range(min(replan_every, horizon - t)):
             action = plan[k + 1] if controller is None else controller(plan[k], plan[k + 1])
             history.append(env.step(np.asarray(action, dtype=np.float64)))
