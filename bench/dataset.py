@@ -23,7 +23,7 @@ from korol.data.sampler import WindowDataset
 from korol.data.store import build_store, open_store
 
 
-def _raw_build(files: list[Path], out: Path, clip: float) -> tuple[float, int]:
+def _raw_build(files: list[Path], out: Path) -> tuple[float, int]:
     """Read the episodes and write the same rows uncompressed, without the DCT."""
     start = time.perf_counter()
     nbytes = 0
@@ -61,7 +61,7 @@ def main() -> None:
                              val_fraction=0.2, seed=0, progress=False)
         raw_dir = tmp / "raw"
         raw_dir.mkdir()
-        raw_s, raw_bytes = _raw_build(files, raw_dir, clip)
+        raw_s, raw_bytes = _raw_build(files, raw_dir)
         mb = report.raw_bytes / 1e6
         print(f"build   {report.frames / report.seconds:7.0f} frames/s  {mb / report.seconds:6.1f} MB/s of arrays  "
               f"({report.episodes} episodes, {report.frames} frames, {report.bytes / report.frames / 1024:.1f} "

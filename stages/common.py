@@ -32,10 +32,6 @@ TrackOpt = Annotated[
 MethodOpt = Annotated[str, typer.Option("--method", help="Method name, e.g. korol or kodex.")]
 
 
-def path_opt(help_text: str) -> Any:
-    """Return a typer option for an input or output path whose default depends on the task."""
-    return typer.Option(help=help_text + " (default: from --task)")
-
 
 def fail(message: str, code: int = EXIT_BAD_INPUT) -> None:
     """Print ``error: message`` to stderr and exit with ``code`` (no traceback)."""

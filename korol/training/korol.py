@@ -254,8 +254,8 @@ def train_korol(store: Store, params: Params, out: Path, tracker: Tracker,
         info = trainer.refit_operator()
         trainer.history.append(_row(0, float("nan"), trainer.validate(), True, info, float("nan"),
                                     trainer.scheduler.get_last_lr()[0]))
-    for row in trainer.history[-1:]:
-        tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=int(row["epoch"]))
+    row = trainer.history[-1]
+    tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=int(row["epoch"]))
     while trainer.epoch < cfg.epochs:
         if stop_after is not None and trainer.epoch >= stop_after:
             return {}
