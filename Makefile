@@ -42,6 +42,9 @@ $(STAMP): requirements.lock pyproject.toml
 	$(PY) -m pip install -q --upgrade "pip>=24"
 	$(PY) -m pip install -q -r requirements.lock
 	$(PY) -m pip install -q --no-deps -e .
+	# torch pulls triton (for torch.compile on GPUs, unused here); its bundled LLVM and Mesa's
+	# llvmpipe crash one process that has both (segfault importing triton after an EGL context).
+	$(PY) -m pip uninstall -y -q triton
 	touch $@
 
 test: setup
