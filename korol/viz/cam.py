@@ -1,0 +1,214 @@
+"""Class activation maps (CAM, Zhou et al. 2016) of KOROL's object features over an episode.
+
+The encoder's head is not linear (pooled 512 [+ goal embedding] -> 128 -> ReLU -> m), so the
+classic CAM, whose weights are the one linear layer after global average pooling, does not apply
+as it is. We use the head's exact local linearisation instead: global average pooling is linear,
+so with ``J = d feature / d pooled`` (m, C) at the frame's own pooled vector (the goal held fixed),
+
+    CAM_j(y, x) = sum_k J_jk A_k(y, x),        A = encoder.feature_map(image)  (C, h, w)
+
+whose spatial mean is ``J_j . pooled``: the part of feature j that the head, linearised where the
+frame puts it, reads from the image. Where the head is one linear layer (or its ReLU is active
+everywhere) J is that layer's weight matrix and this is the classic CAM; in general it equals
+Grad-CAM with spatially averaged gradients (``J / (h w)`` is the gradient at every cell).
+
+Combining the m features: the sign of a learned object feature is arbitrary (K absorbs it), so a
+signed sum would let features cancel. We sum the per-feature maps clipped at 0,
+``sum_j relu(CAM_j)``: where anything in the image drives some feature up. The map is upsampled
+bilinearly to the image, and normalised by one scale per strip (the maximum over all frames of the
+episode), so its intensity is comparable across time; the scale is reported in ``cam.json``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from korol.data.dct import model_input
+from korol.data.store import Store
+from korol.errors import KorolError
+from korol.models.encoder import ObjectEncoder
+
+__all__ = [
+    "centroid", "combine_cams", "episode_cams", "export_episode_cam", "head_jacobian",
+    "linearised_cam", "overlay", "render_episode", "strip_image", "upsample",
+]
+
+
+def head_jacobian(encoder: ObjectEncoder, pooled: torch.Tensor,
+                  goal: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Return ``(J, feature)``: d feature / d pooled (B, m, C) and the feature (B, m).
+
+    ``pooled`` (B, C) is the globally averaged last stage; the goal (B, g), for encoders built
+    with one, enters the head as in ``ObjectEncoder.forward`` and is held fixed.
+    """
+    pooled = pooled.detach().requires_grad_(True)
+    with torch.enable_grad():
+        head_in = pooled
+        if encoder.harmonic is not None:
+            if goal is None:
+                raise KorolError("this encoder was built for a task with a goal: pass the goal")
+            head_in = torch.cat([pooled, encoder.harmonic(goal)], dim=-1)
+        feature = encoder.head(head_in)  # (B, m)
+        # samples are independent in the head, so the gradient of a batch sum is per sample
+        rows = [torch.autograd.grad(feature[:, j].sum(), pooled, retain_graph=True)[0]
+                for j in range(feature.shape[1])]
+    return torch.stack(rows, dim=1), feature.detach()  # (B, m, C), (B, m)
+
+
+def linearised_cam(encoder: ObjectEncoder, image: torch.Tensor,
+                   goal: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Return ``(cams, feature)``: the per-feature maps CAM_j (B, m, h, w) and the feature (B, m).
+
+    ``image`` (B, C_in, H, W) is the encoder's input (``model_input``); see the module docstring.
+    """
+    with torch.no_grad():
+        fmap = encoder.feature_map(image)  # (B, C, h, w)
+    J, feature = head_jacobian(encoder, fmap.mean(dim=(-2, -1)), goal)
+    return torch.einsum("bjc,bchw->bjhw", J, fmap), feature
+
+
+def combine_cams(cams: torch.Tensor) -> torch.Tensor:
+    """Return ``sum_j relu(CAM_j)`` (B, h, w) of per-feature maps (B, m, h, w)."""
+    return cams.clamp(min=0).sum(dim=1)
+
+
+def upsample(maps: np.ndarray | torch.Tensor, size: int) -> np.ndarray:
+    """Return maps (B, h, w) bilinearly resized to (B, size, size) as float64."""
+    t = torch.as_tensor(np.asarray(maps, np.float64))[:, None]
+    return F.interpolate(t, size=(size, size), mode="bilinear", align_corners=False)[:, 0].numpy()
+
+
+@torch.no_grad()
+def episode_cams(encoder: ObjectEncoder, images: np.ndarray, goal: np.ndarray | None = None,
+                 batch: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """Return the combined CAMs (T, h, w) and the features (T, m) of an episode's frames.
+
+    ``images`` (T, C_in, H, W) float32 from ``model_input``; ``goal`` (T, g), or None without one.
+    """
+    encoder.eval()
+    device = next(encoder.parameters()).device
+    cams, features = [], []
+    for start in range(0, len(images), batch):
+        x = torch.from_numpy(images[start:start + batch]).to(device)
+        g = torch.from_numpy(goal[start:start + batch]).to(device) if goal is not None else None
+        per_feature, feature = linearised_cam(encoder, x, g)
+        cams.append(combine_cams(per_feature).double().cpu().numpy())
+        features.append(feature.double().cpu().numpy())
+    return np.concatenate(cams), np.concatenate(features)
+
+
+def centroid(heat: np.ndarray) -> list[float] | None:
+    """Return the activation-weighted centre ``[x, y]`` in pixels (origin top left, pixel centres
+    at integers) of a map (H, W) >= 0, or None where it is zero everywhere."""
+    total = float(heat.sum())
+    if total <= 0:
+        return None
+    ys, xs = np.mgrid[0:heat.shape[0], 0:heat.shape[1]]
+    return [float((heat * xs).sum() / total), float((heat * ys).sum() / total)]
+
+
+def overlay(rgb: np.ndarray, heat: np.ndarray, alpha: float = 0.5) -> np.ndarray:
+    """Return rgb (H, W, 3) uint8, enlarged (nearest) to heat's (S, S), blended with heat in
+    [0, 1] coloured by the JET colormap (blue low, red high): (S, S, 3) uint8."""
+    import cv2
+
+    size = heat.shape[0]
+    big = cv2.resize(rgb, (size, size), interpolation=cv2.INTER_NEAREST).astype(np.float64)
+    levels = np.round(np.clip(heat, 0.0, 1.0) * 255).astype(np.uint8)
+    colour = cv2.applyColorMap(levels, cv2.COLORMAP_JET)[..., ::-1].astype(np.float64)  # BGR -> RGB
+    return np.round((1.0 - alpha) * big + alpha * colour).astype(np.uint8)
+
+
+def strip_image(rgbs: list[np.ndarray], overlays: list[np.ndarray]) -> np.ndarray:
+    """Return frames left to right, RGB on top and its overlay below: (2 S, n S, 3) uint8."""
+    import cv2
+
+    size = overlays[0].shape[0]
+    top = [cv2.resize(rgb, (size, size), interpolation=cv2.INTER_NEAREST) for rgb in rgbs]
+    return np.concatenate([np.concatenate(top, axis=1), np.concatenate(overlays, axis=1)], axis=0)
+
+
+def render_episode(rgb: np.ndarray, cams: np.ndarray, strip_frames: np.ndarray,
+                   display_scale: int = 4, alpha: float = 0.5) -> tuple[np.ndarray, list[np.ndarray], dict[str, Any]]:
+    """Return ``(strip, gif_frames, stats)`` of an episode.
+
+    ``rgb`` (T, H, W, 3) uint8, ``cams`` (T, h, w) the combined maps, ``strip_frames`` the frame
+    indices of the strip. Every overlay uses one scale, the episode's maximum; ``stats`` holds it
+    and, per frame, the map's max and mean at image resolution (before scaling) and its centroid.
+    """
+    size = rgb.shape[1]
+    scale = float(cams.max())
+    norm = scale if scale > 0 else 1.0
+    heat_image = upsample(cams, size)  # (T, H, W), for the numbers
+    heat_display = upsample(cams, size * display_scale) / norm  # (T, S, S), for the pictures
+    overlays = [overlay(rgb[t], heat_display[t], alpha) for t in range(len(rgb))]
+    strip = strip_image([rgb[t] for t in strip_frames], [overlays[t] for t in strip_frames])
+    per_frame = [{"frame": t, "max": float(heat_image[t].max()), "mean": float(heat_image[t].mean()),
+                  "centroid_px": centroid(heat_image[t])} for t in range(len(rgb))]
+    return strip, overlays, {"scale": scale, "per_frame": per_frame}
+
+
+def _write(out: Path, strip: np.ndarray, gif_frames: list[np.ndarray], summary: dict[str, Any]) -> None:
+    """Write strip.png, episode.gif and cam.json under a temporary folder, then rename it to out."""
+    import imageio.v2 as imageio
+
+    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+    try:
+        imageio.imwrite(tmp / "strip.png", strip)
+        # duration in ms (imageio >= 2.28 writes GIFs with its pillow plugin): 20 frames/s
+        imageio.mimsave(tmp / "episode.gif", gif_frames, duration=50, loop=0)
+        (tmp / "cam.json").write_text(json.dumps(summary, indent=1))
+        if out.is_dir():
+            shutil.rmtree(out)
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def export_episode_cam(store: Store, encoder: ObjectEncoder, with_dct: bool, val_index: int,
+                       n_frames: int, out: Path, display_scale: int = 4) -> dict[str, Any]:
+    """Write the CAMs of validation episode ``val_index`` to ``out`` and return the summary.
+
+    ``out`` gets ``strip.png`` (``n_frames`` frames evenly spaced over the episode; RGB above,
+    overlay below, each frame enlarged ``display_scale`` times), ``episode.gif`` (every frame's
+    overlay) and ``cam.json`` (the summary). The goal, for tasks with one, is the stored one.
+    """
+    n_val = len(store.val_episodes)
+    if not 0 <= val_index < n_val:
+        raise KorolError(f"export_cam.episode={val_index} is out of range: {store.path} has {n_val} "
+                         f"validation episodes (0..{n_val - 1})")
+    episode = int(store.val_episodes[val_index])
+    rgbd = store.episode(episode, "rgbd")  # (T, 4, H, W) uint8
+    if rgbd.shape[-1] != encoder.config["image_size"]:
+        raise KorolError(f"{store.path}: {rgbd.shape[-1]} px frames, but the model was trained on "
+                         f"{encoder.config['image_size']} px; retrain it on this store")
+    if n_frames > len(rgbd):
+        raise KorolError(f"export_cam.frames={n_frames} exceeds the {len(rgbd)} frames of episode {episode}")
+    dct = store.episode(episode, "dct") if with_dct else None
+    goal = store.episode(episode, "goal") if encoder.harmonic is not None else None
+    cams, _ = episode_cams(encoder, model_input(rgbd, dct, with_dct=with_dct), goal)
+    strip_frames = np.linspace(0, len(rgbd) - 1, n_frames).round().astype(int)
+    rgb = np.moveaxis(rgbd[:, :3], 1, -1)  # (T, H, W, 3)
+    strip, gif_frames, stats = render_episode(rgb, cams, strip_frames, display_scale)
+    summary = {
+        "task": store.task, "episode": episode, "validation_index": val_index,
+        "seed": int(store.episode_seeds[episode]), "episode_frames": len(rgbd),
+        "strip_frames": strip_frames.tolist(), "image_size": int(rgbd.shape[-1]),
+        "display_scale": display_scale, "cam_size": list(cams.shape[1:]),
+        "combine": "sum_j relu(CAM_j), CAM_j = sum_k (d o_j / d pooled_k) A_k; one scale per strip",
+        **stats,
+    }
+    _write(Path(out), strip, gif_frames, summary)
+    return summary
