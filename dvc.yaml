@@ -95,6 +95,26 @@ stages:
           cache: false
           x: epoch
 
+  train_reference:
+    # the trivial references (korol/training/references.py): fitted in seconds from the store
+    matrix:
+      task: ${base.tasks}
+      method: ${base.references}
+    cmd: >-
+      korol-stage train --task ${item.task} --method ${item.method}
+      --dataset data/datasets/${item.task}.zarr --out models/${item.task}/${item.method}.pt
+      --metrics metrics/${item.task}/${item.method}_train.json --plots plots/train/${item.task}
+    deps:
+      - stages/train.py
+      - korol/training/methods.py
+      - korol/training/references.py
+      - data/datasets/${item.task}.zarr
+    outs:
+      - models/${item.task}/${item.method}.pt
+    metrics:
+      - metrics/${item.task}/${item.method}_train.json:
+          cache: false
+
   evaluate:
     matrix:
       task: ${base.tasks}
@@ -105,16 +125,23 @@ stages:
       --out metrics/${item.task}/${item.method}.json --videos plots/rollouts/${item.task}/${item.method}
     deps: &evaluate_deps
       - stages/evaluate.py
-      - korol/evaluation
+      - korol/evaluation/evaluate.py
+      - korol/evaluation/execute.py
       - korol/training/methods.py
+      - korol/training/controller.py
       - korol/training/${item.method}.py
-      - korol/models/encoder.py
+      - korol/models
+      - korol/data/dct.py
+      - korol/data/store.py
+      - korol/koopman.py
       - korol/tasks
+      - korol/experts
       - models/${item.task}/${item.method}.pt
       - models/${item.task}/controller.pt
     params: &evaluate_params
       - evaluate
       - generate_demos.image_size
+      - generate_demos.expert_dir
     metrics:
       - metrics/${item.task}/${item.method}.json:
           cache: false
@@ -139,3 +166,97 @@ stages:
           cache: false
     outs:
       - plots/rollouts/${item.task}/${item.method}_closed_loop
+
+  evaluate_reference:
+    matrix:
+      task: ${base.tasks}
+      method: ${base.references}
+    cmd: >-
+      korol-stage evaluate --task ${item.task} --method ${item.method}
+      --model models/${item.task}/${item.method}.pt --controller models/${item.task}/controller.pt
+      --out metrics/${item.task}/${item.method}.json --videos plots/rollouts/${item.task}/${item.method}
+    deps:
+      - stages/evaluate.py
+      - korol/evaluation/evaluate.py
+      - korol/evaluation/execute.py
+      - korol/training/methods.py
+      - korol/training/controller.py
+      - korol/training/references.py
+      - korol/models/controller.py
+      - korol/tasks
+      - korol/experts
+      - models/${item.task}/${item.method}.pt
+      - models/${item.task}/controller.pt
+    params: *evaluate_params
+    metrics:
+      - metrics/${item.task}/${item.method}.json:
+          cache: false
+    outs:
+      - plots/rollouts/${item.task}/${item.method}
+
+  probe:
+    # linear probe: R^2 of the ground-truth object state from KOROL's feature (held-out episodes)
+    foreach: ${base.tasks}
+    do:
+      cmd: >-
+        korol-stage probe --task ${item} --model models/${item}/korol.pt
+        --dataset data/datasets/${item}.zarr --out metrics/${item}/korol_probe.json
+      deps:
+        - stages/probe.py
+        - korol/evaluation/probe.py
+        - korol/training/korol.py
+        - korol/models/encoder.py
+        - korol/data/dct.py
+        - models/${item}/korol.pt
+        - data/datasets/${item}.zarr
+      params:
+        - base.seed
+        - train
+        - evaluate.probe_ridge
+      metrics:
+        - metrics/${item}/korol_probe.json:
+            cache: false
+
+  export_cam:
+    foreach: ${base.tasks}
+    do:
+      cmd: >-
+        korol-stage export-cam --task ${item} --model models/${item}/korol.pt
+        --dataset data/datasets/${item}.zarr --out plots/cam/${item}
+      deps:
+        - stages/export_cam.py
+        - korol/viz
+        - korol/training/korol.py
+        - korol/models/encoder.py
+        - korol/data/dct.py
+        - models/${item}/korol.pt
+        - data/datasets/${item}.zarr
+      params:
+        - base.device
+        - export_cam
+      plots:
+        - plots/cam/${item}/strip.png:
+            cache: false
+      outs:
+        - plots/cam/${item}/episode.gif
+        - plots/cam/${item}/cam.json:
+            cache: false
+
+  report:
+    cmd: korol-stage report --metrics metrics --out reports --chart plots/report/success.png
+    deps:
+      - stages/report.py
+      - korol/evaluation/report.py
+      - metrics
+    params:
+      - base.tasks
+      - base.methods
+      - base.references
+    outs:
+      - reports/results.md:
+          cache: false
+      - reports/results.csv:
+          cache: false
+    plots:
+      - plots/report/success.png:
+          cache: false

@@ -4,6 +4,7 @@ base:
   seed: 0
   tasks: [door, relocation, insertion]
   methods: [kodex, korol]
+  references: [mean-plan, nearest-demo]   # trivial references, evaluated on the same cases
   device: cpu            # cpu | cuda | auto
 
 generate_demos:
@@ -14,6 +15,7 @@ generate_demos:
   horizon: null          # null: each task's own (door 70, tool 50, relocation 100, reorientation 100)
   workers: 2
   expert_dir: null       # DAPG policies folder; null: $KOROL_DAPG_DIR
+  distribution: paper    # env (the simulator's reset) | paper (the appendix's test ranges)
 
 build_dataset:
   chunk_frames: 256
@@ -47,6 +49,8 @@ evaluate:
   replan_every: 0        # 0: open loop (the reference); k: closed loop, re-plan every k steps
   closed_loop_replan_every: 10   # the evaluate_closed_loop stage of dvc.yaml
   videos: 2
+  distributions: [paper, env]   # each gets its own results (metrics/<task>/<method>.json)
+  probe_ridge: 1.0e-3    # linear probe: object feature -> ground-truth object state
 
 export_cam:
   episode: 0

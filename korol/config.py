@@ -42,6 +42,7 @@ class _Section(BaseModel):
 
 
 PositiveInt = Field(gt=0)
+Distribution = Literal["env", "paper"]  # korol.tasks.base.DISTRIBUTIONS
 
 
 class BaseParams(_Section):
@@ -50,6 +51,7 @@ class BaseParams(_Section):
     seed: int = Field(ge=0)
     tasks: tuple[str, ...] = Field(min_length=1)
     methods: tuple[str, ...] = Field(min_length=1)  # what dvc.yaml trains and evaluates per task
+    references: tuple[str, ...]  # trivial references dvc.yaml fits and evaluates per task
     device: Literal["cpu", "cuda", "auto"]
 
 
@@ -63,6 +65,7 @@ class GenerateDemosParams(_Section):
     horizon: int | None = Field(gt=0)  # null: each task's own horizon
     workers: int = PositiveInt
     expert_dir: str | None  # DAPG policies; null: $KOROL_DAPG_DIR, else fetch from upstream
+    distribution: Distribution  # where the demo cases are drawn from (korol/tasks/base.py)
 
 
 class BuildDatasetParams(_Section):
@@ -108,6 +111,8 @@ class EvaluateParams(_Section):
     replan_every: int = Field(ge=0)  # 0: open loop, as the reference; k: re-plan every k steps
     closed_loop_replan_every: int = PositiveInt  # what dvc.yaml's evaluate_closed_loop stage uses
     videos: int = Field(ge=0)
+    distributions: tuple[Distribution, ...] = Field(min_length=1)  # each gets its own results
+    probe_ridge: float = Field(gt=0)  # the linear probe's ridge, on standardised features
 
 
 class ExportCamParams(_Section):

@@ -8,6 +8,8 @@ from stages.build_dataset import build_dataset
 from stages.evaluate import evaluate
 from stages.export_cam import export_cam
 from stages.generate_demos import generate_demos
+from stages.probe import probe
+from stages.report import report
 from stages.train import train
 from stages.train_controller import train_controller
 
@@ -24,7 +26,9 @@ for name, command in [
     ("train-controller", train_controller),
     ("train", train),
     ("evaluate", evaluate),
+    ("probe", probe),
     ("export-cam", export_cam),
+    ("report", report),
 ]:
     app.command(name)(command)
 

@@ -16,7 +16,6 @@ from korol.errors import KorolError
 F = TypeVar("F", bound=Callable[..., Any])
 
 EXIT_BAD_INPUT = 2
-EXIT_NOT_IMPLEMENTED = 3
 
 TaskOpt = Annotated[str, typer.Option("--task", help="Task name, e.g. door or insertion.")]
 ParamsOpt = Annotated[
@@ -59,7 +58,3 @@ def handle_errors(func: F) -> F:
 
     return wrapper  # type: ignore[return-value]
 
-
-def not_implemented(stage: str, area: str) -> None:
-    """Exit non-zero saying which issue area will build this stage."""
-    fail(f"{stage}: not implemented yet ({area})", code=EXIT_NOT_IMPLEMENTED)

@@ -45,25 +45,46 @@ def evaluate(
         raise KorolError(f"{controller}: controller not found (run korol-stage train-controller --task {task})")
     n_cases = cases or cfg.cases
     seeds = list(range(cfg.first_seed, cfg.first_seed + n_cases))
-    eval_cfg = EvalConfig(task=task, method=method, model=str(model), controller=str(controller),
-                          controller_state=cfg.controller_state, image_size=p.generate_demos.image_size,
-                          replan_every=cfg.replan_every)
+    expert_dir = p.generate_demos.expert_dir
     video_dir = videos or Path("plots/rollouts") / task / method
     run_name = f"evaluate-{method}" + (f"-replan{cfg.replan_every}" if cfg.replan_every else "")
+    results = {"task": task, "method": method, "distributions": list(cfg.distributions),
+               "demo_distribution": p.generate_demos.distribution}
     with make_tracker(task, run_name, enabled=track, stage="evaluate", method=method,
                       replan_every=str(cfg.replan_every)) as tracker:
-        tracker.log_params({"evaluate": {**cfg.model_dump(), "cases": n_cases}, "task": task, "method": method})
-        results = run(eval_cfg, seeds, workers=workers or cfg.workers, videos=cfg.videos, video_dir=video_dir)
-        tracker.log_metrics({k: results[k] for k in ("success_rate", "ci95_low", "ci95_high",
-                                                      "mean_plan_s", "mean_sim_s")})
+        tracker.log_params({"evaluate": {**cfg.model_dump(), "cases": n_cases}, "task": task,
+                            "method": method, "demo_distribution": p.generate_demos.distribution})
+        for distribution in cfg.distributions:
+            eval_cfg = EvalConfig(
+                task=task, method=method, model=str(model), controller=str(controller),
+                controller_state=cfg.controller_state, image_size=p.generate_demos.image_size,
+                replan_every=cfg.replan_every, distribution=distribution,
+                # the expert's own run per case gives the plan error (open loop only)
+                expert_reference=not cfg.replan_every,
+                expert_options=(("expert_dir", expert_dir),) if expert_dir else (),
+            )
+            res = run(eval_cfg, seeds, workers=workers or cfg.workers, videos=cfg.videos,
+                      video_dir=video_dir / distribution)
+            results[distribution] = res
+            tracker.log_metrics({f"{distribution}.{k}": res[k] for k in SUMMARY if res.get(k) is not None})
+            typer.echo(
+                f"{task}: {method} on the {distribution} distribution succeeded in "
+                f"{res['successes']}/{res['cases']} unseen cases ({res['success_rate']:.1%}, 95% CI "
+                f"{res['ci95_low']:.1%}-{res['ci95_high']:.1%}; seeds {seeds[0]}..{seeds[-1]}, "
+                f"controller sees the {cfg.controller_state} state, "
+                f"{'open loop' if not cfg.replan_every else f're-planning every {cfg.replan_every} steps'})"
+            )
         out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(results, indent=1))
+        tmp = out.with_name(out.name + ".tmp")
+        tmp.write_text(json.dumps(results, indent=1))
+        tmp.replace(out)
         tracker.log_artifact(out)
-        for video in results["videos"]:
-            tracker.log_artifact(video, "videos")
-    typer.echo(
-        f"{task}: {method} succeeded in {results['successes']}/{results['cases']} unseen cases "
-        f"({results['success_rate']:.1%}, 95% CI {results['ci95_low']:.1%}-{results['ci95_high']:.1%}; "
-        f"seeds {seeds[0]}..{seeds[-1]}, controller sees the {cfg.controller_state} state, "
-        f"{'open loop' if not cfg.replan_every else f're-planning every {cfg.replan_every} steps'}) -> {out}"
-    )
+        for distribution in cfg.distributions:
+            for video in results[distribution]["videos"]:
+                tracker.log_artifact(video, f"videos/{distribution}")
+    typer.echo(f"{task}: {method} results -> {out}")
+
+
+# What each distribution logs to MLflow (the JSON holds everything, per case too).
+SUMMARY = ("success_rate", "ci95_low", "ci95_high", "margin_mean", "plan_rms_mean",
+           "plan_final_rms_mean", "expert_success_rate", "mean_plan_s", "mean_sim_s")

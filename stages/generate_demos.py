@@ -29,6 +29,7 @@ def generate_demos(
     demo_cfg = DemoConfig(
         num_demos=cfg.num_demos, first_seed=cfg.first_seed, max_attempts=cfg.max_attempts,
         image_size=cfg.image_size, horizon=cfg.horizon, workers=cfg.workers,
+        distribution=cfg.distribution,
         expert_options={"expert_dir": cfg.expert_dir} if cfg.expert_dir else {},
     )
     with make_tracker(task, "generate-demos", enabled=track, stage="generate-demos") as tracker:

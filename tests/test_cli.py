@@ -10,7 +10,7 @@ import pytest
 from typer.testing import CliRunner
 
 from stages.cli import app
-from stages.common import EXIT_BAD_INPUT, EXIT_NOT_IMPLEMENTED
+from stages.common import EXIT_BAD_INPUT
 
 STAGES = ["generate-demos", "build-dataset", "train-controller", "train", "evaluate", "export-cam"]
 runner = CliRunner()
@@ -29,17 +29,6 @@ def test_each_stage_takes_task_params_and_paths(stage: str) -> None:
     assert result.exit_code == 0
     assert "--task" in result.output and "--params" in result.output and "--set" in result.output
     assert "--out" in result.output
-
-
-UNBUILT = ["export-cam"]
-
-
-@pytest.mark.parametrize("stage", UNBUILT)
-def test_unbuilt_stages_exit_non_zero_saying_not_implemented(stage: str, repo: Path) -> None:
-    result = runner.invoke(app, [stage, "--task", "door", "--params", str(repo / "params.yaml")])
-    assert result.exit_code == EXIT_NOT_IMPLEMENTED
-    assert "not implemented yet" in result.output
-    assert isinstance(result.exception, SystemExit)  # no traceback
 
 
 def test_bad_params_give_a_one_line_error_and_exit_2(repo: Path, tmp_path: Path) -> None:

@@ -33,6 +33,7 @@ def test_cli_writes_readable_episodes_and_a_rerun_is_a_no_op(tmp_path: Path, rep
     args = ["generate-demos", "--task", "door", "--out", str(out), "--params", str(repo / "params.yaml"),
             "--set", "generate_demos.num_demos=2", "--set", "generate_demos.image_size=32",
             "--set", "generate_demos.workers=1", "--set", f"generate_demos.expert_dir={dapg_dir}",
+            "--set", "generate_demos.distribution=env",
             "--no-track"]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
@@ -63,7 +64,8 @@ def test_a_killed_run_resumes_with_the_missing_episodes_only(tmp_path: Path, rep
     cmd = [str(Path(sys.executable).parent / "korol-stage"), "generate-demos", "--task", "door",
            "--out", str(out), "--params", str(repo / "params.yaml"), "--no-track",
            "--set", "generate_demos.num_demos=3", "--set", "generate_demos.image_size=32",
-           "--set", "generate_demos.workers=1", "--set", f"generate_demos.expert_dir={dapg_dir}"]
+           "--set", "generate_demos.workers=1", "--set", f"generate_demos.expert_dir={dapg_dir}",
+           "--set", "generate_demos.distribution=env"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             env={**os.environ, "MUJOCO_GL": "egl"})
     deadline = time.time() + 120

@@ -106,14 +106,24 @@ def test_evaluate_kodex_end_to_end_and_workers_match_serial(door_models, repo: P
     serial = runner.invoke(app, [*args, "--out", str(root / "serial.json"), "--workers", "1",
                                  "--videos", str(root / "videos"), *_params(repo)])
     assert serial.exit_code == 0, serial.output
-    metrics = json.loads((root / "serial.json").read_text())
+    results = json.loads((root / "serial.json").read_text())
+    assert results["distributions"] == ["paper", "env"]
+    metrics = results["env"]
+    assert results["paper"]["distribution"] == "paper" and metrics["distribution"] == "env"
     assert metrics["cases"] == 2 and 0 <= metrics["success_rate"] <= 1
     assert metrics["ci95_low"] <= metrics["success_rate"] <= metrics["ci95_high"]
     assert [c["seed"] for c in metrics["per_case"]] == [100000, 100001]
     assert len(metrics["videos"]) == 1 and Path(metrics["videos"][0]).stat().st_size > 1000
+    # finer measures: the margin is the final hinge angle; the expert ran on the same cases
+    for case in metrics["per_case"]:
+        assert case["margin"] == pytest.approx(case["final"]["hinge"])
+        assert case["expert_success"] is not None and case["plan_rms"] > 0
+        assert case["plan_final_rms"] > 0 and case["expert_margin"] > 1.35
+    assert metrics["expert_success_rate"] == 1.0 and metrics["margin_mean"] is not None
 
     cfg = EvalConfig(task="door", method="kodex", model=str(root / "kodex.pt"),
-                     controller=str(root / "controller.pt"), controller_state="predicted", image_size=16)
+                     controller=str(root / "controller.pt"), controller_state="predicted",
+                     image_size=16, distribution="env")
     parallel = evaluate(cfg, [100000, 100001], workers=2, progress=False)
     for a, b in zip(metrics["per_case"], parallel["per_case"]):
         assert (a["seed"], a["success"], a["final"]) == (b["seed"], b["success"], b["final"])

@@ -1,9 +1,17 @@
 """Evaluation on unseen cases: plan, execute, apply the task's rule; rates with Wilson intervals.
 
-Each case is a seed (disjoint from the demo seeds). The planner sees the freshly reset case
-(KODex: its measured robot and object states; KOROL: its first image), plans the task's horizon,
-and the plan is executed open loop (``korol.evaluation.execute``). Cases run in worker processes
-when asked; results are ordered by seed, so they equal the serial run's.
+Each case is a seed (disjoint from the demo seeds) drawn from a case distribution (``env`` or
+``paper``, ``korol.tasks.base``). The planner sees the freshly reset case (KODex: its measured
+robot and object states; KOROL: its first image), plans the task's horizon, and the plan is
+executed open loop (``korol.evaluation.execute``). Cases run in worker processes when asked;
+results are ordered by seed, so they equal the serial run's.
+
+Next to success, each case records finer measures (issue "results that mean something"):
+
+* ``margin``: the task's graded rule (``TaskSpec.margin_rule``, e.g. the door's final hinge angle);
+* ``plan_rms`` and ``plan_final_rms``: the open-loop plan against the task expert's own
+  robot-state trajectory from the same initial state (RMS over the horizon, and over the state's
+  dimensions at the last step), with the expert's own success and margin on that case.
 """
 
 from __future__ import annotations
@@ -25,7 +33,7 @@ from korol.tasks.registry import get_task
 from korol.training.controller import make_policy_controller
 from korol.training.methods import get_method
 
-__all__ = ["CaseResult", "EvalConfig", "evaluate", "wilson_interval"]
+__all__ = ["CaseResult", "EvalConfig", "evaluate", "summarise", "wilson_interval"]
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -51,17 +59,39 @@ class EvalConfig:
     image_size: int
     horizon: int | None = None  # None: the task's
     replan_every: int = 0  # 0: open loop (the reference); k: closed loop, replanning every k steps
+    distribution: str = "env"  # where the cases are drawn from (korol.tasks.base.DISTRIBUTIONS)
+    expert_reference: bool = False  # roll out the task's expert per case: plan error, its success
+    expert_options: tuple[tuple[str, str], ...] = ()  # e.g. (("expert_dir", "/path"),)
 
 
 @dataclass
 class CaseResult:
-    """One case: its seed, outcome, final measures and timings."""
+    """One case: its seed, outcome, final measures, finer measures and timings (None: not
+    measured, e.g. the plan error of a diverged plan or of a closed-loop run)."""
 
     seed: int
     success: bool
     final: dict[str, float]
     plan_s: float
     sim_s: float
+    margin: float | None = None
+    plan_rms: float | None = None
+    plan_final_rms: float | None = None
+    expert_success: bool | None = None
+    expert_margin: float | None = None
+
+
+@dataclass
+class _ExpertRun:
+    states: np.ndarray  # (H+1, n) robot states
+    success: bool
+    margin: float
+
+
+def _plan_errors(plan: np.ndarray, expert: np.ndarray) -> tuple[float, float]:
+    """Return the RMS of plan - expert over the horizon and over the dimensions at the end."""
+    diff = np.asarray(plan, np.float64)[: len(expert)] - expert[: len(plan)]
+    return float(np.sqrt(np.mean(diff ** 2))), float(np.sqrt(np.mean(diff[-1] ** 2)))
 
 
 class _RecordingEnv:
@@ -103,16 +133,34 @@ class _Runner:
     def __init__(self, cfg: EvalConfig) -> None:
         self.cfg = cfg
         self.spec = get_task(cfg.task)
-        self.env = self.spec.make_env(image_size=cfg.image_size)
+        self.env = self.spec.make_env(image_size=cfg.image_size, distribution=cfg.distribution)
         self.planner = get_method(cfg.method).load(Path(cfg.model), self.spec)
         model = load_controller(cfg.controller, cfg.task) if cfg.controller else None
         self.controller = (make_policy_controller(self.env, model, cfg.controller_state)
                            if model is not None else None)
+        self.expert = None
+        if cfg.expert_reference:
+            from korol.experts import make_expert
+
+            self.expert = make_expert(self.spec, **dict(cfg.expert_options))
+
+    def run_expert(self, seed: int, horizon: int) -> _ExpertRun:
+        """Roll the task's expert out from case ``seed`` (no rendering)."""
+        history = [self.env.reset(seed)]
+        self.expert.reset(self.env, seed)
+        states = [self.env.robot_state()]
+        for _ in range(horizon):
+            history.append(self.env.step(np.asarray(self.expert.act(self.env), np.float64)))
+            states.append(self.env.robot_state())
+        return _ExpertRun(np.asarray(states), bool(self.env.success(history[1:])),
+                          float(self.env.margin(history[1:])))
 
     def run(self, seed: int, video: Path | None = None) -> CaseResult:
         horizon = self.cfg.horizon or self.spec.horizon
+        expert = self.run_expert(seed, horizon) if self.expert is not None else None
         env = _RecordingEnv(self.env) if video is not None else self.env
         planner = _TimedPlanner(self.planner)
+        plan = margin = None
         start = time.perf_counter()
         try:
             if self.cfg.replan_every:  # plans from inside the run, every k steps
@@ -123,16 +171,22 @@ class _Runner:
                 plan = planner.plan(self.env, horizon)
                 history = execute_plan(env, seed, plan, controller=self.controller)
             success, final = bool(self.env.success(history)), dict(history[-1])
+            margin = float(self.env.margin(history))
         except PlanDiverged:  # a diverged rollout is a failed case, not a crash
-            success, final = False, {"plan_diverged": 1.0}
+            success, final, plan = False, {"plan_diverged": 1.0}, None
         sim_s = time.perf_counter() - start - planner.seconds
         plan_s = planner.seconds
+        finer: dict[str, Any] = {"margin": margin}
+        if expert is not None:
+            finer.update(expert_success=expert.success, expert_margin=expert.margin)
+            if plan is not None:
+                finer["plan_rms"], finer["plan_final_rms"] = _plan_errors(plan, expert.states)
         if video is not None and getattr(env, "frames", None):
             import imageio.v2 as imageio
 
             video.parent.mkdir(parents=True, exist_ok=True)
-            imageio.mimsave(video, env.frames, duration=0.05, loop=0)
-        return CaseResult(int(seed), success, final, plan_s, sim_s)
+            imageio.mimsave(video, env.frames, duration=50, loop=0)  # ms per frame
+        return CaseResult(int(seed), success, final, plan_s, sim_s, **finer)
 
     def close(self) -> None:
         self.env.close()
@@ -193,6 +247,7 @@ def evaluate(
     return {
         "task": cfg.task,
         "method": cfg.method,
+        "distribution": cfg.distribution,
         "controller_state": cfg.controller_state,
         "replan_every": cfg.replan_every,
         "cases": n,
@@ -200,9 +255,27 @@ def evaluate(
         "success_rate": k / n if n else float("nan"),
         "ci95_low": lo,
         "ci95_high": hi,
+        "diverged": sum("plan_diverged" in r.final for r in results),
+        **summarise(results),
         "mean_plan_s": float(np.mean([r.plan_s for r in results])),
         "mean_sim_s": float(np.mean([r.sim_s for r in results])),
         "seeds": {"first": min(seeds), "last": max(seeds)},
         "per_case": [asdict(r) for r in results],
         "videos": sorted(video_for.values()),
     }
+
+
+def summarise(results: list[CaseResult]) -> dict[str, float | None]:
+    """Return means and medians of the finer per-case measures over the cases that have them
+    (None where no case has one), and the expert's success rate on the same cases."""
+    out: dict[str, float | None] = {}
+    for key in ("margin", "plan_rms", "plan_final_rms"):
+        values = np.array([getattr(r, key) for r in results if getattr(r, key) is not None])
+        out[f"{key}_mean"] = float(values.mean()) if values.size else None
+        out[f"{key}_median"] = float(np.median(values)) if values.size else None
+    expert = [r for r in results if r.expert_success is not None]
+    out["expert_success_rate"] = (float(np.mean([r.expert_success for r in expert]))
+                                  if expert else None)
+    out["expert_margin_mean"] = (float(np.mean([r.expert_margin for r in expert]))
+                                 if expert else None)
+    return out

@@ -5,7 +5,8 @@ the task's success rule (at most ``max_attempts`` seeds). The kept set is the fi
 ``num_demos`` successful seeds, so it does not depend on the number of worker processes. Each
 episode is written atomically as soon as it is done; ``manifest.json`` records the rejected
 seeds, so a rerun after a kill only rolls out what is missing, and a finished folder is a no-op.
-A folder generated with other settings (image size, horizon, task spec) is cleared first.
+A folder generated with other settings (image size, horizon, case distribution, task spec) is
+cleared first.
 """
 
 from __future__ import annotations
@@ -35,7 +36,8 @@ MANIFEST = "manifest.json"
 
 @dataclass(frozen=True)
 class DemoConfig:
-    """What ``generate_demos`` needs; ``horizon=None`` takes the task's own."""
+    """What ``generate_demos`` needs; ``horizon=None`` takes the task's own; ``distribution``
+    is where the cases are drawn from (``korol.tasks.base.DISTRIBUTIONS``)."""
 
     num_demos: int
     first_seed: int
@@ -43,6 +45,7 @@ class DemoConfig:
     image_size: int
     horizon: int | None = None
     workers: int = 1
+    distribution: str = "env"
     expert_options: dict[str, Any] = field(default_factory=dict)
 
 
@@ -110,12 +113,13 @@ def rollout_expert(env: TaskEnv, expert: Expert, seed: int, horizon: int) -> tup
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(task: str, image_size: int, expert_options: dict[str, Any]) -> None:
+def _init_worker(task: str, image_size: int, distribution: str,
+                 expert_options: dict[str, Any]) -> None:
     import torch
 
     torch.set_num_threads(1)
     spec = get_task(task)
-    _WORKER["env"] = spec.make_env(image_size=image_size)
+    _WORKER["env"] = spec.make_env(image_size=image_size, distribution=distribution)
     _WORKER["expert"] = make_expert(spec, **expert_options)
 
 
@@ -126,10 +130,11 @@ def _close_worker() -> None:
         env.close()
 
 
-def _init_pool_worker(task: str, image_size: int, expert_options: dict[str, Any]) -> None:
+def _init_pool_worker(task: str, image_size: int, distribution: str,
+                      expert_options: dict[str, Any]) -> None:
     import atexit
 
-    _init_worker(task, image_size, expert_options)
+    _init_worker(task, image_size, distribution, expert_options)
     _WORKER["env"].render()  # make the GL context now, so its own atexit teardown runs after ours
     atexit.register(_close_worker)
 
@@ -140,7 +145,8 @@ def _worker_rollout(seed: int, horizon: int) -> tuple[Episode, dict[str, float]]
 
 def _fingerprint(spec: TaskSpec, cfg: DemoConfig, horizon: int) -> dict[str, Any]:
     """Return what every episode in a folder must share, as it reads back from JSON."""
-    fingerprint = {"spec": spec.to_dict(), "image_size": cfg.image_size, "horizon": horizon}
+    fingerprint = {"spec": spec.to_dict(), "image_size": cfg.image_size, "horizon": horizon,
+                   "distribution": cfg.distribution}
     return json.loads(json.dumps(fingerprint))
 
 
@@ -184,7 +190,7 @@ def _prepare_folder(out: Path, fingerprint: dict[str, Any]) -> tuple[set[int], s
 def _rollouts(task: str, cfg: DemoConfig, seeds: list[int], horizon: int) -> Iterator[tuple[Episode, dict[str, float]]]:
     """Yield rollouts of ``seeds`` in order, from ``cfg.workers`` processes (or this one)."""
     if cfg.workers <= 1:
-        _init_worker(task, cfg.image_size, cfg.expert_options)
+        _init_worker(task, cfg.image_size, cfg.distribution, cfg.expert_options)
         try:
             for seed in seeds:
                 yield _worker_rollout(seed, horizon)
@@ -193,7 +199,7 @@ def _rollouts(task: str, cfg: DemoConfig, seeds: list[int], horizon: int) -> Ite
         return
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(cfg.workers, mp_context=ctx, initializer=_init_pool_worker,
-                             initargs=(task, cfg.image_size, cfg.expert_options)) as pool:
+                             initargs=(task, cfg.image_size, cfg.distribution, cfg.expert_options)) as pool:
         pending: list[Future] = []
         queue = iter(seeds)
         try:

@@ -10,7 +10,7 @@ interfere; the horizon is the spec's) and reads states straight from ``model``/`
   Success: final nail-to-goal distance < 0.01.
 * relocation: robot 30 = qpos[:30]; object 12 = ball minus target, ball rotation (its 3 hinge
   angles), ball 6-D velocity; goal 3 = target position. Success: ball within 0.1 of the target
-  on more than 10 steps. The ball starts at x = y = 0 as in the reference (``ball_start``).
+  on more than 10 steps.
 * reorientation: robot 24 = qpos[:24]; object 12 = pen position, pen direction minus goal
   direction, pen 6-D velocity; goal 3 = goal direction (unit). Success: cos(pen, goal) > 0.90 on
   more than 10 steps, the pen never dropped (centre below 0.075 m) and at rest at the end.
@@ -20,6 +20,17 @@ gymnasium-robotics issue 165): ``get_state`` copies qpos, qvel, time and every b
 body orientation and site position of the model (where the resets randomise door, nail board,
 ball, target and goal), plus activations and the solver's warm start, and ``set_state`` writes
 them back and runs ``mj_forward``, so stepping on from a restored state repeats the original.
+
+Case distributions (``distribution``): ``env`` is gymnasium-robotics' own reset; ``paper`` redraws
+what the appendix "Task State Space Design" randomises with the appendix's ranges, from a
+generator seeded by the case seed (``PAPER_RANGES``):
+
+* door: door position x U(-0.3, 0), y U(0.2, 0.35), z U(0.252, 0.402) (env: x U(-0.3, -0.2),
+  y U(0.25, 0.35), z U(0.252, 0.35));
+* relocation: target x, y U(-0.25, 0.25), z U(0.15, 0.35) and the ball at x = y = 0, as the
+  reference fixed it (env: target x, y U(-0.2, 0.2), ball x U(-0.15, 0.15), y U(-0.15, 0.3));
+* tool (nail height U(0.1, 0.25)) and reorientation (goal pitch, yaw U(-1, 1)): the paper's ranges
+  are the env's, so ``paper`` is the env's draw.
 """
 
 from __future__ import annotations
@@ -39,6 +50,12 @@ HAND_JOINTS = ("WRJ1", "WRJ0") + tuple(
     for k in reversed(range(joints))
 )
 
+# The appendix's test ranges (low, high) per axis, where they differ from the env's reset.
+PAPER_RANGES = {
+    "door": ((-0.3, 0.0), (0.2, 0.35), (0.252, 0.402)),  # door (frame body) position
+    "relocation": ((-0.25, 0.25), (-0.25, 0.25), (0.15, 0.35)),  # target site position
+}
+
 # Model fields the resets randomise (copied whole: cheap, and robust to which one a task uses).
 _MODEL_FIELDS = ("body_pos", "body_quat", "site_pos")
 
@@ -48,8 +65,8 @@ class AdroitEnv(TaskEnv):
 
     env_id: ClassVar[str]
 
-    def __init__(self, spec: TaskSpec, image_size: int = 64) -> None:
-        super().__init__(spec, image_size)
+    def __init__(self, spec: TaskSpec, image_size: int = 64, distribution: str = "env") -> None:
+        super().__init__(spec, image_size, distribution)
         import gymnasium as gym
         import gymnasium_robotics  # noqa: F401  (registers the AdroitHand envs)
 
@@ -70,7 +87,20 @@ class AdroitEnv(TaskEnv):
 
     def reset(self, seed: int) -> Measures:
         self.env.reset(seed=int(seed))
+        if self.distribution == "paper" and self._draw_paper_case(np.random.default_rng(int(seed))):
+            import mujoco
+
+            mujoco.mj_forward(self.model, self.data)
         return self.measures()
+
+    def _draw_paper_case(self, rng: np.random.Generator) -> bool:
+        """Overwrite the env's draw with the paper's ranges; return whether anything changed."""
+        return False
+
+    @staticmethod
+    def _uniform(rng: np.random.Generator, ranges) -> np.ndarray:
+        lows, highs = np.array(ranges, np.float64).T
+        return rng.uniform(lows, highs)
 
     def step(self, action: np.ndarray) -> Measures:
         action = np.asarray(action, dtype=np.float64)
@@ -132,6 +162,7 @@ class AdroitEnv(TaskEnv):
             "task": self.spec.name,
             "env_id": self.env_id,
             "image_size": self.image_size,
+            "distribution": self.distribution,
             "versions": {
                 "mujoco": mujoco.__version__,
                 "gymnasium_robotics": gymnasium_robotics.__version__,
@@ -158,11 +189,18 @@ class DoorEnv(AdroitEnv):
             self.model.body("frame").pos.copy(),
         ])
 
+    def _draw_paper_case(self, rng: np.random.Generator) -> bool:
+        self.model.body("frame").pos[:] = self._uniform(rng, PAPER_RANGES["door"])
+        return True
+
     def measures(self) -> dict[str, float]:
         return {"hinge": float(self.data.qpos[self._hinge_qpos])}
 
     def success(self, history: Sequence[Measures]) -> bool:
         return bool(history) and history[-1]["hinge"] > 1.35
+
+    def margin(self, history: Sequence[Measures]) -> float:
+        return float(history[-1]["hinge"])
 
 
 class ToolEnv(AdroitEnv):
@@ -184,29 +222,22 @@ class ToolEnv(AdroitEnv):
     def success(self, history: Sequence[Measures]) -> bool:
         return bool(history) and history[-1]["nail_dist"] < 0.01
 
+    def margin(self, history: Sequence[Measures]) -> float:
+        return float(history[-1]["nail_dist"])
+
 
 class RelocationEnv(AdroitEnv):
-    """``ball_start="fixed"`` puts the ball at x = y = 0 after every reset, as the reference does
-    (gymnasium-robotics draws it from x U(-0.15, 0.15), y U(-0.15, 0.3)); ``"env"`` keeps the
-    env's draw. The object state holds only ball *minus target*, so with a drawn ball start no
-    method can see where the ball is (KODex: 4% success on 50 cases, 20 demos, measured)."""
+    """The ``paper`` distribution puts the ball at x = y = 0, as the reference does, and draws
+    the target from the appendix's range; ``env`` keeps the env's draw of both. The object state
+    holds only ball *minus target*, so with the env's drawn ball start no method can see where the
+    ball is (KODex: 7% success on 100 cases with 50 demos, against 100% with the ball fixed)."""
 
     env_id = "AdroitHandRelocate-v1"
 
-    def __init__(self, spec: TaskSpec, image_size: int = 64, ball_start: str = "fixed") -> None:
-        if ball_start not in ("fixed", "env"):
-            raise ValueError(f"relocation: ball_start must be 'fixed' or 'env', got {ball_start!r}")
-        self.ball_start = ball_start
-        super().__init__(spec, image_size)
-
-    def reset(self, seed: int) -> Measures:
-        import mujoco
-
-        self.env.reset(seed=int(seed))
-        if self.ball_start == "fixed":
-            self.model.body("Object").pos[:2] = 0.0
-            mujoco.mj_forward(self.model, self.data)
-        return self.measures()
+    def _draw_paper_case(self, rng: np.random.Generator) -> bool:
+        self.model.body("Object").pos[:2] = 0.0
+        self.model.site("target").pos[:] = self._uniform(rng, PAPER_RANGES["relocation"])
+        return True
 
     def object_state(self) -> np.ndarray:
         return np.concatenate([
@@ -223,6 +254,9 @@ class RelocationEnv(AdroitEnv):
 
     def success(self, history: Sequence[Measures]) -> bool:
         return sum(m["ball_dist"] < 0.1 for m in history) > 10
+
+    def margin(self, history: Sequence[Measures]) -> float:
+        return float(min(m["ball_dist"] for m in history))
 
 
 PEN_DROP_HEIGHT = 0.075  # m; the env's own "dropped" threshold (reward penalty)
@@ -265,6 +299,9 @@ class ReorientationEnv(AdroitEnv):
         at_rest = last["lin_speed"] < PEN_REST_LIN_SPEED and last["ang_speed"] < PEN_REST_ANG_SPEED
         return aligned and not dropped and at_rest
 
+    def margin(self, history: Sequence[Measures]) -> float:
+        return float(max(m["cos"] for m in history))
+
 
 def _register() -> None:
     common = dict(suite="adroit", actuation="inverse_dynamics", expert="dapg")
@@ -273,6 +310,7 @@ def _register() -> None:
         horizon=70,
         camera=CameraSpec(lookat=(-0.15, -0.05, 0.2), distance=1.2, azimuth=70.0, elevation=-30.0),
         success_rule="final door hinge angle > 1.35 rad",
+        margin_rule="final door hinge angle (rad; higher is better)",
         adapter="korol.tasks.adroit:DoorEnv",
         robot_state_names=("ARTz", "ARRx", "ARRy", "ARRz", *HAND_JOINTS),
         object_state_names=("handle_x", "handle_y", "handle_z", "hinge_vel",
@@ -284,6 +322,7 @@ def _register() -> None:
         horizon=50,
         camera=CameraSpec(lookat=(0.0, -0.1, 0.12), distance=0.75, azimuth=20.0, elevation=-30.0),
         success_rule="final nail-to-goal distance < 0.01",
+        margin_rule="final nail-to-goal distance (m; lower is better)",
         adapter="korol.tasks.adroit:ToolEnv",
         robot_state_names=("ARRx", "ARRy", *HAND_JOINTS),
         object_state_names=("hammer_x", "hammer_y", "hammer_z", "hammer_rx", "hammer_ry",
@@ -296,7 +335,8 @@ def _register() -> None:
         horizon=100,
         camera=CameraSpec(lookat=(0.0, 0.0, 0.15), distance=1.1, azimuth=90.0, elevation=-40.0),
         success_rule="ball within 0.1 of the target on more than 10 steps",
-        adapter="korol.tasks.adroit:RelocationEnv", adapter_kwargs={"ball_start": "fixed"},
+        margin_rule="minimum ball-to-target distance (m; lower is better)",
+        adapter="korol.tasks.adroit:RelocationEnv",
         robot_state_names=("ARTx", "ARTy", "ARTz", "ARRx", "ARRy", "ARRz", *HAND_JOINTS),
         object_state_names=("ball_minus_target_x", "ball_minus_target_y", "ball_minus_target_z",
                             "ball_rx", "ball_ry", "ball_rz", "ball_vx", "ball_vy", "ball_vz",
@@ -309,6 +349,7 @@ def _register() -> None:
         camera=CameraSpec(lookat=(0.0, -0.2, 0.25), distance=0.5, azimuth=-45.0, elevation=-30.0),
         success_rule=("cos(pen, goal) > 0.90 on more than 10 steps, pen not dropped, "
                       "pen at rest at the end"),
+        margin_rule="best cosine between the pen's and the goal's direction (higher is better)",
         adapter="korol.tasks.adroit:ReorientationEnv",
         robot_state_names=HAND_JOINTS,
         object_state_names=("pen_x", "pen_y", "pen_z", "dir_minus_goal_x", "dir_minus_goal_y",

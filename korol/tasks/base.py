@@ -8,11 +8,18 @@ from typing import Any
 
 import numpy as np
 
+from korol.errors import KorolError
 from korol.tasks.registry import TaskSpec
 
-__all__ = ["Measures", "TaskEnv"]
+__all__ = ["DISTRIBUTIONS", "Measures", "TaskEnv"]
 
 Measures = Mapping[str, float]
+
+# Where a case's initial object state is drawn from (issue "results that mean something"):
+# ``env``: the simulator's own reset; ``paper``: the ranges of the paper's appendix "Task State
+# Space Design" (where a task's ranges equal the simulator's, or the paper gives none, the two
+# are the same draw).
+DISTRIBUTIONS = ("env", "paper")
 
 
 class TaskEnv(ABC):
@@ -21,12 +28,18 @@ class TaskEnv(ABC):
     States are float64 vectors in the spec's sizes: ``robot_state()`` (n), ``object_state()``
     (ground truth, m; for the KODex baseline), ``goal()`` (g, empty when the task has none).
     ``step`` returns the task measures after the step (e.g. the door's hinge angle); ``success``
-    applies the paper's rule to the measures of a whole episode.
+    applies the paper's rule to the measures of a whole episode, and ``margin`` says by how
+    much it was met or missed. ``distribution`` (one of ``DISTRIBUTIONS``) picks where ``reset``
+    draws the case from.
     """
 
-    def __init__(self, spec: TaskSpec, image_size: int = 64) -> None:
+    def __init__(self, spec: TaskSpec, image_size: int = 64, distribution: str = "env") -> None:
+        if distribution not in DISTRIBUTIONS:
+            raise KorolError(f"{spec.name}: unknown case distribution {distribution!r}; "
+                             f"use one of {', '.join(DISTRIBUTIONS)}")
         self.spec = spec
         self.image_size = image_size
+        self.distribution = distribution
         self._renderer = None
 
     def _render_mujoco(self, model, data) -> tuple[np.ndarray, np.ndarray]:
@@ -85,6 +98,11 @@ class TaskEnv(ABC):
     @abstractmethod
     def success(self, history: Sequence[Measures]) -> bool:
         """Return whether an episode's measures (one per step) meet the paper's rule."""
+
+    def margin(self, history: Sequence[Measures]) -> float:
+        """Return the task's margin over an episode's measures (the spec's ``margin_rule``): a
+        graded version of the success rule, e.g. the door's final hinge angle."""
+        raise NotImplementedError(f"{self.spec.name}: no margin defined")
 
     @abstractmethod
     def serialize(self) -> dict[str, Any]:

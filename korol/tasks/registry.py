@@ -51,6 +51,7 @@ class TaskSpec:
     success_rule: str  # the paper's evaluation rule, in words
     adapter: str  # "module:Class" of the TaskEnv subclass
     adapter_kwargs: dict[str, Any] = field(default_factory=dict)
+    margin_rule: str = ""  # what ``TaskEnv.margin`` returns, in words
     robot_state_names: tuple[str, ...] = ()
     object_state_names: tuple[str, ...] = ()
 

@@ -46,6 +46,8 @@ class Method(Protocol):
 _METHODS: dict[str, str] = {
     "kodex": "korol.training.kodex:KodexMethod",
     "korol": "korol.training.korol:KorolMethod",
+    "mean-plan": "korol.training.references:MeanPlanMethod",
+    "nearest-demo": "korol.training.references:NearestDemoMethod",
 }
 
 

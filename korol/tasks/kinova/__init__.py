@@ -35,6 +35,7 @@ def _register() -> None:
         name="toy-relocation", object_state_dim=10, horizon=80,
         success_rule=("at the last step the toy's centre is inside the target frame, the toy rests "
                       "on the table, the gripper is open and does not touch it"),
+        margin_rule="final offset of the toy from the target frame's centre (m; lower is better)",
         adapter="korol.tasks.kinova.adapter:ToyRelocationEnv",
         object_state_names=(*_pose_names("toy"), "target_x", "target_y", "target_z",
                             "target_yaw"),
@@ -44,6 +45,7 @@ def _register() -> None:
         name="pickup", object_state_dim=9, horizon=90,
         success_rule=("the teapot is at least 10 cm above its resting height on each of the last "
                       "5 steps and the gripper touches its handle at the last step"),
+        margin_rule="final lift of the teapot above its resting height (m; higher is better)",
         adapter="korol.tasks.kinova.adapter:TeapotPickupEnv",
         object_state_names=(*_pose_names("teapot"), "handle_x", "handle_y", "handle_z"),
         **common,
@@ -52,6 +54,7 @@ def _register() -> None:
         name="insertion", object_state_dim=10, horizon=80,
         success_rule=("at the last step the cube is inside the shape sorter wholly below its top "
                       "and the gripper does not touch it"),
+        margin_rule="final offset of the cube from the sorter hole's centre (m; lower is better)",
         adapter="korol.tasks.kinova.adapter:CubeInsertionEnv",
         object_state_names=(*_pose_names("cube"), "sorter_x", "sorter_y", "sorter_z",
                             "sorter_yaw"),

@@ -48,9 +48,10 @@ class KinovaEnv(TaskEnv):
 
     env_name: ClassVar[str]
 
-    def __init__(self, spec: TaskSpec, image_size: int = 64, osc_kp: float = 300.0,
-                 control_freq: float = 20.0) -> None:
-        super().__init__(spec, image_size)
+    def __init__(self, spec: TaskSpec, image_size: int = 64, distribution: str = "env",
+                 osc_kp: float = 300.0, control_freq: float = 20.0) -> None:
+        # The paper's Kinova tasks ran on a real robot and give no ranges: ``paper`` is our draw.
+        super().__init__(spec, image_size, distribution)
         os.environ.setdefault("MUJOCO_GL", "egl")
         import robosuite
 
@@ -160,6 +161,7 @@ class KinovaEnv(TaskEnv):
             "task": self.spec.name,
             "env_name": self.env_name,
             "image_size": self.image_size,
+            "distribution": self.distribution,
             "kwargs": {"osc_kp": self.osc_kp, "control_freq": self.control_freq},
             "robot": "Kinova3",
             "gripper": "PandaGripper",
@@ -177,6 +179,9 @@ class ToyRelocationEnv(KinovaEnv):
     def success(self, history: Sequence[Measures]) -> bool:
         return bool(history) and rules.toy_released_in_target(history[-1])
 
+    def margin(self, history: Sequence[Measures]) -> float:
+        return float(history[-1]["toy_offset"])
+
 
 class TeapotPickupEnv(KinovaEnv):
     env_name = "KorolTeapotPickup"
@@ -184,9 +189,15 @@ class TeapotPickupEnv(KinovaEnv):
     def success(self, history: Sequence[Measures]) -> bool:
         return rules.pickup_success(history)
 
+    def margin(self, history: Sequence[Measures]) -> float:
+        return float(history[-1]["lift"])
+
 
 class CubeInsertionEnv(KinovaEnv):
     env_name = "KorolCubeInsertion"
 
     def success(self, history: Sequence[Measures]) -> bool:
         return bool(history) and rules.cube_in_sorter(history[-1])
+
+    def margin(self, history: Sequence[Measures]) -> float:
+        return float(history[-1]["cube_offset"])

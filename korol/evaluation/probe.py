@@ -1,0 +1,96 @@
+"""Linear probe: how much of the ground-truth object state a learned object feature carries.
+
+A ridge regression from the feature (standardised with the training frames' mean and std, plus a
+bias) to each ground-truth object-state dimension is fitted on every frame of the training
+episodes and scored on every frame of the held-out (validation) episodes:
+
+    W = argmin_W  (1/N) ||Y - [X 1] W||^2 + ridge ||W_x||^2,
+    R^2_d = 1 - sum_t (y_td - yhat_td)^2 / sum_t (y_td - mean_t y_td)^2   (held-out frames).
+
+R^2 = 1: the dimension is a linear function of the feature; <= 0: the feature says nothing a
+constant would not. Dimensions that do not vary over the held-out frames (e.g. a fixed target)
+get no score. The same probe on the *untrained* encoder (the training run's own initialisation)
+says what training added.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from korol.data.dct import model_input
+from korol.data.store import Store
+from korol.errors import KorolError
+from korol.models.encoder import ObjectEncoder
+
+__all__ = ["ProbeResult", "encode_episodes", "linear_probe"]
+
+
+@dataclass
+class ProbeResult:
+    """R^2 per object-state dimension on the held-out frames (None: the dimension is constant)."""
+
+    r2: list[float | None]
+    names: list[str]
+
+    @property
+    def mean_r2(self) -> float | None:
+        """Mean R^2 over the dimensions that have one."""
+        values = [v for v in self.r2 if v is not None]
+        return float(np.mean(values)) if values else None
+
+    def as_dict(self) -> dict[str, object]:
+        return {"mean_r2": self.mean_r2, "r2": dict(zip(self.names, self.r2))}
+
+
+def linear_probe(train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray,
+                 test_y: np.ndarray, ridge: float = 1e-3,
+                 names: Sequence[str] | None = None) -> ProbeResult:
+    """Fit the ridge probe on (train_x (N, m), train_y (N, d)); return R^2 on the test frames."""
+    train_x, train_y = np.asarray(train_x, np.float64), np.asarray(train_y, np.float64)
+    test_x, test_y = np.asarray(test_x, np.float64), np.asarray(test_y, np.float64)
+    if len(train_x) < 2 or len(test_x) < 2:
+        raise KorolError("the linear probe needs at least 2 training and 2 held-out frames")
+    if not (np.all(np.isfinite(train_x)) and np.all(np.isfinite(test_x))):
+        raise KorolError("the object features hold non-finite values: the encoder diverged")
+    mean, std = train_x.mean(0), train_x.std(0)
+    std = np.where(std > 1e-12, std, 1.0)
+
+    def design(x: np.ndarray) -> np.ndarray:
+        return np.hstack([(x - mean) / std, np.ones((len(x), 1))])
+
+    X = design(train_x)
+    reg = ridge * np.eye(X.shape[1])
+    reg[-1, -1] = 0.0  # the bias is not shrunk
+    W = np.linalg.solve(X.T @ X / len(X) + reg, X.T @ train_y / len(X))
+    pred = design(test_x) @ W
+    sst = ((test_y - test_y.mean(0)) ** 2).sum(0)
+    sse = ((test_y - pred) ** 2).sum(0)
+    scale = np.maximum(np.abs(test_y).max(0), 1.0)
+    r2 = [None if sst[d] <= 1e-12 * scale[d] ** 2 * len(test_y) else float(1.0 - sse[d] / sst[d])
+          for d in range(test_y.shape[1])]
+    names = list(names) if names else [f"dim{d}" for d in range(test_y.shape[1])]
+    return ProbeResult(r2, names)
+
+
+@torch.no_grad()
+def encode_episodes(encoder: ObjectEncoder, store: Store, episodes: Sequence[int],
+                    with_dct: bool, batch: int = 64) -> tuple[np.ndarray, np.ndarray]:
+    """Return the features (T, m) of every frame of ``episodes`` and their object states (T, d)."""
+    encoder.eval()
+    features, objects = [], []
+    for e in episodes:
+        rgbd = store.episode(int(e), "rgbd")
+        dct = store.episode(int(e), "dct") if with_dct else None
+        goal = store.episode(int(e), "goal") if store.has("goal") else None
+        for start in range(0, len(rgbd), batch):
+            sl = slice(start, start + batch)
+            image = torch.from_numpy(model_input(rgbd[sl], dct[sl] if dct is not None else None,
+                                                 with_dct=with_dct))
+            g = torch.from_numpy(np.asarray(goal[sl], np.float32)) if goal is not None and goal.shape[1] else None
+            features.append(encoder(image, g).double().numpy())
+        objects.append(store.episode(int(e), "object_state"))
+    return np.concatenate(features), np.concatenate(objects).astype(np.float64)

@@ -1,0 +1,204 @@
+"""The comparison report: one table per task from the metrics files of ``evaluate`` and ``probe``.
+
+Rows are the methods (open loop, and closed loop where it ran), the trivial references and the
+task's expert on the same cases; columns, per case distribution, the success rate with its
+Wilson 95% interval, the mean task margin and the mean plan error against the expert; the
+linear probe's R^2 (trained / untrained encoder) for methods with a learned feature. Written as
+Markdown and CSV, with a bar chart of the success rates.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from korol.errors import KorolError
+
+__all__ = ["Row", "collect", "markdown", "replace_block", "write_csv", "bar_chart"]
+
+BEGIN, END = "<!-- report:begin -->", "<!-- report:end -->"
+
+
+@dataclass
+class Row:
+    """One method (or reference, or the expert) on one task, per distribution."""
+
+    task: str
+    method: str
+    mode: str  # "open loop" | "closed loop (k)" | "reference" | "expert"
+    by_distribution: dict[str, dict[str, Any]] = field(default_factory=dict)
+    probe: tuple[float | None, float | None] | None = None  # (trained, untrained) mean R^2
+
+
+def _read(path: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except json.JSONDecodeError as exc:
+        raise KorolError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno}); rerun its stage") from None
+
+
+def _summary(res: dict[str, Any]) -> dict[str, Any]:
+    keys = ("cases", "successes", "success_rate", "ci95_low", "ci95_high", "margin_mean",
+            "plan_rms_mean", "plan_final_rms_mean", "expert_success_rate", "expert_margin_mean")
+    return {k: res.get(k) for k in keys}
+
+
+def collect(metrics: Path, tasks: Sequence[str], methods: Sequence[str],
+            references: Sequence[str]) -> tuple[list[Row], list[Path]]:
+    """Return the report rows and the metrics files that were expected but missing."""
+    rows: list[Row] = []
+    missing: list[Path] = []
+    for task in tasks:
+        expert: Row | None = None
+        for method in [*methods, *references]:
+            for suffix in ("", "_closed_loop"):
+                if suffix and method in references:
+                    continue
+                path = metrics / task / f"{method}{suffix}.json"
+                data = _read(path)
+                if data is None:
+                    if not suffix:
+                        missing.append(path)
+                    continue
+                dists = data.get("distributions")
+                if not dists:
+                    raise KorolError(f"{path}: no 'distributions' key (written by an older "
+                                     "korol-stage evaluate); rerun evaluate")
+                replan = data[dists[0]].get("replan_every", 0)
+                mode = ("reference" if method in references else
+                        f"closed loop ({replan})" if replan else "open loop")
+                row = Row(task, method, mode, {d: _summary(data[d]) for d in dists})
+                if method == "korol" and not suffix:
+                    probe = _read(metrics / task / "korol_probe.json")
+                    if probe is not None:
+                        row.probe = (probe["trained"]["mean_r2"], probe["untrained"]["mean_r2"])
+                rows.append(row)
+                if expert is None and not suffix and all(
+                        data[d].get("expert_success_rate") is not None for d in dists):
+                    expert = Row(task, "expert", "expert", {d: {
+                        "cases": data[d]["cases"], "success_rate": data[d]["expert_success_rate"],
+                        "margin_mean": data[d]["expert_margin_mean"], "plan_rms_mean": 0.0,
+                    } for d in dists})
+        if expert is not None:
+            rows.append(expert)
+    return rows, missing
+
+
+def _pct(v: float | None) -> str:
+    return "-" if v is None else f"{100 * v:.0f}%"
+
+
+def _num(v: float | None, digits: int = 3) -> str:
+    return "-" if v is None else f"{v:.{digits}g}"
+
+
+def _distributions(rows: Sequence[Row]) -> list[str]:
+    seen: list[str] = []
+    for row in rows:
+        seen += [d for d in row.by_distribution if d not in seen]
+    return seen
+
+
+def markdown(rows: Sequence[Row], margin_rules: dict[str, str] | None = None) -> str:
+    """Return one Markdown table per task."""
+    out = io.StringIO()
+    for task in dict.fromkeys(r.task for r in rows):
+        task_rows = [r for r in rows if r.task == task]
+        dists = _distributions(task_rows)
+        cases = {d: next((r.by_distribution[d].get("cases") for r in task_rows
+                          if d in r.by_distribution), None) for d in dists}
+        out.write(f"### {task}\n\n")
+        if margin_rules and task in margin_rules:
+            out.write(f"Margin: {margin_rules[task]}. Plan error: RMS of the planned robot states "
+                      "against the expert's own trajectory from the same case. Cases per "
+                      "distribution: " + ", ".join(f"{d} {cases[d]}" for d in dists) + ".\n\n")
+        header = ["method", "mode"]
+        for d in dists:
+            header += [f"{d}: success (95% CI)", f"{d}: margin", f"{d}: plan error"]
+        header.append("probe R^2 (trained / untrained)")
+        out.write("| " + " | ".join(header) + " |\n")
+        out.write("|" + " --- |" * len(header) + "\n")
+        for r in task_rows:
+            cells = [r.method, r.mode]
+            for d in dists:
+                s = r.by_distribution.get(d)
+                if s is None:
+                    cells += ["-", "-", "-"]
+                    continue
+                ci = (f" ({_pct(s['ci95_low'])}-{_pct(s['ci95_high'])})"
+                      if s.get("ci95_low") is not None else "")
+                cells += [_pct(s.get("success_rate")) + ci, _num(s.get("margin_mean")),
+                          _num(s.get("plan_rms_mean"))]
+            cells.append("-" if r.probe is None else f"{_num(r.probe[0], 2)} / {_num(r.probe[1], 2)}")
+            out.write("| " + " | ".join(cells) + " |\n")
+        out.write("\n")
+    return out.getvalue()
+
+
+def write_csv(rows: Sequence[Row], path: Path) -> None:
+    """Write the rows in long form: one line per task, method, mode and distribution."""
+    fields = ["task", "method", "mode", "distribution", "cases", "successes", "success_rate",
+              "ci95_low", "ci95_high", "margin_mean", "plan_rms_mean", "plan_final_rms_mean",
+              "probe_r2_trained", "probe_r2_untrained"]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fields, extrasaction="ignore")
+        writer.writeheader()
+        for r in rows:
+            for d, s in r.by_distribution.items():
+                writer.writerow({"task": r.task, "method": r.method, "mode": r.mode,
+                                 "distribution": d, **s,
+                                 "probe_r2_trained": r.probe[0] if r.probe else None,
+                                 "probe_r2_untrained": r.probe[1] if r.probe else None})
+
+
+def bar_chart(rows: Sequence[Row], path: Path) -> None:
+    """Write a PNG of the success rates: one panel per task, bars per method and distribution."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    tasks = list(dict.fromkeys(r.task for r in rows))
+    dists = _distributions(rows)
+    fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks), 3.6), squeeze=False)
+    width = 0.8 / max(len(dists), 1)
+    for ax, task in zip(axes[0], tasks):
+        task_rows = [r for r in rows if r.task == task]
+        labels = [r.method if r.mode in ("open loop", "reference", "expert")
+                  else f"{r.method}\n{r.mode}" for r in task_rows]
+        x = np.arange(len(task_rows))
+        for k, d in enumerate(dists):
+            rates = [r.by_distribution.get(d, {}).get("success_rate") for r in task_rows]
+            values = np.array([np.nan if v is None else 100 * v for v in rates])
+            lo = [r.by_distribution.get(d, {}).get("ci95_low") for r in task_rows]
+            hi = [r.by_distribution.get(d, {}).get("ci95_high") for r in task_rows]
+            err = np.array([[0 if a is None else v - 100 * a for a, v in zip(lo, values)],
+                            [0 if b is None else 100 * b - v for b, v in zip(hi, values)]])
+            ax.bar(x + (k - (len(dists) - 1) / 2) * width, values, width, yerr=np.nan_to_num(err),
+                   capsize=2, label=d)
+        ax.set_title(task)
+        ax.set_xticks(x, labels, rotation=60, ha="right", fontsize=7)
+        ax.set_ylim(0, 105)
+        ax.set_ylabel("success (%)")
+    axes[0][0].legend(title="cases", fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def replace_block(text: str, block: str) -> str:
+    """Return ``text`` with the part between the report markers replaced by ``block``."""
+    start, end = text.find(BEGIN), text.find(END)
+    if start < 0 or end < start:
+        raise KorolError(f"no '{BEGIN}' ... '{END}' block to replace: add both markers on lines of their own")
+    return text[: start + len(BEGIN)] + "\n" + block.rstrip() + "\n" + text[end:]

@@ -1,0 +1,42 @@
+"""``korol-stage report``: the comparison tables (Markdown, CSV) and the success bar chart."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from stages.common import ParamsOpt, SetOpt, handle_errors, read_params
+
+
+@handle_errors
+def report(
+    metrics: Annotated[Path, typer.Option(help="Folder of the metrics JSON files.")] = Path("metrics"),
+    out: Annotated[Path, typer.Option(help="Folder for results.md and results.csv.")] = Path("reports"),
+    chart: Annotated[Path, typer.Option(help="Success-rate bar chart PNG.")] = Path("plots/report/success.png"),
+    readme: Annotated[Path | None, typer.Option(help="Also rewrite the report block of this Markdown file (e.g. README.md).")] = None,
+    params: ParamsOpt = Path("params.yaml"),
+    set_: SetOpt = None,
+) -> None:
+    """Tabulate every task x method x case distribution of params.yaml from the metrics files."""
+    from korol.errors import KorolError
+    from korol.evaluation.report import bar_chart, collect, markdown, replace_block, write_csv
+    from korol.tasks import get_task
+
+    p = read_params(params, set_)
+    tasks = list(p.base.tasks)
+    rules = {t: get_task(t).margin_rule for t in tasks}
+    rows, missing = collect(metrics, tasks, p.base.methods, p.base.references)
+    if missing:
+        raise KorolError("missing metrics files (run their evaluate stage first): "
+                         + ", ".join(str(m) for m in missing))
+    text = markdown(rows, rules)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.md").write_text(text)
+    write_csv(rows, out / "results.csv")
+    bar_chart(rows, chart)
+    if readme is not None:
+        readme.write_text(replace_block(readme.read_text(), text))
+    typer.echo(f"report of {len(tasks)} tasks, {len(rows)} rows -> {out / 'results.md'}, "
+               f"{out / 'results.csv'}, {chart}" + (f"; rewrote the block in {readme}" if readme else ""))

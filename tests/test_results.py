@@ -1,0 +1,211 @@
+"""Results that mean something: case distributions, trivial references, finer metrics, report."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from korol.data.store import open_store
+from korol.errors import KorolError
+from korol.evaluation.evaluate import CaseResult, _plan_errors, summarise
+from korol.evaluation.probe import linear_probe
+from korol.evaluation.report import BEGIN, END, collect, markdown, replace_block
+from korol.tasks import get_task
+from korol.tracking import NullTracker
+from korol.training.methods import get_method
+from korol.training.references import fit_length
+from stages.cli import app
+from tests.synthetic import make_blob_store
+
+# --- case distributions ----------------------------------------------------------------------
+
+
+@pytest.mark.sim
+def test_paper_distribution_draws_the_appendix_ranges() -> None:
+    door = {d: get_task("door").make_env(image_size=16, distribution=d) for d in ("env", "paper")}
+    try:
+        pos = {d: np.array([(env.reset(s), env.model.body("frame").pos.copy())[1] for s in range(60)])
+               for d, env in door.items()}
+    finally:
+        for env in door.values():
+            env.close()
+    lo, hi = pos["paper"].min(0), pos["paper"].max(0)
+    assert np.all(lo >= [-0.3, 0.2, 0.252]) and np.all(hi <= [0.0, 0.35, 0.402])
+    assert hi[0] > -0.1 and lo[1] < 0.24  # reaches where the env's range does not
+    assert np.all(pos["env"][:, 0] <= -0.2)  # the env's own: x U(-0.3, -0.2)
+    # the object state the methods see follows the drawn door
+    env = get_task("door").make_env(image_size=16, distribution="paper")
+    try:
+        env.reset(7)
+        assert np.allclose(env.object_state()[4:], pos["paper"][7])
+        assert env.serialize()["distribution"] == "paper"
+    finally:
+        env.close()
+
+
+@pytest.mark.sim
+def test_relocation_paper_fixes_the_ball_and_widens_the_target() -> None:
+    env = get_task("relocation").make_env(image_size=16, distribution="paper")
+    try:
+        targets = []
+        for seed in range(40):
+            env.reset(seed)
+            assert np.allclose(env.model.body("Object").pos[:2], 0.0)
+            targets.append(env.goal())
+        targets = np.array(targets)
+        assert np.abs(targets[:, :2]).max() > 0.2  # beyond the env's U(-0.2, 0.2)
+        assert np.all(np.abs(targets[:, :2]) <= 0.25)
+    finally:
+        env.close()
+
+
+def test_unknown_distribution_is_a_clear_error() -> None:
+    with pytest.raises(KorolError, match="unknown case distribution 'wide'; use one of env, paper"):
+        get_task("door").make_env(image_size=16, distribution="wide")
+
+
+# --- trivial references ----------------------------------------------------------------------
+
+
+class _Case:
+    """The part of an env a reference planner reads: the ground-truth initial object state."""
+
+    def __init__(self, object_state: np.ndarray) -> None:
+        self._o = object_state
+
+    def object_state(self) -> np.ndarray:
+        return self._o
+
+
+def test_fit_length_truncates_and_holds_the_last_row() -> None:
+    x = np.arange(6.0).reshape(3, 2)
+    assert np.array_equal(fit_length(x, 1), x[:2])
+    assert np.array_equal(fit_length(x, 4), np.vstack([x, x[-1:], x[-1:]]))
+
+
+def test_mean_plan_and_nearest_demo_plan_from_the_training_demos(tmp_path: Path, repo: Path) -> None:
+    from korol.config import load_params
+
+    store = open_store(make_blob_store(tmp_path, episodes=8, steps=10, size=16))
+    params = load_params(repo / "params.yaml")
+    train = [int(e) for e in store.train_episodes]
+    xs = [store.episode(e, "robot_state") for e in train]
+
+    spec = get_task("door")
+    mean_method = get_method("mean-plan")
+    metrics = mean_method.fit(store, params, tmp_path / "mean.pt", NullTracker())
+    planner = mean_method.load(tmp_path / "mean.pt", spec)
+    assert np.allclose(planner.plan(_Case(np.zeros(2)), 10), np.mean(xs, axis=0), atol=1e-6)
+    assert metrics["val_plan_rms"] > 0
+
+    nearest = get_method("nearest-demo")
+    nearest.fit(store, params, tmp_path / "nearest.pt", NullTracker())
+    planner = nearest.load(tmp_path / "nearest.pt", spec)
+    for k, e in enumerate(train):  # each demo's own initial object state picks that demo
+        g = store.episode(e, "object_state")[0].astype(np.float64)
+        assert np.allclose(planner.plan(_Case(g + 1e-4), 10), xs[k], atol=1e-6)
+    with pytest.raises(KorolError, match="'nearest-demo' model of task 'door', not 'mean-plan'"):
+        mean_method.load(tmp_path / "nearest.pt", spec)
+
+
+# --- finer metrics ---------------------------------------------------------------------------
+
+
+def test_plan_errors_and_summary() -> None:
+    expert = np.zeros((5, 2))
+    plan = np.zeros((5, 2))
+    plan[-1] = [3.0, 4.0]
+    rms, final = _plan_errors(plan, expert)
+    assert rms == pytest.approx(np.sqrt(25 / 10)) and final == pytest.approx(np.sqrt(25 / 2))
+    cases = [CaseResult(0, True, {}, 0, 0, margin=1.0, plan_rms=0.1, expert_success=True, expert_margin=2.0),
+             CaseResult(1, False, {}, 0, 0, margin=3.0, plan_rms=None, expert_success=False, expert_margin=1.0)]
+    s = summarise(cases)
+    assert s["margin_mean"] == 2.0 and s["plan_rms_mean"] == pytest.approx(0.1)
+    assert s["expert_success_rate"] == 0.5 and s["plan_final_rms_mean"] is None
+
+
+def test_linear_probe_known_answers() -> None:
+    rng = np.random.default_rng(0)
+    y = rng.normal(size=(400, 3))
+    y[:, 2] = 5.0  # constant: no score
+    mix = rng.normal(size=(3, 8))
+    x = y @ mix + 0.01 * rng.normal(size=(400, 8))
+    res = linear_probe(x[:300], y[:300], x[300:], y[300:], ridge=1e-6, names=["a", "b", "c"])
+    assert res.r2[0] > 0.999 and res.r2[1] > 0.999 and res.r2[2] is None
+    assert res.mean_r2 == pytest.approx(np.mean(res.r2[:2]))
+    noise = rng.normal(size=(400, 8))
+    assert linear_probe(noise[:300], y[:300], noise[300:], y[300:]).mean_r2 < 0.05
+    with pytest.raises(KorolError, match="non-finite"):
+        linear_probe(np.full((4, 2), np.nan), y[:4], x[:4, :2], y[:4])
+
+
+# --- the report ------------------------------------------------------------------------------
+
+
+def _metrics(path: Path, task: str, method: str, rates: dict[str, float], replan: int = 0) -> None:
+    data = {"task": task, "method": method, "distributions": list(rates)}
+    for d, rate in rates.items():
+        data[d] = {"cases": 10, "successes": int(10 * rate), "success_rate": rate,
+                   "ci95_low": max(rate - 0.2, 0), "ci95_high": min(rate + 0.2, 1),
+                   "margin_mean": 1.0 + rate, "plan_rms_mean": None if replan else 0.1,
+                   "plan_final_rms_mean": None, "expert_success_rate": None if replan else 0.9,
+                   "expert_margin_mean": None if replan else 1.5, "replan_every": replan}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(data))
+
+
+def _write_suite(metrics: Path, task: str = "door") -> None:
+    _metrics(metrics / task / "kodex.json", task, "kodex", {"paper": 0.7, "env": 1.0})
+    _metrics(metrics / task / "kodex_closed_loop.json", task, "kodex", {"paper": 0.5, "env": 0.8}, 10)
+    _metrics(metrics / task / "mean-plan.json", task, "mean-plan", {"paper": 0.3, "env": 0.9})
+    (metrics / task / "korol_probe.json").write_text(json.dumps(
+        {"trained": {"mean_r2": 0.61}, "untrained": {"mean_r2": 0.25}}))
+    _metrics(metrics / task / "korol.json", task, "korol", {"paper": 0.4, "env": 1.0})
+
+
+def test_report_rows_and_table(tmp_path: Path) -> None:
+    _write_suite(tmp_path)
+    rows, missing = collect(tmp_path, ["door"], ["kodex", "korol"], ["mean-plan", "nearest-demo"])
+    assert missing == [tmp_path / "door" / "nearest-demo.json"]
+    assert [(r.method, r.mode) for r in rows] == [
+        ("kodex", "open loop"), ("kodex", "closed loop (10)"), ("korol", "open loop"),
+        ("mean-plan", "reference"), ("expert", "expert")]
+    assert rows[2].probe == (0.61, 0.25)
+    assert rows[-1].by_distribution["paper"]["success_rate"] == 0.9
+    table = markdown(rows, {"door": "final hinge angle"})
+    assert "| kodex | open loop | 70% (50%-90%) | 1.7 | 0.1 | 100% (80%-100%) | 2 | 0.1 | - |" in table
+    assert "| korol | open loop | 40% (20%-60%) |" in table and "0.61 / 0.25" in table
+
+
+def test_report_cli_writes_tables_chart_and_readme_block(tmp_path: Path, repo: Path) -> None:
+    metrics = tmp_path / "metrics"
+    _write_suite(metrics)
+    _metrics(metrics / "door" / "nearest-demo.json", "door", "nearest-demo", {"paper": 0.5, "env": 1.0})
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\n\n{BEGIN}\nold\n{END}\n\nafter\n")
+    args = ["report", "--metrics", str(metrics), "--out", str(tmp_path / "reports"),
+            "--chart", str(tmp_path / "success.png"), "--params", str(repo / "params.yaml"),
+            "--set", "base.tasks=[door]"]
+    result = CliRunner().invoke(app, [*args, "--readme", str(readme)])
+    assert result.exit_code == 0, result.output
+    text = (tmp_path / "reports" / "results.md").read_text()
+    assert "### door" in text and "nearest-demo" in text
+    assert "old" not in readme.read_text() and "after" in readme.read_text() and "### door" in readme.read_text()
+    lines = (tmp_path / "reports" / "results.csv").read_text().splitlines()
+    assert lines[0].startswith("task,method,mode,distribution") and len(lines) == 1 + 6 * 2
+    assert (tmp_path / "success.png").stat().st_size > 5000
+
+    (metrics / "door" / "korol.json").unlink()
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2 and "missing metrics files" in result.output
+    assert len([ln for ln in result.output.splitlines() if ln.strip()]) == 1
+
+
+def test_replace_block_needs_both_markers() -> None:
+    assert replace_block(f"a\n{BEGIN}\nx\n{END}\n", "new") == f"a\n{BEGIN}\nnew\n{END}\n"
+    with pytest.raises(KorolError, match="no '<!-- report:begin -->'"):
+        replace_block("no markers", "new")
