@@ -1,0 +1,84 @@
+"""End to end: the real ``dvc repro`` over every stage of dvc.yaml on a tiny profile, one ADROIT
+and one Kinova task, in a temporary copy of the pipeline; then a second repro has nothing to do."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+TINY = {
+    "base": {"tasks": ["door", "insertion"], "methods": ["kodex", "korol"],
+             "references": ["mean-plan", "nearest-demo"]},
+    "generate_demos": {"num_demos": 2, "image_size": 16, "workers": 1},
+    "build_dataset": {"chunk_frames": 64},
+    "train_controller": {"epochs": 2, "patience": 2},
+    "train": {"epochs": 2, "iterations_per_epoch": 1, "refit_every": 1, "batch_size": 2, "horizon": 10},
+    "evaluate": {"cases": 2, "workers": 1, "videos": 1, "closed_loop_replan_every": 40,
+                 "distributions": ["paper", "env"]},
+    "export_cam": {"frames": 3},
+}
+
+
+def _tiny_params(repo: Path) -> dict:
+    params = yaml.safe_load((repo / "params.yaml").read_text())
+    for section, values in TINY.items():
+        params[section].update(values)
+    return params
+
+
+def _run(args: list[str], cwd: Path, env: dict[str, str], timeout: int = 900) -> str:
+    out = subprocess.run(args, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout)
+    assert out.returncode == 0, f"{' '.join(args)} failed:\n{out.stdout[-3000:]}\n{out.stderr[-3000:]}"
+    return out.stdout + out.stderr
+
+
+@pytest.mark.sim
+def test_dvc_repro_runs_every_stage_then_does_nothing(repo: Path, tmp_path: Path, dapg_dir: Path) -> None:
+    work = tmp_path / "pipeline"
+    for folder in ("korol", "stages"):
+        shutil.copytree(repo / folder, work / folder, ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copy(repo / "dvc.yaml", work / "dvc.yaml")
+    (work / "params.yaml").write_text(yaml.safe_dump(_tiny_params(repo), sort_keys=False))
+    bin_dir = Path(sys.executable).parent
+    env = {**os.environ, "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}", "MUJOCO_GL": "egl",
+           "KOROL_DAPG_DIR": str(dapg_dir), "KOROL_TRACKING": "on"}
+    env.pop("MLFLOW_TRACKING_URI", None)  # each stage logs to the copy's own mlflow.db
+    dvc = str(bin_dir / "dvc")
+    _run([dvc, "init", "--no-scm", "-q"], work, env)
+
+    log = _run([dvc, "repro"], work, env)
+    stages = _run([dvc, "stage", "list", "--name-only"], work, env).split()
+    assert len(stages) == 31 and all(f"Running stage '{s}'" in log for s in stages), log[-2000:]
+
+    for task in TINY["base"]["tasks"]:
+        for method in ("kodex", "korol", "mean-plan", "nearest-demo"):
+            res = json.loads((work / "metrics" / task / f"{method}.json").read_text())
+            assert res["distributions"] == ["paper", "env"]
+            assert res["paper"]["cases"] == 2 and res["env"]["expert_success_rate"] is not None
+        probe = json.loads((work / "metrics" / task / "korol_probe.json").read_text())
+        assert {"trained", "untrained"} <= probe.keys()
+        assert (work / "plots/cam" / task / "strip.png").stat().st_size > 1000
+    table = (work / "reports/results.md").read_text()
+    assert "### door" in table and "### insertion" in table and "nearest-demo" in table
+    assert (work / "plots/report/success.png").stat().st_size > 5000
+
+    again = _run([dvc, "repro"], work, env)
+    assert "Running stage" not in again and "up to date" in again, again
+    shown = _run([dvc, "metrics", "show"], work, env)
+    assert "paper.success_rate" in shown and "metrics/insertion/korol.json" in shown
+
+    from mlflow.tracking import MlflowClient
+
+    client = MlflowClient(tracking_uri=f"sqlite:///{work / 'mlflow.db'}")
+    for task in TINY["base"]["tasks"]:
+        experiment = client.get_experiment_by_name(task)
+        runs = client.search_runs([experiment.experiment_id])
+        names = {r.info.run_name for r in runs}
+        assert {"evaluate-kodex", "evaluate-korol", "train-korol", "export-cam"} <= names, names
