@@ -2,7 +2,7 @@
 # Every key is required and checked (korol/config.py); `--set section.key=value` overrides one.
 base:
   seed: 0
-  tasks: [door, relocation, insertion]
+  tasks: [door, tool, relocation, reorientation, toy-relocation, pickup, insertion]
   methods: [kodex, korol]
   references: [mean-plan, nearest-demo]   # trivial references, evaluated on the same cases
   device: cpu            # cpu | cuda | auto

@@ -50,11 +50,22 @@ def evaluate(
     run_name = f"evaluate-{method}" + (f"-replan{cfg.replan_every}" if cfg.replan_every else "")
     results = {"task": task, "method": method, "distributions": list(cfg.distributions),
                "demo_distribution": p.generate_demos.distribution}
+    ran: dict[str, str] = {}  # drawn distribution -> the name it ran under
     with make_tracker(task, run_name, enabled=track, stage="evaluate", method=method,
                       replan_every=str(cfg.replan_every)) as tracker:
         tracker.log_params({"evaluate": {**cfg.model_dump(), "cases": n_cases}, "task": task,
                             "method": method, "demo_distribution": p.generate_demos.distribution})
         for distribution in cfg.distributions:
+            drawn = distribution if spec.paper_cases_differ else "env"
+            if drawn in ran:  # the same draw under another name (e.g. paper = env for tool)
+                results[distribution] = {**results[ran[drawn]], "distribution": distribution,
+                                         "same_cases_as": ran[drawn]}
+                typer.echo(f"{task}: the {distribution} distribution is the {ran[drawn]} one "
+                           "for this task; its results are reused")
+                tracker.log_metrics({f"{distribution}.{k}": results[distribution][k] for k in SUMMARY
+                                     if results[distribution].get(k) is not None})
+                continue
+            ran[drawn] = distribution
             eval_cfg = EvalConfig(
                 task=task, method=method, model=str(model), controller=str(controller),
                 controller_state=cfg.controller_state, image_size=p.generate_demos.image_size,

@@ -62,6 +62,8 @@ def test_dvc_repro_runs_every_stage_then_does_nothing(repo: Path, tmp_path: Path
             res = json.loads((work / "metrics" / task / f"{method}.json").read_text())
             assert res["distributions"] == ["paper", "env"]
             assert res["paper"]["cases"] == 2 and res["env"]["expert_success_rate"] is not None
+            # insertion's paper cases are the env's (the paper gives no ranges): run once
+            assert ("same_cases_as" in res["env"]) == (task == "insertion")
         probe = json.loads((work / "metrics" / task / "korol_probe.json").read_text())
         assert {"trained", "untrained"} <= probe.keys()
         assert (work / "plots/cam" / task / "strip.png").stat().st_size > 1000

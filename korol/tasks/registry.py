@@ -52,6 +52,9 @@ class TaskSpec:
     adapter: str  # "module:Class" of the TaskEnv subclass
     adapter_kwargs: dict[str, Any] = field(default_factory=dict)
     margin_rule: str = ""  # what ``TaskEnv.margin`` returns, in words
+    # whether the ``paper`` case distribution differs from the simulator's own (``env``); where it
+    # does not, the two are one draw and evaluate runs the cases once
+    paper_cases_differ: bool = False
     robot_state_names: tuple[str, ...] = ()
     object_state_names: tuple[str, ...] = ()
 
