@@ -85,15 +85,14 @@ stages:
       - base.seed
       - base.device
       - train
-    outs:
-      - models/${item.task}/${item.method}.pt
     metrics:
       - metrics/${item.task}/${item.method}_train.json:
           cache: false
-    plots:
+    outs:
+      - models/${item.task}/${item.method}.pt
+      # per-epoch curves (KOROL: losses, refits, K's spectral radius); report draws them
       - plots/train/${item.task}/${item.method}.csv:
           cache: false
-          x: epoch
 
   train_reference:
     # the trivial references (korol/training/references.py): fitted in seconds from the store
@@ -243,11 +242,14 @@ stages:
             cache: false
 
   report:
-    cmd: korol-stage report --metrics metrics --out reports --chart plots/report/success.png
+    cmd: >-
+      korol-stage report --metrics metrics --out reports --chart plots/report/success.png
+      --curves plots/train --loss-chart plots/report/loss.png
     deps:
       - stages/report.py
       - korol/evaluation/report.py
       - metrics
+      - plots/train
     params:
       - base.tasks
       - base.methods
@@ -259,4 +261,6 @@ stages:
           cache: false
     plots:
       - plots/report/success.png:
+          cache: false
+      - plots/report/loss.png:
           cache: false

@@ -15,13 +15,16 @@ def report(
     metrics: Annotated[Path, typer.Option(help="Folder of the metrics JSON files.")] = Path("metrics"),
     out: Annotated[Path, typer.Option(help="Folder for results.md and results.csv.")] = Path("reports"),
     chart: Annotated[Path, typer.Option(help="Success-rate bar chart PNG.")] = Path("plots/report/success.png"),
+    curves: Annotated[Path, typer.Option(help="Folder of the training curves (<task>/korol.csv).")] = Path("plots/train"),
+    loss_chart: Annotated[Path, typer.Option(help="KOROL loss-curve PNG.")] = Path("plots/report/loss.png"),
     readme: Annotated[Path | None, typer.Option(help="Also rewrite the report block of this Markdown file (e.g. README.md).")] = None,
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
 ) -> None:
     """Tabulate every task x method x case distribution of params.yaml from the metrics files."""
     from korol.errors import KorolError
-    from korol.evaluation.report import bar_chart, collect, markdown, replace_block, write_csv
+    from korol.evaluation.report import (bar_chart, collect, loss_curves, markdown, replace_block,
+                                         write_csv)
     from korol.tasks import get_task
 
     p = read_params(params, set_)
@@ -36,7 +39,10 @@ def report(
     (out / "results.md").write_text(text)
     write_csv(rows, out / "results.csv")
     bar_chart(rows, chart)
+    korol_curves = {t: curves / t / "korol.csv" for t in tasks if (curves / t / "korol.csv").is_file()}
+    if korol_curves:
+        loss_curves(korol_curves, loss_chart)
     if readme is not None:
         readme.write_text(replace_block(readme.read_text(), text))
     typer.echo(f"report of {len(tasks)} tasks, {len(rows)} rows -> {out / 'results.md'}, "
-               f"{out / 'results.csv'}, {chart}" + (f"; rewrote the block in {readme}" if readme else ""))
+               f"{out / 'results.csv'}, {chart}" + (f", {loss_chart}" if korol_curves else "") + (f"; rewrote the block in {readme}" if readme else ""))

@@ -19,7 +19,7 @@ from typing import Any
 
 from korol.errors import KorolError
 
-__all__ = ["Row", "collect", "markdown", "replace_block", "write_csv", "bar_chart"]
+__all__ = ["Row", "bar_chart", "collect", "loss_curves", "markdown", "replace_block", "write_csv"]
 
 BEGIN, END = "<!-- report:begin -->", "<!-- report:end -->"
 
@@ -190,6 +190,35 @@ def bar_chart(rows: Sequence[Row], path: Path) -> None:
         ax.set_ylim(0, 105)
         ax.set_ylabel("success (%)")
     axes[0][0].legend(title="cases", fontsize=7)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def loss_curves(curves: dict[str, Path], path: Path) -> None:
+    """Write a PNG of KOROL's training curves (``plots/train/<task>/korol.csv``): train and
+    validation rollout loss per epoch, one panel per task, a dashed line at every refit of K (as
+    the paper's figure "Training and Validation Loss Curves")."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(curves), figsize=(4.2 * len(curves), 3.2), squeeze=False)
+    for ax, (task, csv_path) in zip(axes[0], curves.items()):
+        with csv_path.open() as f:
+            table = list(csv.DictReader(f))
+        epoch = [int(float(r["epoch"])) for r in table]
+        for key, style in (("train_loss", "-"), ("val_loss", "-")):
+            ax.plot(epoch, [float(r[key]) for r in table], style, label=key.replace("_", " "))
+        for e, r in zip(epoch, table):
+            if float(r["refit"]):
+                ax.axvline(e, color="grey", ls="--", lw=0.8)
+        ax.set_title(f"{task} (dashed: refit of K)", fontsize=9)
+        ax.set_xlabel("epoch")
+        ax.set_ylabel("rollout L1 loss")
+    axes[0][0].legend(fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
