@@ -13,11 +13,12 @@ export PYOPENGL_PLATFORM ?= egl
 export KOROL_DAPG_DIR ?= $(firstword $(wildcard $(CURDIR)/../shared/experts/dapg /work/shared/experts/dapg))
 DEBIAN_PACKAGES := libegl1 libgl1 libgl1-mesa-dri libglib2.0-0
 
-.PHONY: help setup sysdeps test test-all repro bench bench-koopman bench-demos bench-dataset bench-korol clean-venv
+.PHONY: help setup sysdeps test test-all repro repro-paper bench bench-koopman bench-demos bench-dataset bench-korol clean-venv
 
 help:
 	@echo "make test           run the default test suite (sets everything up first)"
 	@echo "make repro          run the whole pipeline: dvc repro"
+	@echo "make repro-paper    queue the paper profile, 5 seeds, as dvc experiments (GPU machine)"
 	@echo "make test-all       tests including the slow ones"
 	@echo "make bench          every benchmark below (after make repro: they read its data)"
 	@echo "make bench-koopman  time the Koopman fit at p = 633"
@@ -55,6 +56,19 @@ test-all: setup
 
 repro: setup
 	$(VENV)/bin/dvc repro
+
+# The paper profile (GPU machine): 256x256 RGB-D, 200 demos, 300 epochs of about one pass over
+# the training windows, refit every 50, 200 cases; 5 training seeds, each a queued experiment.
+PAPER_PARAMS := -S generate_demos.num_demos=200 -S generate_demos.max_attempts=400 \
+  -S generate_demos.image_size=256 -S generate_demos.workers=8 -S train.epochs=300 \
+  -S train.iterations_per_epoch=600 -S train.refit_every=50 -S base.device=auto \
+  -S evaluate.cases=200 -S evaluate.first_seed=100000 -S evaluate.workers=8
+repro-paper: setup
+	for seed in 0 1 2 3 4; do \
+	  $(VENV)/bin/dvc exp run --queue -n paper-seed$$seed $(PAPER_PARAMS) -S base.seed=$$seed || exit 1; \
+	done
+	$(VENV)/bin/dvc queue start --jobs 1
+	@echo "queued; follow with: dvc queue status, then dvc exp show"
 
 bench: bench-koopman bench-dataset bench-korol bench-demos
 

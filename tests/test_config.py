@@ -83,3 +83,16 @@ def test_missing_file_and_broken_yaml(tmp_path: Path) -> None:
     bad = tmp_path / "bad.yaml"
     bad.write_text("base: [unclosed\n")
     assert "not valid YAML" in _one_line_error(bad)
+
+
+def test_the_paper_profile_of_the_makefile_is_valid_params(repo: Path) -> None:
+    """``make repro-paper`` passes its ``-S`` overrides to dvc: they must name real keys."""
+    import re
+
+    text = (repo / "Makefile").read_text().replace("\\\n", " ")
+    line = next(ln for ln in text.splitlines() if ln.startswith("PAPER_PARAMS"))
+    overrides = re.findall(r"-S (\S+)", line)
+    assert len(overrides) >= 10
+    p = load_params(repo / "params.yaml", [*overrides, "base.seed=4"])
+    assert p.generate_demos.image_size == 256 and p.generate_demos.num_demos == 200
+    assert p.train.epochs == 300 and p.evaluate.cases == 200
