@@ -159,6 +159,19 @@ def write_csv(rows: Sequence[Row], path: Path) -> None:
                                  "probe_r2_untrained": r.probe[1] if r.probe else None})
 
 
+def _panels(n: int, height: float, columns: int = 4):
+    """Return a figure and its first ``n`` axes on a grid of at most ``columns`` per row."""
+    import matplotlib.pyplot as plt
+
+    cols = min(n, columns)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, height * rows), squeeze=False)
+    flat = list(axes.ravel())
+    for ax in flat[n:]:
+        ax.set_visible(False)
+    return fig, flat[:n]
+
+
 def bar_chart(rows: Sequence[Row], path: Path) -> None:
     """Write a PNG of the success rates: one panel per task, bars per method and distribution."""
     import matplotlib
@@ -169,9 +182,9 @@ def bar_chart(rows: Sequence[Row], path: Path) -> None:
 
     tasks = list(dict.fromkeys(r.task for r in rows))
     dists = _distributions(rows)
-    fig, axes = plt.subplots(1, len(tasks), figsize=(4.2 * len(tasks), 3.6), squeeze=False)
+    fig, axes = _panels(len(tasks), 3.8)
     width = 0.8 / max(len(dists), 1)
-    for ax, task in zip(axes[0], tasks):
+    for ax, task in zip(axes, tasks):
         task_rows = [r for r in rows if r.task == task]
         labels = [r.method if r.mode in ("open loop", "reference", "expert")
                   else f"{r.method}\n{r.mode}" for r in task_rows]
@@ -190,7 +203,7 @@ def bar_chart(rows: Sequence[Row], path: Path) -> None:
         ax.set_xticks(x, labels, rotation=60, ha="right", fontsize=7)
         ax.set_ylim(0, 105)
         ax.set_ylabel("success (%)")
-    axes[0][0].legend(title="cases", fontsize=7)
+    axes[0].legend(title="cases", fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
@@ -206,8 +219,8 @@ def loss_curves(curves: dict[str, Path], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, len(curves), figsize=(4.2 * len(curves), 3.2), squeeze=False)
-    for ax, (task, csv_path) in zip(axes[0], curves.items()):
+    fig, axes = _panels(len(curves), 3.2)
+    for ax, (task, csv_path) in zip(axes, curves.items()):
         with csv_path.open() as f:
             table = list(csv.DictReader(f))
         epoch = [int(float(r["epoch"])) for r in table]
@@ -219,7 +232,7 @@ def loss_curves(curves: dict[str, Path], path: Path) -> None:
         ax.set_title(f"{task} (dashed: refit of K)", fontsize=9)
         ax.set_xlabel("epoch")
         ax.set_ylabel("rollout L1 loss")
-    axes[0][0].legend(fontsize=7)
+    axes[0].legend(fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
