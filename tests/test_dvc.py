@@ -8,7 +8,8 @@ from pathlib import Path
 
 import yaml
 
-STAGES = ["generate_demos", "build_dataset", "train_controller", "train", "evaluate"]
+STAGES = ["generate_demos", "build_dataset", "train_controller", "train", "train_reference",
+          "evaluate", "evaluate_closed_loop", "evaluate_reference", "probe", "export_cam"]
 
 
 def test_dvc_lists_every_stage_for_every_task(repo: Path) -> None:
@@ -17,6 +18,7 @@ def test_dvc_lists_every_stage_for_every_task(repo: Path) -> None:
     assert out.returncode == 0, out.stderr
     names = {line.split()[0] for line in out.stdout.splitlines() if line.strip()}
     tasks = yaml.safe_load((repo / "params.yaml").read_text())["base"]["tasks"]
+    assert "report" in names
     for task in tasks:
         for stage in STAGES:
             assert any(n == f"{stage}@{task}" or n.startswith(f"{stage}@{task}-") for n in names), (
@@ -28,3 +30,11 @@ def test_metrics_and_plots_are_declared(repo: Path) -> None:
     pipeline = yaml.safe_load((repo / "dvc.yaml").read_text())
     assert "metrics" in pipeline["stages"]["evaluate"]
     assert "plots" in pipeline["stages"]["train_controller"]["do"]
+
+
+def test_editing_the_viz_code_reruns_export_cam_only(repo: Path) -> None:
+    """Exact deps: korol/viz is a dependency of export_cam and of no training stage."""
+    pipeline = yaml.safe_load((repo / "dvc.yaml").read_text())["stages"]
+    for name, stage in pipeline.items():
+        deps = (stage.get("do") or stage)["deps"]
+        assert ("korol/viz" in deps) == (name == "export_cam"), name
