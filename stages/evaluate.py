@@ -51,6 +51,8 @@ def evaluate(
     results = {"task": task, "method": method, "distributions": list(cfg.distributions),
                "demo_distribution": p.generate_demos.distribution}
     ran: dict[str, str] = {}  # drawn distribution -> the name it ran under
+    execution = (f"controller sees the {cfg.controller_state} state"
+                 if spec.actuation == "inverse_dynamics" else "plan tracked by OSC")
     with make_tracker(task, run_name, enabled=track, stage="evaluate", method=method,
                       replan_every=str(cfg.replan_every)) as tracker:
         tracker.log_params({"evaluate": {**cfg.model_dump(), "cases": n_cases}, "task": task,
@@ -82,7 +84,7 @@ def evaluate(
                 f"{task}: {method} on the {distribution} distribution succeeded in "
                 f"{res['successes']}/{res['cases']} unseen cases ({res['success_rate']:.1%}, 95% CI "
                 f"{res['ci95_low']:.1%}-{res['ci95_high']:.1%}; seeds {seeds[0]}..{seeds[-1]}, "
-                f"controller sees the {cfg.controller_state} state, "
+                f"{execution}, "
                 f"{'open loop' if not cfg.replan_every else f're-planning every {cfg.replan_every} steps'})"
             )
         out.parent.mkdir(parents=True, exist_ok=True)

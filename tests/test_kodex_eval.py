@@ -63,6 +63,7 @@ def test_wilson_interval_known_values() -> None:
     assert hi == 1.0 and lo == pytest.approx(0.8389, abs=1e-4)
     lo, hi = wilson_interval(5, 10)
     assert (lo, hi) == (pytest.approx(0.2366, abs=1e-4), pytest.approx(0.7634, abs=1e-4))
+    assert wilson_interval(50, 50)[1] == 1.0 and wilson_interval(0, 50)[0] == 0.0  # exact ends
 
 
 @pytest.fixture(scope="module")
