@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated
 
@@ -26,6 +25,7 @@ def evaluate(
     track: TrackOpt = True,
 ) -> None:
     """Run the method on unseen seeds; success rate with a 95% interval."""
+    from korol.atomic import write_json
     from korol.errors import KorolError
     from korol.evaluation.evaluate import EvalConfig, evaluate as run
     from korol.tasks import get_task
@@ -87,10 +87,7 @@ def evaluate(
                 f"{execution}, "
                 f"{'open loop' if not cfg.replan_every else f're-planning every {cfg.replan_every} steps'})"
             )
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(out.name + ".tmp")
-        tmp.write_text(json.dumps(results, indent=1))
-        tmp.replace(out)
+        write_json(out, results)
         tracker.log_artifact(out)
         for distribution in cfg.distributions:
             for video in results[distribution]["videos"]:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated
 
@@ -24,6 +23,7 @@ def probe(
     """Ridge-regress the object state on the learned feature; R^2 on held-out episodes."""
     import torch
 
+    from korol.atomic import write_json
     from korol.data.store import open_store
     from korol.evaluation.probe import encode_episodes, linear_probe
     from korol.tasks import get_task
@@ -50,10 +50,7 @@ def probe(
         tracker.log_params({"probe_ridge": p.evaluate.probe_ridge, "task": task, "method": "korol"})
         tracker.log_metrics({f"probe_r2_{k}": results[k]["mean_r2"] for k in ("trained", "untrained")
                              if results[k]["mean_r2"] is not None})
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(out.name + ".tmp")
-        tmp.write_text(json.dumps(results, indent=1))
-        tmp.replace(out)
+        write_json(out, results)
         tracker.log_artifact(out)
 
     def fmt(v: float | None) -> str:

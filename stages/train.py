@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated
 
@@ -24,6 +23,7 @@ def train(
     track: TrackOpt = True,
 ) -> None:
     """Train a method's model (KOROL: feature extractor and Koopman operator)."""
+    from korol.atomic import write_json
     from korol.data.store import open_store
     from korol.tasks import get_task
     from korol.tracking import make_tracker
@@ -40,7 +40,6 @@ def train(
                             "method": method})
         summary = impl.fit(store, p, out, tracker, plots_dir=plots or Path("plots/train") / task)
         tracker.log_metrics(summary)
-    metrics.parent.mkdir(parents=True, exist_ok=True)
-    metrics.write_text(json.dumps({"task": task, "method": method, **summary}, indent=1))
+    write_json(metrics, {"task": task, "method": method, **summary})
     shown = ", ".join(f"{k} {v:.4g}" for k, v in summary.items())
     typer.echo(f"{task}: {method} model {out} ({shown})")

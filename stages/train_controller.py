@@ -22,10 +22,9 @@ def train_controller(
     track: TrackOpt = True,
 ) -> None:
     """Fit the inverse-dynamics MLP on consecutive robot states (ADROIT tasks)."""
-    import json
-
     import numpy as np
 
+    from korol.atomic import write_json
     from korol.data.store import open_store
     from korol.models.controller import save_controller
     from korol.tasks import get_task
@@ -41,7 +40,7 @@ def train_controller(
     loss_csv = metrics.with_name("controller_loss.csv")
     if spec.actuation == "pose_tracking":
         save_controller(out, None, task)
-        metrics.write_text(json.dumps({"task": task, "kind": "pose_tracking"}, indent=1))
+        write_json(metrics, {"task": task, "kind": "pose_tracking"})
         loss_csv.write_text("epoch,train_loss,val_loss\n")  # no curve: nothing is trained
         typer.echo(f"{task}: pose tracking executes plans directly; no controller to train ({out})")
         return
@@ -64,7 +63,7 @@ def train_controller(
             "replay_episodes": len(store.val_episodes),
         }
         tracker.log_metrics({k: v for k, v in summary.items() if isinstance(v, float)})
-    metrics.write_text(json.dumps(summary, indent=1))
+    write_json(metrics, summary)
     with loss_csv.open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=["epoch", "train_loss", "val_loss"])
         writer.writeheader()

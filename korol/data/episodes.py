@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 
+from korol.atomic import atomic_file
 from korol.errors import KorolError
 
 __all__ = ["DEPTH_SCALE", "Episode", "EpisodeInfo", "episode_path", "read_episode",
@@ -111,15 +112,12 @@ def write_episode(folder: str | Path, episode: Episode) -> Path:
     for key in ("spec", "env", "generator"):
         arrays[key] = np.array(json.dumps(getattr(episode, key), sort_keys=True))
     path = episode_path(folder, episode.seed)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **arrays)
-    with open(tmp, "wb") as f:
+    with atomic_file(path) as tmp, open(tmp, "wb") as f:
         f.write(buffer.getvalue())
         f.flush()
         os.fsync(f.fileno())
-    os.replace(tmp, path)
     return path
 
 

@@ -23,21 +23,21 @@ Root attributes: ``korol_store`` (layout version), ``task`` and ``spec``, ``vers
 ``sources`` (sha256 of every episode file), ``chunk_bytes`` (size of every chunk file, so
 ``open_store`` detects a truncated chunk without reading the data).
 
-A store is built under a temporary name beside the output and renamed when complete, so a crash
-never leaves a half store at the output path.
+A store is built under a temporary name beside the output and renamed when complete
+(``korol.atomic.atomic_dir``), so a crash never leaves a half store at the output path.
 """
 
 from __future__ import annotations
 
 import hashlib
 import os
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from korol.atomic import atomic_dir
 from korol.data.dct import dct2, normalise_rgbd
 from korol.data.episodes import Episode, depth_to_mm, mm_to_metres, read_episode, read_episode_info
 from korol.data.split import split_episodes
@@ -209,11 +209,7 @@ def build_store(
     train, val = split_episodes(len(files), val_fraction, seed)
     train_set = set(train.tolist())
 
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    try:
+    with atomic_dir(out) as tmp:
         first = read_episode(files[0])
         dims = {"robot_state": first.robot_state.shape[1], "action": first.action.shape[1],
                 "object_state": first.object_state.shape[1], "goal": first.goal.shape[1]}
@@ -268,12 +264,6 @@ def build_store(
             "sources": {f.name: _sha256(f) for f, *_ in episodes_meta},
         })
         root.attrs["chunk_bytes"] = _chunk_sizes(tmp)
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     size = sum(_chunk_sizes(out).values())
     return StoreReport(out, len(files), total, size, time.perf_counter() - start, raw)
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import multiprocessing
-import os
 import time
 from collections.abc import Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -23,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from korol.atomic import TMP_SUFFIX, write_json
 from korol.data.episodes import Episode, depth_to_mm, episode_path, read_episode, write_episode
 from korol.errors import KorolError
 from korol.experts import Expert, make_expert
@@ -159,16 +159,10 @@ def _read_manifest(out: Path) -> dict[str, Any] | None:
         return {}  # unreadable: treat as foreign, regenerate
 
 
-def _write_json(path: Path, data: dict[str, Any]) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1, sort_keys=True))
-    os.replace(tmp, path)
-
-
 def _prepare_folder(out: Path, fingerprint: dict[str, Any]) -> tuple[set[int], set[int]]:
     """Return (seeds with episode files, rejected seeds) usable from an earlier run."""
     out.mkdir(parents=True, exist_ok=True)
-    for tmp in out.glob("*.tmp"):
+    for tmp in out.glob(f"*{TMP_SUFFIX}"):  # left by a killed run
         tmp.unlink()
     manifest = _read_manifest(out)
     files = sorted(out.glob("episode_*.npz"))
@@ -250,7 +244,8 @@ def generate_demos(task: str, out: str | Path, cfg: DemoConfig, progress: bool =
                 bar.update(1)
             else:
                 rejected.add(episode.seed)
-            _write_json(out / MANIFEST, {"fingerprint": fingerprint, "rejected": sorted(rejected)})
+            write_json(out / MANIFEST, {"fingerprint": fingerprint, "rejected": sorted(rejected)},
+                       sort_keys=True)
             if len(selection()) >= cfg.num_demos and all(
                 s in done or s in rejected for s in seeds if s <= max(selection())
             ):
@@ -270,8 +265,8 @@ def generate_demos(task: str, out: str | Path, cfg: DemoConfig, progress: bool =
         render_frames_per_s=timings["frames"] / timings["render_s"] if timings["render_s"] else float("nan"),
         bytes_per_episode=float(np.mean(sizes)) if sizes else 0.0,
     )
-    _write_json(out / MANIFEST, {"fingerprint": fingerprint, "rejected": sorted(rejected),
-                                 "kept": kept, "complete": len(kept) >= cfg.num_demos})
+    write_json(out / MANIFEST, {"fingerprint": fingerprint, "rejected": sorted(rejected),
+                                "kept": kept, "complete": len(kept) >= cfg.num_demos}, sort_keys=True)
     if len(kept) < cfg.num_demos:
         raise KorolError(
             f"{task}: only {len(kept)} of {cfg.num_demos} episodes met the success rule in "

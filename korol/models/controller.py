@@ -12,6 +12,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from korol.atomic import save_torch
 from korol.errors import KorolError
 
 __all__ = ["InverseDynamics", "load_controller", "save_controller"]
@@ -65,17 +66,13 @@ class InverseDynamics(nn.Module):
 
 def save_controller(path: str | Path, model: InverseDynamics | None, task: str, **extra: Any) -> None:
     """Save a controller checkpoint (plain state dict and config; ``None``: pose tracking)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     if model is None:
         payload = {"kind": "pose_tracking", "task": task, **extra}
     else:
         payload = {"kind": "inverse_dynamics", "task": task, "n": model.n,
                    "action_dim": model.action_dim, "widths": list(model.widths),
                    "state_dict": model.state_dict(), **extra}
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    tmp.replace(path)
+    save_torch(path, payload)
 
 
 def load_controller(path: str | Path, task: str | None = None) -> InverseDynamics | None:

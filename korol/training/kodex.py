@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from korol.atomic import save_torch
 from korol.config import Params
 from korol.data.store import Store
 from korol.koopman import fit_operator, lift, lifted_dim, rollout, unlift
@@ -73,11 +74,8 @@ class KodexMethod:
             (plots_dir / f"{self.name}.csv").write_text(
                 "epoch,train_plan_rms,val_plan_rms\n"
                 f"0,{metrics['train_plan_rms']},{metrics['val_plan_rms']}\n")
-        out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(out.name + ".tmp")
-        torch.save({"method": self.name, "task": store.task, "n": n, "m": m,
-                    "K": torch.from_numpy(K), "fit": asdict(info), "ridge": params.train.ridge}, tmp)
-        tmp.replace(out)
+        save_torch(out, {"method": self.name, "task": store.task, "n": n, "m": m,
+                         "K": torch.from_numpy(K), "fit": asdict(info), "ridge": params.train.ridge})
         return metrics
 
     def load(self, path: Path, spec: TaskSpec) -> KodexPlanner:

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from korol.atomic import save_torch
 from korol.config import Params, TrainParams
 from korol.data.dct import model_input
 from korol.data.sampler import window_index
@@ -214,13 +215,6 @@ def _rng_from_state(d: dict[str, Any]) -> np.random.Generator:
     return rng
 
 
-def _save(path: Path, payload: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    tmp.replace(path)
-
-
 def _fingerprint(params: Params, store: Store) -> dict[str, Any]:
     """What a resumed run must share with the one that wrote latest.pt."""
     return {"train": params.train.model_dump(), "seed": params.base.seed,
@@ -269,14 +263,14 @@ def train_korol(store: Store, params: Params, out: Path, tracker: Tracker,
         row = _row(trainer.epoch, train_loss, trainer.validate(), refit, info, images_per_s, lr)
         trainer.history.append(row)
         tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=trainer.epoch)
-        _save(latest, {"fingerprint": fingerprint, "state": trainer.state()})
+        save_torch(latest, {"fingerprint": fingerprint, "state": trainer.state()})
     if history_csv is not None:
         history_csv.parent.mkdir(parents=True, exist_ok=True)
         with history_csv.open("w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=HISTORY_FIELDS)
             writer.writeheader()
             writer.writerows(trainer.history)
-    _save(out, {"method": "korol", "task": store.task, "n": trainer.n, "encoder": trainer.encoder.state_dict(),
+    save_torch(out, {"method": "korol", "task": store.task, "n": trainer.n, "encoder": trainer.encoder.state_dict(),
                 "encoder_config": trainer.encoder.config, "K": trainer.K.detach().cpu().double(),
                 "channels": cfg.channels, "depth_clip": store.depth_clip, "epochs": trainer.epoch})
     final = trainer.history[-1]

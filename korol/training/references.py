@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from korol.atomic import save_torch
 from korol.config import Params
 from korol.data.store import Store
 from korol.tasks.base import TaskEnv
@@ -43,13 +44,6 @@ def _trajectories(store: Store, episodes) -> list[np.ndarray]:
 
 def _rms(plan: np.ndarray, demo: np.ndarray) -> float:
     return float(np.sqrt(np.mean((fit_length(plan, len(demo) - 1) - demo) ** 2)))
-
-
-def _save(out: Path, payload: dict) -> None:
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
-    torch.save(payload, tmp)
-    tmp.replace(out)
 
 
 def _write_curve(plots_dir: Path | None, name: str, val_plan_rms: float) -> None:
@@ -80,7 +74,7 @@ class MeanPlanMethod:
         metrics = {"val_plan_rms": float(np.mean([_rms(mean, x) for x in val])),
                    "train_episodes": len(train)}
         _write_curve(plots_dir, self.name, metrics["val_plan_rms"])
-        _save(out, {"method": self.name, "task": store.task, "mean": torch.from_numpy(mean)})
+        save_torch(out, {"method": self.name, "task": store.task, "mean": torch.from_numpy(mean)})
         return metrics
 
     def load(self, path: Path, spec: TaskSpec) -> MeanPlanPlanner:
@@ -124,7 +118,7 @@ class NearestDemoMethod:
             errors.append(_rms(planner.trajectories[nearest], x))
         metrics = {"val_plan_rms": float(np.mean(errors)), "train_episodes": len(episodes)}
         _write_curve(plots_dir, self.name, metrics["val_plan_rms"])
-        _save(out, {
+        save_torch(out, {
             "method": self.name, "task": store.task, "episodes": episodes,
             "initial_objects": torch.from_numpy(initial), "scale": torch.from_numpy(planner.scale),
             "trajectories": [torch.from_numpy(t) for t in planner.trajectories],

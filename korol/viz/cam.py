@@ -22,8 +22,6 @@ episode), so its intensity is comparable across time; the scale is reported in `
 from __future__ import annotations
 
 import json
-import os
-import shutil
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +29,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from korol.atomic import atomic_dir
 from korol.data.dct import model_input
 from korol.data.store import Store
 from korol.errors import KorolError
@@ -160,21 +159,11 @@ def _write(out: Path, strip: np.ndarray, gif_frames: list[np.ndarray], summary: 
     """Write strip.png, episode.gif and cam.json under a temporary folder, then rename it to out."""
     import imageio.v2 as imageio
 
-    tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
-    try:
+    with atomic_dir(out) as tmp:
         imageio.imwrite(tmp / "strip.png", strip)
         # duration in ms (imageio >= 2.28 writes GIFs with its pillow plugin): 20 frames/s
         imageio.mimsave(tmp / "episode.gif", gif_frames, duration=50, loop=0)
         (tmp / "cam.json").write_text(json.dumps(summary, indent=1))
-        if out.is_dir():
-            shutil.rmtree(out)
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 def export_episode_cam(store: Store, encoder: ObjectEncoder, with_dct: bool, val_index: int,
