@@ -85,12 +85,12 @@ def encode_episodes(encoder: ObjectEncoder, store: Store, episodes: Sequence[int
     for e in episodes:
         rgbd = store.episode(int(e), "rgbd")
         dct = store.episode(int(e), "dct") if with_dct else None
-        goal = store.episode(int(e), "goal") if store.has("goal") else None
+        goal = store.episode(int(e), "goal")  # (T, 0) for tasks without one
         for start in range(0, len(rgbd), batch):
             sl = slice(start, start + batch)
             image = torch.from_numpy(model_input(rgbd[sl], dct[sl] if dct is not None else None,
                                                  with_dct=with_dct))
-            g = torch.from_numpy(np.asarray(goal[sl], np.float32)) if goal is not None and goal.shape[1] else None
+            g = torch.from_numpy(np.asarray(goal[sl], np.float32)) if goal.shape[1] else None
             features.append(encoder(image, g).double().numpy())
         objects.append(store.episode(int(e), "object_state"))
     return np.concatenate(features), np.concatenate(objects).astype(np.float64)

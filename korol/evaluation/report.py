@@ -196,8 +196,7 @@ def bar_chart(rows: Sequence[Row], path: Path) -> None:
             hi = [r.by_distribution.get(d, {}).get("ci95_high") for r in task_rows]
             err = np.array([[0 if a is None else v - 100 * a for a, v in zip(lo, values)],
                             [0 if b is None else 100 * b - v for b, v in zip(hi, values)]])
-            err = np.clip(np.nan_to_num(err), 0, None)  # rounding can put a bound past the rate
-            ax.bar(x + (k - (len(dists) - 1) / 2) * width, values, width, yerr=err,
+            ax.bar(x + (k - (len(dists) - 1) / 2) * width, values, width, yerr=np.nan_to_num(err),
                    capsize=2, label=d)
         ax.set_title(task)
         ax.set_xticks(x, labels, rotation=60, ha="right", fontsize=7)

@@ -87,15 +87,16 @@ class AdroitEnv(TaskEnv):
 
     def reset(self, seed: int) -> Measures:
         self.env.reset(seed=int(seed))
-        if self.distribution == "paper" and self._draw_paper_case(np.random.default_rng(int(seed))):
+        if self.distribution == "paper" and self.spec.paper_cases_differ:
             import mujoco
 
+            self._draw_paper_case(np.random.default_rng(int(seed)))
             mujoco.mj_forward(self.model, self.data)
         return self.measures()
 
-    def _draw_paper_case(self, rng: np.random.Generator) -> bool:
-        """Overwrite the env's draw with the paper's ranges; return whether anything changed."""
-        return False
+    def _draw_paper_case(self, rng: np.random.Generator) -> None:
+        """Overwrite the env's draw with the paper's ranges (tasks whose spec says they differ)."""
+        raise NotImplementedError(f"{self.spec.name}: paper_cases_differ without a paper draw")
 
     @staticmethod
     def _uniform(rng: np.random.Generator, ranges) -> np.ndarray:
@@ -189,9 +190,8 @@ class DoorEnv(AdroitEnv):
             self.model.body("frame").pos.copy(),
         ])
 
-    def _draw_paper_case(self, rng: np.random.Generator) -> bool:
+    def _draw_paper_case(self, rng: np.random.Generator) -> None:
         self.model.body("frame").pos[:] = self._uniform(rng, PAPER_RANGES["door"])
-        return True
 
     def measures(self) -> dict[str, float]:
         return {"hinge": float(self.data.qpos[self._hinge_qpos])}
@@ -234,10 +234,9 @@ class RelocationEnv(AdroitEnv):
 
     env_id = "AdroitHandRelocate-v1"
 
-    def _draw_paper_case(self, rng: np.random.Generator) -> bool:
+    def _draw_paper_case(self, rng: np.random.Generator) -> None:
         self.model.body("Object").pos[:2] = 0.0
         self.model.site("target").pos[:] = self._uniform(rng, PAPER_RANGES["relocation"])
-        return True
 
     def object_state(self) -> np.ndarray:
         return np.concatenate([
@@ -310,7 +309,8 @@ def _register() -> None:
         horizon=70,
         camera=CameraSpec(lookat=(-0.15, -0.05, 0.2), distance=1.2, azimuth=70.0, elevation=-30.0),
         success_rule="final door hinge angle > 1.35 rad",
-        margin_rule="final door hinge angle (rad; higher is better)", paper_cases_differ=True,
+        margin_rule="final door hinge angle (rad; higher is better)",
+        paper_cases_differ="door" in PAPER_RANGES,
         adapter="korol.tasks.adroit:DoorEnv",
         robot_state_names=("ARTz", "ARRx", "ARRy", "ARRz", *HAND_JOINTS),
         object_state_names=("handle_x", "handle_y", "handle_z", "hinge_vel",
@@ -335,7 +335,8 @@ def _register() -> None:
         horizon=100,
         camera=CameraSpec(lookat=(0.0, 0.0, 0.15), distance=1.1, azimuth=90.0, elevation=-40.0),
         success_rule="ball within 0.1 of the target on more than 10 steps",
-        margin_rule="minimum ball-to-target distance (m; lower is better)", paper_cases_differ=True,
+        margin_rule="minimum ball-to-target distance (m; lower is better)",
+        paper_cases_differ="relocation" in PAPER_RANGES,
         adapter="korol.tasks.adroit:RelocationEnv",
         robot_state_names=("ARTx", "ARTy", "ARTz", "ARRx", "ARRy", "ARRz", *HAND_JOINTS),
         object_state_names=("ball_minus_target_x", "ball_minus_target_y", "ball_minus_target_z",
