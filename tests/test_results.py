@@ -188,7 +188,8 @@ def test_report_cli_writes_tables_chart_and_readme_block(tmp_path: Path, repo: P
     readme = tmp_path / "README.md"
     readme.write_text(f"# x\n\n{BEGIN}\nold\n{END}\n\nafter\n")
     args = ["report", "--metrics", str(metrics), "--out", str(tmp_path / "reports"),
-            "--chart", str(tmp_path / "success.png"), "--params", str(repo / "params.yaml"),
+            "--chart", str(tmp_path / "success.png"), "--curves", str(tmp_path / "curves"),
+            "--loss-chart", str(tmp_path / "loss.png"), "--params", str(repo / "params.yaml"),
             "--set", "base.tasks=[door]"]
     result = CliRunner().invoke(app, [*args, "--readme", str(readme)])
     assert result.exit_code == 0, result.output
