@@ -8,9 +8,9 @@ base:
   device: cpu            # cpu | cuda | auto
 
 generate_demos:
-  num_demos: 20
+  num_demos: 50          # the paper's larger Kinova count; KODex on insertion: 48% at 20, 98% at 50
   first_seed: 0
-  max_attempts: 100      # demo seeds are first_seed .. first_seed + max_attempts - 1
+  max_attempts: 200      # demo seeds are first_seed .. first_seed + max_attempts - 1
   image_size: 64
   horizon: null          # null: each task's own (door 70, tool 50, relocation 100, reorientation 100)
   workers: 2
@@ -28,18 +28,23 @@ train_controller:
   lr: 1.0e-3
   patience: 50           # epochs without a better validation loss before stopping
 
+# The CPU profile trains on ~1/300 of the paper's images, so it departs from the reference where
+# that was measured to matter (README, "KOROL training"); the paper profile (Makefile) sets the
+# reference's values back: lr 1e-4, ridge 0, first_frame_fraction 0, select last.
 train:
   feature_size: 8
   horizon: 40
   batch_size: 8
   epochs: 60
-  iterations_per_epoch: 5
+  iterations_per_epoch: 10
   refit_every: 20        # M of Algorithm 1; 0: fit K once before training only
-  lr: 1.0e-4
+  first_frame_fraction: 0.5   # windows per batch starting at t0 = 0, where execution plans from
+  lr: 1.0e-3             # the paper's 1e-4 barely moves f_theta in 600 steps
   lr_final_fraction: 0.1
   backbone: resnet18
   channels: rgbd+dct     # rgbd | rgbd+dct
-  ridge: 0.0
+  ridge: 1.0e-3          # K = A pinv(G + ridge I), for KOROL and KODex alike; the reference: 0
+  select: best           # best: the epoch with the lowest val_plan_rms; last: the last epoch
 
 evaluate:
   cases: 50

@@ -94,11 +94,13 @@ class TrainParams(_Section):
     epochs: int = PositiveInt
     iterations_per_epoch: int = PositiveInt
     refit_every: int = Field(ge=0)  # M of Algorithm 1; 0: fit K once before training only
+    first_frame_fraction: float = Field(ge=0, le=1)  # windows per batch starting at t0 = 0 (reference: 0)
     lr: float = Field(gt=0)
     lr_final_fraction: float = Field(gt=0, le=1)  # linear decay to lr * this at the last epoch
     backbone: Literal["resnet18", "resnet34", "resnet50"]
     channels: Literal["rgbd", "rgbd+dct"]
     ridge: float = Field(ge=0)
+    select: Literal["last", "best"]  # the saved (f_theta, K): the last epoch's, or the lowest val_plan_rms
 
 
 class EvaluateParams(_Section):

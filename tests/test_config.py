@@ -75,7 +75,7 @@ def test_set_overrides_are_typed_and_checked(repo: Path) -> None:
 
 def test_demo_and_test_seeds_must_not_overlap(repo: Path) -> None:
     message = _one_line_error(repo / "params.yaml", ["evaluate.first_seed=10"])
-    assert "overlap the demo seeds" in message and "evaluate.first_seed >= 100" in message
+    assert "overlap the demo seeds" in message and "evaluate.first_seed >= 200" in message
 
 
 def test_missing_file_and_broken_yaml(tmp_path: Path) -> None:

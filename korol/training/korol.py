@@ -9,6 +9,15 @@ the rollout of a Koopman operator K that is refitted on its features every M epo
   demo's, summed over the horizon and the state (eq. 5 with the reference's L1), averaged over the
   batch; gradients flow through the powers of K into f_theta (``train_epoch``).
 * Adam (betas 0.9, 0.999), learning rate decayed linearly to ``lr * lr_final_fraction``.
+* ``first_frame_fraction`` of each batch's windows start at an episode's first frame (t0 = 0),
+  the rest uniformly over all windows, as the reference samples them all (fraction 0). Execution
+  plans only from the first frame, while a window from later in the episode can be predicted from
+  the robot state alone; measured on insertion, 50 demos: the first-frame plan error on held-out
+  episodes did not fall without it (README, "KOROL training").
+* Every epoch also records ``val_plan_rms``: the RMS robot-state error of the plan rolled out from
+  each held-out episode's first frame over the whole episode, which is what execution does.
+  ``select = best`` saves the (f_theta, K) pair of the epoch with the lowest one (epoch 0, the
+  untrained encoder, included); ``last`` saves the last epoch's.
 
 Every epoch writes ``latest.pt`` (encoder, K, optimiser, scheduler, epoch, RNG states, resolved
 params, history); a rerun with the same params and data resumes from it and ends with the same
@@ -116,11 +125,21 @@ class KorolTrainer:
         # N of eq. 5, shortened to the shortest episode if need be (one N for train and val)
         self.horizon = int(min(self.cfg.horizon, lengths.min() - 1))
         self.train_windows = window_index(s.episode_ends, s.train_episodes, self.horizon)
+        self.first_windows = self.train_windows[self.train_windows[:, 1] == 0]
         self.val_windows = window_index(s.episode_ends, s.val_episodes, self.horizon)
         self.K = torch.zeros(0)
         self.fit_info: FitInfo | None = None
         self.epoch = 0
         self.history: list[dict[str, float]] = []
+        self.best: dict[str, Any] = {}  # epoch, val_plan_rms, encoder, K of the lowest val_plan_rms
+
+    def consider_best(self, val_plan_rms: float) -> None:
+        """Keep the current (f_theta, K) as the best if its val_plan_rms is the lowest so far."""
+        if self.best and not val_plan_rms < self.best["val_plan_rms"]:
+            return
+        self.best = {"epoch": self.epoch, "val_plan_rms": val_plan_rms,
+                     "encoder": {k: v.detach().clone() for k, v in self.encoder.state_dict().items()},
+                     "K": self.K.detach().cpu().double().clone()}
 
     # --- Algorithm 1, lines 2-3 and 16-20 ------------------------------------------------------
     @torch.no_grad()
@@ -161,9 +180,12 @@ class KorolTrainer:
         """Run ``iterations_per_epoch`` optimiser steps; return the mean training loss."""
         self.encoder.train()
         losses = []
+        n_first = int(round(self.cfg.first_frame_fraction * self.cfg.batch_size))
         for _ in range(self.cfg.iterations_per_epoch):
-            pick = self.rng.integers(0, len(self.train_windows), self.cfg.batch_size)
-            loss = self.window_loss(self.train_windows[pick])
+            windows = self.train_windows[self.rng.integers(0, len(self.train_windows), self.cfg.batch_size)]
+            if n_first:
+                windows[:n_first] = self.first_windows[self.rng.integers(0, len(self.first_windows), n_first)]
+            loss = self.window_loss(windows)
             self.optimiser.zero_grad()
             loss.backward()
             self.optimiser.step()
@@ -180,6 +202,18 @@ class KorolTrainer:
                   for i in range(0, len(idx), 64)]
         return float(np.sum(losses) / len(idx))
 
+    @torch.no_grad()
+    def plan_rms(self, episodes) -> float:
+        """Return the mean over episodes of the RMS error of the plan from the first frame."""
+        K = self.K.detach().cpu().double().numpy()
+        errors = []
+        for e in episodes:
+            start, end = self.frames.starts[e], self.frames.ends[e]
+            z0 = lift(self.frames.robot[start].astype(np.float64), self.encode(np.array([start]))[0])
+            plan = unlift(rollout(K, z0, int(end - start) - 1), self.n)
+            errors.append(np.sqrt(np.mean((plan - self.frames.robot[start:end]) ** 2)))
+        return float(np.mean(errors))
+
     # --- checkpoints ---------------------------------------------------------------------------
     def state(self) -> dict[str, Any]:
         return {
@@ -187,7 +221,7 @@ class KorolTrainer:
             "K": self.K.detach().cpu().double(), "optimiser": self.optimiser.state_dict(),
             "scheduler": self.scheduler.state_dict(), "epoch": self.epoch,
             "numpy_rng": _rng_state(self.rng), "torch_rng": torch.get_rng_state(),
-            "history": self.history,
+            "history": self.history, "best": self.best,
         }
 
     def load_state(self, state: dict[str, Any]) -> None:
@@ -199,6 +233,7 @@ class KorolTrainer:
         self.rng = _rng_from_state(state["numpy_rng"])
         torch.set_rng_state(state["torch_rng"])
         self.history = list(state["history"])
+        self.best = dict(state["best"])
 
 
 def _rng_state(rng: np.random.Generator) -> dict[str, Any]:
@@ -221,7 +256,7 @@ def _fingerprint(params: Params, store: Store) -> dict[str, Any]:
             "sources": dict(sorted(store.attrs["sources"].items()))}
 
 
-HISTORY_FIELDS = ["epoch", "train_loss", "val_loss", "refit", "spectral_radius", "condition_number",
+HISTORY_FIELDS = ["epoch", "train_loss", "val_loss", "val_plan_rms", "refit", "spectral_radius", "condition_number",
                   "images_per_s", "lr"]
 
 
@@ -246,8 +281,9 @@ def train_korol(store: Store, params: Params, out: Path, tracker: Tracker,
             print(f"{latest} was written with other params or data; starting afresh")
     if trainer.epoch == 0:
         info = trainer.refit_operator()
-        trainer.history.append(_row(0, float("nan"), trainer.validate(), True, info, float("nan"),
-                                    trainer.scheduler.get_last_lr()[0]))
+        trainer.history.append(_row(0, float("nan"), trainer.validate(), trainer.plan_rms(store.val_episodes),
+                                    True, info, float("nan"), trainer.scheduler.get_last_lr()[0]))
+        trainer.consider_best(trainer.history[-1]["val_plan_rms"])
     row = trainer.history[-1]
     tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=int(row["epoch"]))
     while trainer.epoch < cfg.epochs:
@@ -260,8 +296,10 @@ def train_korol(store: Store, params: Params, out: Path, tracker: Tracker,
         trainer.epoch += 1
         refit = cfg.refit_every > 0 and trainer.epoch % cfg.refit_every == 0
         info = trainer.refit_operator() if refit else trainer.fit_info
-        row = _row(trainer.epoch, train_loss, trainer.validate(), refit, info, images_per_s, lr)
+        row = _row(trainer.epoch, train_loss, trainer.validate(), trainer.plan_rms(store.val_episodes),
+                   refit, info, images_per_s, lr)
         trainer.history.append(row)
+        trainer.consider_best(row["val_plan_rms"])
         tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=trainer.epoch)
         save_torch(latest, {"fingerprint": fingerprint, "state": trainer.state()})
     if history_csv is not None:
@@ -270,20 +308,27 @@ def train_korol(store: Store, params: Params, out: Path, tracker: Tracker,
             writer = csv.DictWriter(f, fieldnames=HISTORY_FIELDS)
             writer.writeheader()
             writer.writerows(trainer.history)
-    save_torch(out, {"method": "korol", "task": store.task, "n": trainer.n, "encoder": trainer.encoder.state_dict(),
-                "encoder_config": trainer.encoder.config, "K": trainer.K.detach().cpu().double(),
-                "channels": cfg.channels, "depth_clip": store.depth_clip, "epochs": trainer.epoch})
+    if cfg.select == "best":
+        encoder, K, epoch = trainer.best["encoder"], trainer.best["K"], trainer.best["epoch"]
+    else:
+        encoder, K, epoch = trainer.encoder.state_dict(), trainer.K.detach().cpu().double(), trainer.epoch
+    save_torch(out, {"method": "korol", "task": store.task, "n": trainer.n, "encoder": encoder,
+                     "encoder_config": trainer.encoder.config, "K": K, "channels": cfg.channels,
+                     "depth_clip": store.depth_clip, "epochs": trainer.epoch, "selected_epoch": epoch})
     final = trainer.history[-1]
     refits = sum(1 for r in trainer.history if r["refit"])
     return {"final_train_loss": final["train_loss"], "final_val_loss": final["val_loss"],
-            "initial_val_loss": trainer.history[0]["val_loss"], "refits": refits,
-            "spectral_radius": spectral_radius(trainer.K), "epochs": trainer.epoch,
+            "initial_val_loss": trainer.history[0]["val_loss"], "final_val_plan_rms": final["val_plan_rms"],
+            "initial_val_plan_rms": trainer.history[0]["val_plan_rms"], "selected_epoch": epoch,
+            "selected_val_plan_rms": trainer.history[epoch]["val_plan_rms"], "refits": refits,
+            "spectral_radius": spectral_radius(K), "epochs": trainer.epoch,
             "images_per_s": float(np.nanmean([r["images_per_s"] for r in trainer.history]))}
 
 
-def _row(epoch: int, train_loss: float, val_loss: float, refit: bool, info: FitInfo | None,
-         images_per_s: float, lr: float) -> dict[str, float]:
-    return {"epoch": epoch, "train_loss": train_loss, "val_loss": val_loss, "refit": float(refit),
+def _row(epoch: int, train_loss: float, val_loss: float, val_plan_rms: float, refit: bool,
+         info: FitInfo | None, images_per_s: float, lr: float) -> dict[str, float]:
+    return {"epoch": epoch, "train_loss": train_loss, "val_loss": val_loss, "val_plan_rms": val_plan_rms,
+            "refit": float(refit),
             "spectral_radius": info.spectral_radius if info else float("nan"),
             "condition_number": info.condition_number if info else float("nan"),
             "images_per_s": images_per_s, "lr": lr}
