@@ -101,3 +101,62 @@ def test_planner_reads_a_live_frame_like_a_stored_one(blob_store, tmp_path: Path
     np.testing.assert_array_equal(planner.feature(FrameEnv()), expected)
     plan = planner.plan(FrameEnv(), 5)
     assert plan.shape == (6, 2) and np.all(np.isfinite(plan))
+
+
+@pytest.mark.parametrize("fraction", [0.0, 0.5])
+def test_first_frame_fraction_sets_how_many_windows_start_at_t0(blob_store, tmp_path: Path,
+                                                                fraction: float) -> None:
+    from korol.training.korol import KorolTrainer
+
+    cfg = _params(tmp_path, f"train.first_frame_fraction={fraction}").train
+    trainer = KorolTrainer(blob_store, cfg, seed=0)
+    trainer.refit_operator()
+    seen = []
+    loss = trainer.window_loss
+    trainer.window_loss = lambda windows: seen.append(windows.copy()) or loss(windows)  # record, then run
+    trainer.train_epoch()
+    assert len(seen) == cfg.iterations_per_epoch
+    starts = np.stack([w[:, 1] for w in seen])  # (iterations, batch) t0 of every window
+    n_first = int(round(fraction * cfg.batch_size))
+    assert np.all(starts[:, :n_first] == 0)
+    assert np.any(starts[:, n_first:] > 0)  # the rest are drawn from all windows
+
+
+@pytest.mark.parametrize("select", ["best", "last"])
+def test_the_saved_model_is_the_selected_epochs(blob_store, tmp_path: Path, select: str) -> None:
+    from korol.training.korol import KorolTrainer
+
+    params = _params(tmp_path, "train.epochs=3", "train.refit_every=1", f"train.select={select}")
+    metrics = train_korol(blob_store, params, tmp_path / "k.pt", NullTracker(),
+                          history_csv=tmp_path / "h.csv")
+    history = np.genfromtxt(tmp_path / "h.csv", delimiter=",", names=True)
+    want = int(np.argmin(history["val_plan_rms"])) if select == "best" else 3
+    assert metrics["selected_epoch"] == want
+    saved = torch.load(tmp_path / "k.pt", weights_only=True)
+    assert saved["selected_epoch"] == want and saved["epochs"] == 3
+    # the saved (f_theta, K) reproduce the selected epoch's val_plan_rms
+    trainer = KorolTrainer(blob_store, params.train, seed=1)
+    trainer.encoder.load_state_dict(saved["encoder"])
+    trainer.K = saved["K"].float()
+    assert trainer.plan_rms(blob_store.val_episodes) == pytest.approx(history["val_plan_rms"][want], rel=1e-6)
+
+
+def test_the_best_snapshot_is_a_copy_kept_until_beaten(blob_store, tmp_path: Path) -> None:
+    from korol.training.korol import KorolTrainer
+
+    trainer = KorolTrainer(blob_store, _params(tmp_path).train, seed=0)
+    trainer.refit_operator()
+    trainer.consider_best(0.5)
+    kept = {k: v.clone() for k, v in trainer.encoder.state_dict().items()}
+    with torch.no_grad():  # the encoder trains on; a worse epoch must not replace the snapshot
+        for p in trainer.encoder.parameters():
+            p.add_(1.0)
+    trainer.epoch = 1
+    trainer.consider_best(0.7)
+    assert trainer.best["epoch"] == 0
+    for key, value in kept.items():
+        assert torch.equal(trainer.best["encoder"][key], value), key
+    trainer.epoch = 2
+    trainer.consider_best(0.4)
+    assert trainer.best["epoch"] == 2 and trainer.best["val_plan_rms"] == 0.4
+    assert not torch.equal(trainer.best["encoder"]["head.0.weight"], kept["head.0.weight"])
