@@ -36,7 +36,7 @@ train:
   horizon: 40
   batch_size: 8
   epochs: 60
-  iterations_per_epoch: 10
+  iterations_per_epoch: 20
   refit_every: 20        # M of Algorithm 1; 0: fit K once before training only
   first_frame_fraction: 0.5   # windows per batch starting at t0 = 0, where execution plans from
   lr: 1.0e-3             # the paper's 1e-4 barely moves f_theta in 600 steps
@@ -44,7 +44,7 @@ train:
   backbone: resnet18
   channels: rgbd+dct     # rgbd | rgbd+dct
   ridge: 1.0e-3          # K = A pinv(G + ridge I), for KOROL and KODex alike; the reference: 0
-  select: best           # best: the epoch with the lowest val_plan_rms; last: the last epoch
+  select: last           # last: the last epoch; best: the epoch with the lowest val_plan_rms
 
 evaluate:
   cases: 50
