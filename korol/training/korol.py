@@ -11,9 +11,9 @@ the rollout of a Koopman operator K that is refitted on its features every M epo
 * Adam (betas 0.9, 0.999), learning rate decayed linearly to ``lr * lr_final_fraction``.
 * ``first_frame_fraction`` of each batch's windows start at an episode's first frame (t0 = 0),
   the rest uniformly over all windows, as the reference samples them all (fraction 0). Execution
-  plans only from the first frame, while a window from later in the episode can be predicted from
-  the robot state alone; measured on insertion, 50 demos: the first-frame plan error on held-out
-  episodes did not fall without it (README, "KOROL training").
+  plans only from the first frame, while a window from later in the episode can mostly be
+  predicted from the robot state alone (README, "KOROL training on a CPU budget", has the
+  measurements behind this and the default profile's lr and ridge).
 * Every epoch also records ``val_plan_rms``: the RMS robot-state error of the plan rolled out from
   each held-out episode's first frame over the whole episode, which is what execution does.
   ``select = best`` saves the (f_theta, K) pair of the epoch with the lowest one (epoch 0, the
@@ -283,7 +283,8 @@ def train_korol(store: Store, params: Params, out: Path, tracker: Tracker,
         info = trainer.refit_operator()
         trainer.history.append(_row(0, float("nan"), trainer.validate(), trainer.plan_rms(store.val_episodes),
                                     True, info, float("nan"), trainer.scheduler.get_last_lr()[0]))
-        trainer.consider_best(trainer.history[-1]["val_plan_rms"])
+        if cfg.select == "best":  # the copy costs a state dict in latest.pt
+            trainer.consider_best(trainer.history[-1]["val_plan_rms"])
     row = trainer.history[-1]
     tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=int(row["epoch"]))
     while trainer.epoch < cfg.epochs:
@@ -299,7 +300,8 @@ def train_korol(store: Store, params: Params, out: Path, tracker: Tracker,
         row = _row(trainer.epoch, train_loss, trainer.validate(), trainer.plan_rms(store.val_episodes),
                    refit, info, images_per_s, lr)
         trainer.history.append(row)
-        trainer.consider_best(row["val_plan_rms"])
+        if cfg.select == "best":  # the copy costs a state dict in latest.pt
+            trainer.consider_best(row["val_plan_rms"])
         tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=trainer.epoch)
         save_torch(latest, {"fingerprint": fingerprint, "state": trainer.state()})
     if history_csv is not None:
