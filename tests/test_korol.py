@@ -144,7 +144,7 @@ def test_the_saved_model_is_the_selected_epochs(blob_store, tmp_path: Path, sele
 def test_the_best_snapshot_is_a_copy_kept_until_beaten(blob_store, tmp_path: Path) -> None:
     from korol.training.korol import KorolTrainer
 
-    trainer = KorolTrainer(blob_store, _params(tmp_path).train, seed=0)
+    trainer = KorolTrainer(blob_store, _params(tmp_path, "train.select=best").train, seed=0)
     trainer.refit_operator()
     trainer.consider_best(0.5)
     kept = {k: v.clone() for k, v in trainer.encoder.state_dict().items()}

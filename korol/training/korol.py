@@ -46,6 +46,7 @@ from korol.models.encoder import ObjectEncoder
 from korol.tasks.base import TaskEnv
 from korol.tasks.registry import TaskSpec
 from korol.tracking import Tracker
+from korol.training.kodex import KodexPlanner
 from korol.training.methods import load_checkpoint
 
 __all__ = ["KorolMethod", "KorolPlanner", "KorolTrainer"]
@@ -133,6 +134,12 @@ class KorolTrainer:
         self.history: list[dict[str, float]] = []
         self.best: dict[str, Any] = {}  # epoch, val_plan_rms, encoder, K of the lowest val_plan_rms
 
+    def record(self, row: dict[str, float]) -> None:
+        """Append an epoch's row to the history and, with ``select = best``, consider it."""
+        self.history.append(row)
+        if self.cfg.select == "best":  # the copy costs a state dict in latest.pt
+            self.consider_best(row["val_plan_rms"])
+
     def consider_best(self, val_plan_rms: float) -> None:
         """Keep the current (f_theta, K) as the best if its val_plan_rms is the lowest so far."""
         if self.best and not val_plan_rms < self.best["val_plan_rms"]:
@@ -205,12 +212,11 @@ class KorolTrainer:
     @torch.no_grad()
     def plan_rms(self, episodes) -> float:
         """Return the mean over episodes of the RMS error of the plan from the first frame."""
-        K = self.K.detach().cpu().double().numpy()
+        planner = KodexPlanner(self.K.detach().cpu().double().numpy(), self.n, self.cfg.feature_size)
         errors = []
         for e in episodes:
             start, end = self.frames.starts[e], self.frames.ends[e]
-            z0 = lift(self.frames.robot[start].astype(np.float64), self.encode(np.array([start]))[0])
-            plan = unlift(rollout(K, z0, int(end - start) - 1), self.n)
+            plan = planner.plan_from(self.frames.robot[start], self.encode(np.array([start]))[0], int(end - start) - 1)
             errors.append(np.sqrt(np.mean((plan - self.frames.robot[start:end]) ** 2)))
         return float(np.mean(errors))
 
@@ -281,10 +287,8 @@ def train_korol(store: Store, params: Params, out: Path, tracker: Tracker,
             print(f"{latest} was written with other params or data; starting afresh")
     if trainer.epoch == 0:
         info = trainer.refit_operator()
-        trainer.history.append(_row(0, float("nan"), trainer.validate(), trainer.plan_rms(store.val_episodes),
-                                    True, info, float("nan"), trainer.scheduler.get_last_lr()[0]))
-        if cfg.select == "best":  # the copy costs a state dict in latest.pt
-            trainer.consider_best(trainer.history[-1]["val_plan_rms"])
+        trainer.record(_row(0, float("nan"), trainer.validate(), trainer.plan_rms(store.val_episodes),
+                            True, info, float("nan"), trainer.scheduler.get_last_lr()[0]))
     row = trainer.history[-1]
     tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=int(row["epoch"]))
     while trainer.epoch < cfg.epochs:
@@ -299,9 +303,7 @@ def train_korol(store: Store, params: Params, out: Path, tracker: Tracker,
         info = trainer.refit_operator() if refit else trainer.fit_info
         row = _row(trainer.epoch, train_loss, trainer.validate(), trainer.plan_rms(store.val_episodes),
                    refit, info, images_per_s, lr)
-        trainer.history.append(row)
-        if cfg.select == "best":  # the copy costs a state dict in latest.pt
-            trainer.consider_best(row["val_plan_rms"])
+        trainer.record(row)
         tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=trainer.epoch)
         save_torch(latest, {"fingerprint": fingerprint, "state": trainer.state()})
     if history_csv is not None:
