@@ -100,6 +100,7 @@ class TrainParams(_Section):
     backbone: Literal["resnet18", "resnet34", "resnet50"]
     channels: Literal["rgbd", "rgbd+dct"]
     ridge: float = Field(ge=0)
+    loss_weights: Literal["none", "std"]  # none: the reference's L1; std: each state dim over its std
     select: Literal["last", "best"]  # the saved (f_theta, K): the last epoch's, or the lowest val_plan_rms
 
 

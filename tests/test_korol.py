@@ -160,3 +160,36 @@ def test_the_best_snapshot_is_a_copy_kept_until_beaten(blob_store, tmp_path: Pat
     trainer.consider_best(0.4)
     assert trainer.best["epoch"] == 2 and trainer.best["val_plan_rms"] == 0.4
     assert not torch.equal(trainer.best["encoder"]["head.0.weight"], kept["head.0.weight"])
+
+
+def test_loss_weights_equalise_the_state_dimensions() -> None:
+    from korol.training.korol import loss_weights
+
+    rng = np.random.default_rng(0)
+    robot = rng.normal(size=(500, 3)) * np.array([0.1, 1.0, 1e-4])  # metres, radians, ~constant
+    np.testing.assert_array_equal(loss_weights(robot, "none"), np.ones(3))
+    w = loss_weights(robot, "std")
+    assert w.mean() == pytest.approx(1.0)
+    std = robot.std(axis=0)
+    assert w[0] * std[0] == pytest.approx(w[1] * std[1])  # each weighted dim varies alike
+    assert w[2] == pytest.approx(w[1] / 0.05)  # the near-constant one floored at 5% of the largest std
+
+
+@pytest.mark.parametrize("kind", ["none", "std"])
+def test_the_rollout_loss_is_the_weighted_l1(blob_store, tmp_path: Path, kind: str) -> None:
+    from korol.koopman import lift, rollout, unlift
+    from korol.training.korol import KorolTrainer
+
+    trainer = KorolTrainer(blob_store, _params(tmp_path, f"train.loss_weights={kind}").train, seed=0)
+    trainer.refit_operator()
+    windows = trainer.train_windows[:4]
+    with torch.no_grad():
+        got = trainer.window_loss(windows).item()
+        t0 = trainer.frames.starts[windows[:, 0]] + windows[:, 1]
+        x = trainer.frames.robot[t0[:, None] + np.arange(trainer.horizon + 1)]
+        o = trainer.encoder(trainer.frames.images(t0), None).double().numpy()
+    z = rollout(trainer.K.double().numpy(), lift(x[:, 0].astype(np.float64), o), trainer.horizon)
+    err = np.abs(unlift(z, trainer.n)[:, 1:] - x[:, 1:]) * trainer.loss_weights.numpy()
+    assert got == pytest.approx(err.sum(axis=(1, 2)).mean(), rel=1e-4)
+    if kind == "std":
+        assert not np.allclose(trainer.loss_weights.numpy(), 1.0)

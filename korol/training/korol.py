@@ -8,6 +8,9 @@ the rollout of a Koopman operator K that is refitted on its features every M epo
   z_0 = lift(x_t0, o_0), z_{t+1} = K z_t; loss = L1 of the unlifted robot states against the
   demo's, summed over the horizon and the state (eq. 5 with the reference's L1), averaged over the
   batch; gradients flow through the powers of K into f_theta (``train_epoch``).
+* ``loss_weights = std`` divides each state dimension's error by its std over the training frames
+  (``loss_weights``); ``none`` is the reference's plain sum. On insertion the plain sum is mostly
+  the gripper's yaw (std 0.44 rad) while success hangs on its position (0.04-0.09 m).
 * Adam (betas 0.9, 0.999), learning rate decayed linearly to ``lr * lr_final_fraction``.
 * ``first_frame_fraction`` of each batch's windows start at an episode's first frame (t0 = 0),
   the rest uniformly over all windows, as the reference samples them all (fraction 0). Execution
@@ -116,6 +119,8 @@ class KorolTrainer:
             starts=s.episode_starts, ends=s.episode_ends,
         )
         self.n = self.frames.robot.shape[1]
+        self.loss_weights = torch.from_numpy(loss_weights(self.frames.robot[_episode_frames(s, s.train_episodes)],
+                                                          self.cfg.loss_weights)).to(self.device)
         self.encoder = build_encoder(self.cfg, s).to(self.device)
         self.optimiser = torch.optim.Adam(self.encoder.parameters(), lr=self.cfg.lr, betas=(0.9, 0.999))
         final = self.cfg.lr_final_fraction
@@ -181,7 +186,7 @@ class KorolTrainer:
         goal = torch.from_numpy(self.frames.goal[t0]).to(self.device) if self.frames.goal.shape[1] else None
         feature = self.encoder(self.frames.images(t0).to(self.device), goal)  # (B, m)
         z = rollout(self.K, lift(x[:, 0], feature), horizon)  # (B, N+1, p)
-        return (unlift(z[:, 1:], self.n) - x[:, 1:]).abs().sum(dim=(1, 2)).mean()
+        return ((unlift(z[:, 1:], self.n) - x[:, 1:]).abs() * self.loss_weights).sum(dim=(1, 2)).mean()
 
     def train_epoch(self) -> float:
         """Run ``iterations_per_epoch`` optimiser steps; return the mean training loss."""
@@ -240,6 +245,24 @@ class KorolTrainer:
         torch.set_rng_state(state["torch_rng"])
         self.history = list(state["history"])
         self.best = dict(state["best"])
+
+
+def _episode_frames(store: Store, episodes) -> np.ndarray:
+    return np.concatenate([np.arange(store.episode_starts[e], store.episode_ends[e]) for e in episodes])
+
+
+def loss_weights(robot: np.ndarray, kind: str, floor: float = 0.05) -> np.ndarray:
+    """Return the per-dimension weights (n,) of the rollout loss, averaging 1.
+
+    ``none``: all ones (the reference's L1). ``std``: 1 / std of each robot-state dimension over
+    the training frames, the std floored at ``floor`` times the largest, so that a dimension in
+    metres counts as much as one in radians and a nearly constant one is not blown up.
+    """
+    if kind == "none":
+        return np.ones(robot.shape[1], np.float32)
+    std = robot.std(axis=0)
+    w = 1.0 / np.maximum(std, floor * std.max())
+    return (w / w.mean()).astype(np.float32)
 
 
 def _rng_state(rng: np.random.Generator) -> dict[str, Any]:
