@@ -33,6 +33,7 @@ __all__ = [
     "lift",
     "lifted_dim",
     "object_slice",
+    "plan",
     "robot_slice",
     "rollout",
     "spectral_radius",
@@ -284,3 +285,8 @@ def rollout(K: Any, z0: Any, steps: int) -> Any:
             out[:, t + 1] = out[:, t] @ Kt
     return out[0] if single else out
 
+
+def plan(K: Any, x0: Any, o0: Any, steps: int) -> Any:
+    """Return the planned robot states ``(..., steps + 1, n)`` from x0 ``(..., n)`` and o0
+    ``(..., m)``: lift, roll K out ``steps`` times, unlift (KODex and KOROL plan alike)."""
+    return unlift(rollout(K, lift(x0, o0), steps), x0.shape[-1])

@@ -15,7 +15,7 @@ import torch
 from korol.atomic import save_torch
 from korol.config import Params
 from korol.data.store import Store
-from korol.koopman import fit_operator, lift, lifted_dim, rollout, unlift
+from korol.koopman import fit_operator, lift, lifted_dim, plan
 from korol.tasks.base import TaskEnv
 from korol.tasks.registry import TaskSpec
 from korol.tracking import Tracker
@@ -32,8 +32,7 @@ class KodexPlanner:
 
     def plan_from(self, x0: np.ndarray, o0: np.ndarray, horizon: int) -> np.ndarray:
         """Return the plan ``(horizon + 1, n)`` from initial states x0 (n,) and o0 (m,)."""
-        z0 = lift(np.asarray(x0, np.float64), np.asarray(o0, np.float64))
-        return unlift(rollout(self.K, z0, horizon), self.n)
+        return plan(self.K, np.asarray(x0, np.float64), np.asarray(o0, np.float64), horizon)
 
     def plan(self, env: TaskEnv, horizon: int) -> np.ndarray:
         return self.plan_from(env.robot_state(), env.object_state(), horizon)

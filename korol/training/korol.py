@@ -44,12 +44,11 @@ from korol.data.dct import model_input
 from korol.data.sampler import window_index
 from korol.data.store import Store, rgbd_from_render
 from korol.errors import KorolError
-from korol.koopman import FitInfo, fit_operator, lift, lifted_dim, rollout, spectral_radius, unlift
+from korol.koopman import FitInfo, fit_operator, lift, lifted_dim, plan, rollout, spectral_radius, unlift
 from korol.models.encoder import ObjectEncoder
 from korol.tasks.base import TaskEnv
 from korol.tasks.registry import TaskSpec
 from korol.tracking import Tracker
-from korol.training.kodex import KodexPlanner
 from korol.training.methods import load_checkpoint
 
 __all__ = ["KorolMethod", "KorolPlanner", "KorolTrainer"]
@@ -217,12 +216,13 @@ class KorolTrainer:
     @torch.no_grad()
     def plan_rms(self, episodes) -> float:
         """Return the mean over episodes of the RMS error of the plan from the first frame."""
-        planner = KodexPlanner(self.K.detach().cpu().double().numpy(), self.n, self.cfg.feature_size)
+        K = self.K.detach().cpu().double().numpy()
         errors = []
         for e in episodes:
             start, end = self.frames.starts[e], self.frames.ends[e]
-            plan = planner.plan_from(self.frames.robot[start], self.encode(np.array([start]))[0], int(end - start) - 1)
-            errors.append(np.sqrt(np.mean((plan - self.frames.robot[start:end]) ** 2)))
+            x0 = self.frames.robot[start].astype(np.float64)
+            planned = plan(K, x0, self.encode(np.array([start]))[0], int(end - start) - 1)
+            errors.append(np.sqrt(np.mean((planned - self.frames.robot[start:end]) ** 2)))
         return float(np.mean(errors))
 
     # --- checkpoints ---------------------------------------------------------------------------
@@ -379,8 +379,7 @@ class KorolPlanner:
         return self.encoder(torch.from_numpy(image)[None], goal_t)[0].double().numpy()
 
     def plan(self, env: TaskEnv, horizon: int) -> np.ndarray:
-        z0 = lift(env.robot_state(), self.feature(env))
-        return unlift(rollout(self.K, z0, horizon), self.n)
+        return plan(self.K, env.robot_state(), self.feature(env), horizon)
 
 
 class KorolMethod:
