@@ -165,12 +165,10 @@ def test_the_best_snapshot_is_a_copy_kept_until_beaten(blob_store, tmp_path: Pat
 def test_loss_weights_equalise_the_state_dimensions() -> None:
     from korol.training.korol import loss_weights
 
-    rng = np.random.default_rng(0)
-    robot = rng.normal(size=(500, 3)) * np.array([0.1, 1.0, 1e-4])  # metres, radians, ~constant
-    np.testing.assert_array_equal(loss_weights(robot, "none"), np.ones(3))
-    w = loss_weights(robot, "std")
+    std = np.array([0.1, 1.0, 1e-4])  # metres, radians, ~constant
+    np.testing.assert_array_equal(loss_weights(std, "none"), np.ones(3))
+    w = loss_weights(std, "std")
     assert w.mean() == pytest.approx(1.0)
-    std = robot.std(axis=0)
     assert w[0] * std[0] == pytest.approx(w[1] * std[1])  # each weighted dim varies alike
     assert w[2] == pytest.approx(w[1] / 0.05)  # the near-constant one floored at 5% of the largest std
 
@@ -191,5 +189,9 @@ def test_the_rollout_loss_is_the_weighted_l1(blob_store, tmp_path: Path, kind: s
     z = rollout(trainer.K.double().numpy(), lift(x[:, 0].astype(np.float64), o), trainer.horizon)
     err = np.abs(unlift(z, trainer.n)[:, 1:] - x[:, 1:]) * trainer.loss_weights.numpy()
     assert got == pytest.approx(err.sum(axis=(1, 2)).mean(), rel=1e-4)
-    if kind == "std":
+    if kind == "std":  # the weights are the training frames' stds, as the store keeps them
+        from korol.training.korol import loss_weights
+
+        robot = np.concatenate([blob_store.episode(e, "robot_state") for e in blob_store.train_episodes])
+        np.testing.assert_allclose(trainer.loss_weights.numpy(), loss_weights(robot.std(axis=0), "std"), rtol=1e-4)
         assert not np.allclose(trainer.loss_weights.numpy(), 1.0)

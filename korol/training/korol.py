@@ -118,8 +118,8 @@ class KorolTrainer:
             starts=s.episode_starts, ends=s.episode_ends,
         )
         self.n = self.frames.robot.shape[1]
-        self.loss_weights = torch.from_numpy(loss_weights(self.frames.robot[_episode_frames(s, s.train_episodes)],
-                                                          self.cfg.loss_weights)).to(self.device)
+        weights = loss_weights(s.stats("robot_state")["std"], self.cfg.loss_weights)
+        self.loss_weights = torch.from_numpy(weights).to(self.device)
         self.encoder = build_encoder(self.cfg, s).to(self.device)
         self.optimiser = torch.optim.Adam(self.encoder.parameters(), lr=self.cfg.lr, betas=(0.9, 0.999))
         final = self.cfg.lr_final_fraction
@@ -247,20 +247,17 @@ class KorolTrainer:
         self.best = dict(state["best"])
 
 
-def _episode_frames(store: Store, episodes) -> np.ndarray:
-    return np.concatenate([np.arange(store.episode_starts[e], store.episode_ends[e]) for e in episodes])
-
-
-def loss_weights(robot: np.ndarray, kind: str, floor: float = 0.05) -> np.ndarray:
+def loss_weights(std: np.ndarray, kind: str, floor: float = 0.05) -> np.ndarray:
     """Return the per-dimension weights (n,) of the rollout loss, averaging 1.
 
-    ``none``: all ones (the reference's L1). ``std``: 1 / std of each robot-state dimension over
-    the training frames, the std floored at ``floor`` times the largest, so that a dimension in
-    metres counts as much as one in radians and a nearly constant one is not blown up.
+    ``std`` is each robot-state dimension's std over the training frames (the store's stats).
+    ``none``: all ones (the reference's L1). ``std``: 1 / that std, floored at ``floor`` times the
+    largest, so that a dimension in metres counts as much as one in radians and a nearly constant
+    one is not blown up.
     """
+    std = np.asarray(std, dtype=np.float64)
     if kind == "none":
-        return np.ones(robot.shape[1], np.float32)
-    std = robot.std(axis=0)
+        return np.ones(len(std), np.float32)
     w = 1.0 / np.maximum(std, floor * std.max())
     return (w / w.mean()).astype(np.float32)
 
