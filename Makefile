@@ -62,7 +62,8 @@ repro: setup
 PAPER_PARAMS := -S generate_demos.num_demos=200 -S generate_demos.max_attempts=400 \
   -S generate_demos.image_size=256 -S generate_demos.workers=8 -S train.epochs=300 \
   -S train.iterations_per_epoch=600 -S train.refit_every=50 -S train.lr=1e-4 -S train.ridge=0 \
-  -S train.first_frame_fraction=0 -S train.loss_weights=none -S train.select=last -S base.device=auto \
+  -S train.first_frame_fraction=0 -S train.loss_weights=none -S train.select=last \
+  -S train.channels=rgbd+dct -S base.device=auto \
   -S evaluate.cases=200 -S evaluate.first_seed=100000 -S evaluate.workers=8
 repro-paper: setup
 	for seed in 0 1 2 3 4; do \

@@ -30,7 +30,8 @@ train_controller:
 
 # The CPU profile trains on ~1/300 of the paper's images, so it departs from the reference where
 # that was measured to matter (README, "KOROL training"); the paper profile (Makefile) sets the
-# reference's values back: lr 1e-4, ridge 0, first_frame_fraction 0, loss_weights none, select last.
+# reference's values back: lr 1e-4, ridge 0, first_frame_fraction 0, loss_weights none, select last,
+# channels rgbd+dct.
 train:
   feature_size: 8
   horizon: 40
@@ -42,7 +43,7 @@ train:
   lr: 1.0e-3             # the paper's 1e-4 barely moves f_theta in 600 steps
   lr_final_fraction: 0.1
   backbone: resnet18
-  channels: rgbd+dct     # rgbd | rgbd+dct
+  channels: rgbd         # rgbd | rgbd+dct (the paper's; here no better: door 76 -> 88%, insertion 58 -> 62% without)
   ridge: 1.0e-3          # K = A pinv(G + ridge I), for KOROL and KODex alike; the reference: 0
   loss_weights: std      # none: the reference's L1 | std: each robot-state dim over its std (insertion 34% -> 58%)
   select: last           # last: the last epoch; best: the epoch with the lowest val_plan_rms

@@ -96,3 +96,6 @@ def test_the_paper_profile_of_the_makefile_is_valid_params(repo: Path) -> None:
     p = load_params(repo / "params.yaml", [*overrides, "base.seed=4"])
     assert p.generate_demos.image_size == 256 and p.generate_demos.num_demos == 200
     assert p.train.epochs == 300 and p.evaluate.cases == 200
+    # the reference's training, where the CPU profile departs from it (params.yaml, train)
+    assert (p.train.lr, p.train.ridge, p.train.first_frame_fraction) == (1e-4, 0, 0)
+    assert (p.train.loss_weights, p.train.select, p.train.channels) == ("none", "last", "rgbd+dct")
