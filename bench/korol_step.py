@@ -17,7 +17,7 @@ import torch
 
 from korol.config import load_params
 from korol.data.store import open_store
-from korol.koopman import lift, rollout, unlift
+from korol.koopman import plan
 from korol.training.korol import KorolTrainer
 
 
@@ -44,7 +44,7 @@ def main() -> None:
     refit_s = time.perf_counter() - start
     train_frames = int(sum(trainer.store.episode_ends[e] - trainer.store.episode_starts[e]
                            for e in trainer.store.train_episodes))
-    b, n = cfg.batch_size, trainer.n
+    b = cfg.batch_size
     pick = trainer.train_windows[np.arange(b) % len(trainer.train_windows)]
     t0 = trainer.frames.starts[pick[:, 0]] + pick[:, 1]
     images = trainer.frames.images(t0)
@@ -71,8 +71,7 @@ def main() -> None:
     feature = torch.randn(b, cfg.feature_size, requires_grad=True)
 
     def rollout_only():
-        z = rollout(trainer.K, lift(x, feature), trainer.horizon)
-        unlift(z, n).abs().sum().backward()
+        plan(trainer.K, x, feature, trainer.horizon).abs().sum().backward()
 
     enc_s, step_s = _rate(encoder_only, args.steps), _rate(full_step, args.steps)
     data_s, roll_s = _rate(data_only, args.steps), _rate(rollout_only, args.steps)

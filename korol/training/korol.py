@@ -44,7 +44,7 @@ from korol.data.dct import model_input
 from korol.data.sampler import window_index
 from korol.data.store import Store, rgbd_from_render
 from korol.errors import KorolError
-from korol.koopman import FitInfo, fit_operator, lift, lifted_dim, plan, rollout, spectral_radius, unlift
+from korol.koopman import FitInfo, fit_operator, lift, lifted_dim, plan, spectral_radius
 from korol.models.encoder import ObjectEncoder
 from korol.tasks.base import TaskEnv
 from korol.tasks.registry import TaskSpec
@@ -184,8 +184,8 @@ class KorolTrainer:
         x = torch.from_numpy(self.frames.robot[steps]).to(self.device)  # (B, N+1, n)
         goal = torch.from_numpy(self.frames.goal[t0]).to(self.device) if self.frames.goal.shape[1] else None
         feature = self.encoder(self.frames.images(t0).to(self.device), goal)  # (B, m)
-        z = rollout(self.K, lift(x[:, 0], feature), horizon)  # (B, N+1, p)
-        return ((unlift(z[:, 1:], self.n) - x[:, 1:]).abs() * self.loss_weights).sum(dim=(1, 2)).mean()
+        planned = plan(self.K, x[:, 0], feature, horizon)  # (B, N+1, n), differentiable in feature
+        return ((planned[:, 1:] - x[:, 1:]).abs() * self.loss_weights).sum(dim=(1, 2)).mean()
 
     def train_epoch(self) -> float:
         """Run ``iterations_per_epoch`` optimiser steps; return the mean training loss."""
