@@ -47,6 +47,7 @@ stages:
         - stages/train_controller.py
         - korol/training/controller.py
         - korol/models/controller.py
+        - korol/checkpoint.py
         - korol/evaluation/execute.py
         - korol/tasks
         - data/datasets/${item}.zarr
@@ -75,6 +76,7 @@ stages:
     deps:
       - stages/train.py
       - korol/training/methods.py
+      - korol/checkpoint.py
       - korol/training/${item.method}.py
       - korol/koopman.py
       - korol/models/encoder.py
@@ -106,6 +108,7 @@ stages:
     deps:
       - stages/train.py
       - korol/training/methods.py
+      - korol/checkpoint.py
       - korol/training/references.py
       - data/datasets/${item.task}.zarr
     outs:

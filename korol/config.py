@@ -14,7 +14,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic_core import PydanticCustomError
 
 from korol.errors import KorolError
 
@@ -38,7 +39,16 @@ class ConfigError(KorolError, ValueError):
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # inf and NaN pass ``gt=0`` checks (inf > 0) and YAML reads ``.inf`` and ``.nan``: refused
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_bool_for_numbers(cls, value: Any) -> Any:
+        # pydantic's lax mode reads ``epochs: true`` as 1; no field here is a boolean
+        if isinstance(value, bool):
+            raise PydanticCustomError("bool_not_allowed", "expected a number or a name, not a boolean")
+        return value
 
 
 PositiveInt = Field(gt=0)

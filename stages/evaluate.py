@@ -17,15 +17,16 @@ def evaluate(
     model: Annotated[Path | None, typer.Option(help="Checkpoint (default: models/<task>/<method>.pt).")] = None,
     controller: Annotated[Path | None, typer.Option(help="Controller (default: models/<task>/controller.pt).")] = None,
     out: Annotated[Path | None, typer.Option(help="Metrics JSON (default: metrics/<task>/<method>.json).")] = None,
-    videos: Annotated[Path | None, typer.Option(help="Rollout GIFs (default: plots/rollouts/<task>/<method>).")] = None,
-    cases: Annotated[int | None, typer.Option(help="Number of unseen cases (default: evaluate.cases).")] = None,
-    workers: Annotated[int | None, typer.Option(help="Worker processes (default: evaluate.workers).")] = None,
+    videos: Annotated[Path | None, typer.Option(
+        help="Rollout GIFs (default: plots/rollouts/<task>/<method>; with --out: <out>_videos beside it).")] = None,
+    cases: Annotated[int | None, typer.Option(min=1, help="Number of unseen cases (default: evaluate.cases).")] = None,
+    workers: Annotated[int | None, typer.Option(min=1, help="Worker processes (default: evaluate.workers).")] = None,
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
     track: TrackOpt = True,
 ) -> None:
     """Run the method on unseen seeds; success rate with a 95% interval."""
-    from korol.atomic import write_json
+    from korol.atomic import check_writable, write_json
     from korol.errors import KorolError
     from korol.evaluation.evaluate import EvalConfig, evaluate as run
     from korol.tasks import get_task
@@ -38,15 +39,16 @@ def evaluate(
     get_method(method)
     model = model or Path("models") / task / f"{method}.pt"
     controller = controller or Path("models") / task / "controller.pt"
+    video_dir = videos or (out.with_name(f"{out.stem}_videos") if out else Path("plots/rollouts") / task / method)
     out = out or Path("metrics") / task / f"{method}.json"
+    check_writable(out, folders=(video_dir,))
     if not model.is_file():
         raise KorolError(f"{model}: model checkpoint not found (run korol-stage train --task {task} --method {method})")
     if spec.actuation == "inverse_dynamics" and not controller.is_file():
         raise KorolError(f"{controller}: controller not found (run korol-stage train-controller --task {task})")
-    n_cases = cases or cfg.cases
+    n_cases = cases if cases is not None else cfg.cases
     seeds = list(range(cfg.first_seed, cfg.first_seed + n_cases))
     expert_dir = p.generate_demos.expert_dir
-    video_dir = videos or Path("plots/rollouts") / task / method
     run_name = f"evaluate-{method}" + (f"-replan{cfg.replan_every}" if cfg.replan_every else "")
     results = {"task": task, "method": method, "distributions": list(cfg.distributions),
                "demo_distribution": p.generate_demos.distribution}
@@ -76,7 +78,7 @@ def evaluate(
                 expert_reference=not cfg.replan_every,
                 expert_options=(("expert_dir", expert_dir),) if expert_dir else (),
             )
-            res = run(eval_cfg, seeds, workers=workers or cfg.workers, videos=cfg.videos,
+            res = run(eval_cfg, seeds, workers=workers if workers is not None else cfg.workers, videos=cfg.videos,
                       video_dir=video_dir / distribution)
             results[distribution] = res
             tracker.log_metrics({f"{distribution}.{k}": res[k] for k in SUMMARY if res.get(k) is not None})

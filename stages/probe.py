@@ -23,7 +23,7 @@ def probe(
     """Ridge-regress the object state on the learned feature; R^2 on held-out episodes."""
     import torch
 
-    from korol.atomic import write_json
+    from korol.atomic import check_writable, write_json
     from korol.data.store import open_store
     from korol.evaluation.probe import encode_episodes, linear_probe
     from korol.tasks import get_task
@@ -34,6 +34,7 @@ def probe(
     spec = get_task(task)
     model = model or Path("models") / task / "korol.pt"
     out = out or Path("metrics") / task / "korol_probe.json"
+    check_writable(out)
     planner = KorolMethod().load(model, spec)  # checks it is a KOROL model of this task
     store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
     torch.manual_seed(p.base.seed)  # the training run's own initial encoder (KorolTrainer)

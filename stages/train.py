@@ -16,14 +16,16 @@ def train(
     method: MethodOpt = "korol",
     dataset: Annotated[Path | None, typer.Option(help="Zarr store (default: data/datasets/<task>.zarr).")] = None,
     out: Annotated[Path | None, typer.Option(help="Checkpoint (default: models/<task>/<method>.pt).")] = None,
-    metrics: Annotated[Path | None, typer.Option(help="Metrics JSON (default: metrics/<task>/<method>_train.json).")] = None,
-    plots: Annotated[Path | None, typer.Option(help="Folder for loss curves (default: plots/train/<task>).")] = None,
+    metrics: Annotated[Path | None, typer.Option(
+        help="Metrics JSON (default: metrics/<task>/<method>_train.json; with --out: <out>_train.json beside it).")] = None,
+    plots: Annotated[Path | None, typer.Option(
+        help="Folder for loss curves (default: plots/train/<task>; with --out: <out>_curves beside it).")] = None,
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
     track: TrackOpt = True,
 ) -> None:
     """Train a method's model (KOROL: feature extractor and Koopman operator)."""
-    from korol.atomic import write_json
+    from korol.atomic import check_writable, write_json
     from korol.data.store import open_store
     from korol.tasks import get_task
     from korol.tracking import make_tracker
@@ -32,13 +34,18 @@ def train(
     p = read_params(params, set_)
     get_task(task)
     impl = get_method(method)
-    store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
+    if out is not None:  # derived outputs follow --out, so an ablation never overwrites the pipeline's
+        metrics = metrics or out.with_name(f"{out.stem}_train.json")
+        plots = plots or out.with_name(f"{out.stem}_curves")
     out = out or Path("models") / task / f"{method}.pt"
     metrics = metrics or Path("metrics") / task / f"{method}_train.json"
+    plots = plots or Path("plots/train") / task
+    check_writable(out, metrics, folders=(plots,))
+    store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
     with make_tracker(task, f"train-{method}", enabled=track, stage="train", method=method) as tracker:
         tracker.log_params({"train": p.train.model_dump(), "base.seed": p.base.seed, "task": task,
                             "method": method})
-        summary = impl.fit(store, p, out, tracker, plots_dir=plots or Path("plots/train") / task)
+        summary = impl.fit(store, p, out, tracker, plots_dir=plots)
         tracker.log_metrics(summary)
     write_json(metrics, {"task": task, "method": method, **summary})
     shown = ", ".join(f"{k} {v:.4g}" for k, v in summary.items())

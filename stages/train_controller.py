@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import io
 from pathlib import Path
 from typing import Annotated
 
@@ -16,7 +17,9 @@ def train_controller(
     task: TaskOpt,
     dataset: Annotated[Path | None, typer.Option(help="Zarr store (default: data/datasets/<task>.zarr).")] = None,
     out: Annotated[Path | None, typer.Option(help="Checkpoint (default: models/<task>/controller.pt).")] = None,
-    metrics: Annotated[Path | None, typer.Option(help="Metrics JSON (default: metrics/<task>/controller.json).")] = None,
+    metrics: Annotated[Path | None, typer.Option(
+        help="Metrics JSON (default: metrics/<task>/controller.json; with --out: <out>.json beside it); "
+             "the loss curve goes beside it as <metrics>_loss.csv.")] = None,
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
     track: TrackOpt = True,
@@ -24,7 +27,8 @@ def train_controller(
     """Fit the inverse-dynamics MLP on consecutive robot states (ADROIT tasks)."""
     import numpy as np
 
-    from korol.atomic import write_json
+    from korol.atomic import check_writable, write_json, write_text
+    from korol.checkpoint import provenance
     from korol.data.store import open_store
     from korol.models.controller import save_controller
     from korol.tasks import get_task
@@ -34,14 +38,16 @@ def train_controller(
     p = read_params(params, set_)
     cfg = p.train_controller
     spec = get_task(task)
+    if out is not None and metrics is None:  # derived outputs follow --out
+        metrics = out.with_name(f"{out.stem}.json")
     out = out or Path("models") / task / "controller.pt"
     metrics = metrics or Path("metrics") / task / "controller.json"
-    metrics.parent.mkdir(parents=True, exist_ok=True)
-    loss_csv = metrics.with_name("controller_loss.csv")
+    loss_csv = metrics.with_name(f"{metrics.stem}_loss.csv")
+    check_writable(out, metrics, loss_csv)
     if spec.actuation == "pose_tracking":
         save_controller(out, None, task)
         write_json(metrics, {"task": task, "kind": "pose_tracking"})
-        loss_csv.write_text("epoch,train_loss,val_loss\n")  # no curve: nothing is trained
+        write_text(loss_csv, "epoch,train_loss,val_loss\n")  # no curve: nothing is trained
         typer.echo(f"{task}: pose tracking executes plans directly; no controller to train ({out})")
         return
     store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
@@ -54,7 +60,8 @@ def train_controller(
         with spec.make_env(image_size=16) as env:
             replay = {mode: replay_success(env, store, store.val_episodes, fit.model, mode)
                       for mode in ("predicted", "measured")}
-        save_controller(out, fit.model, task, best_epoch=fit.best_epoch, best_val_loss=fit.best_val_loss)
+        save_controller(out, fit.model, task, best_epoch=fit.best_epoch, best_val_loss=fit.best_val_loss,
+                        **provenance(store))
         summary = {
             "task": task, "kind": "inverse_dynamics", "epochs_run": len(fit.history),
             "best_epoch": fit.best_epoch, "train_loss": fit.history[fit.best_epoch]["train_loss"],
@@ -64,10 +71,11 @@ def train_controller(
         }
         tracker.log_metrics({k: v for k, v in summary.items() if isinstance(v, float)})
     write_json(metrics, summary)
-    with loss_csv.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=["epoch", "train_loss", "val_loss"])
-        writer.writeheader()
-        writer.writerows(fit.history)
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=["epoch", "train_loss", "val_loss"])
+    writer.writeheader()
+    writer.writerows(fit.history)
+    write_text(loss_csv, text.getvalue())
     typer.echo(
         f"{task}: controller {out} (best epoch {fit.best_epoch} of {len(fit.history)}, val MSE "
         f"{fit.best_val_loss:.4f}); replay success on {len(store.val_episodes)} validation demos: "

@@ -13,6 +13,7 @@ from PIL import Image, ImageSequence
 from torch import nn
 from typer.testing import CliRunner
 
+from korol.checkpoint import save_checkpoint
 from korol.config import load_params
 from korol.data.store import open_store
 from korol.models.encoder import ObjectEncoder
@@ -170,7 +171,7 @@ def test_export_cam_end_to_end(tiny_korol, repo: Path, tmp_path: Path) -> None:
     assert "export_cam.episode=99 is out of range" in line and not (tmp_path / "bad").exists()
     line = _one_error_line(_cli(repo, store, tmp_path / "none.pt", tmp_path / "bad"))
     assert "model checkpoint not found" in line
-    torch.save({"method": "kodex", "task": "door"}, tmp_path / "kodex.pt")
+    save_checkpoint(tmp_path / "kodex.pt", {"method": "kodex", "task": "door"})
     line = _one_error_line(_cli(repo, store, tmp_path / "kodex.pt", tmp_path / "bad"))
     assert "'kodex' model" in line
 
@@ -185,7 +186,7 @@ def test_a_failed_write_leaves_the_old_output(tiny_korol, tmp_path: Path, monkey
     encoder = KorolMethod().load(model, get_task("door")).encoder
     out = tmp_path / "cam"
     out.mkdir()
-    (out / "old.txt").write_text("kept")
+    (out / "cam.json").write_text("kept")  # an earlier export
 
     def broken(*args, **kwargs):
         raise OSError("disk full")
@@ -194,4 +195,5 @@ def test_a_failed_write_leaves_the_old_output(tiny_korol, tmp_path: Path, monkey
     with pytest.raises(OSError):
         export_episode_cam(store, encoder, True, 0, 2, out)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cam"]
-    assert [p.name for p in out.iterdir()] == ["old.txt"]
+    assert [p.name for p in out.iterdir()] == ["cam.json"]
+    assert (out / "cam.json").read_text() == "kept"

@@ -176,10 +176,10 @@ def _corrupt(store: Path, what: str) -> None:
 
 @pytest.mark.parametrize(
     ("what", "message"),
-    [("missing array", "missing array data/object_state"),
-     ("lengths", "has 112 frames but episode_ends says 117"),
+    [("missing array", "data/object_state/zarr.json is missing or does not match its checksum"),
+     ("lengths", "meta/episode_ends does not match its checksum"),
      ("truncated chunk", "chunk data/rgbd/c/.* is truncated"),
-     ("dtype", "data/robot_state has dtype float64, expected float32")],
+     ("dtype", "data/robot_state/zarr.json is missing or does not match its checksum")],
 )
 def test_corrupt_stores_give_clear_errors(demos: Path, tmp_path: Path, what: str, message: str) -> None:
     path = tmp_path / "s.zarr"

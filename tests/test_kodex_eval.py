@@ -154,4 +154,4 @@ def test_pose_tracking_tasks_record_that_no_controller_is_trained(repo: Path, tm
     assert result.exit_code == 0, result.output
     assert json.loads((tmp_path / "c.json").read_text())["kind"] == "pose_tracking"
     assert load_controller(tmp_path / "c.pt", task="insertion") is None
-    assert (tmp_path / "controller_loss.csv").read_text().startswith("epoch,")
+    assert (tmp_path / "c_loss.csv").read_text().startswith("epoch,")  # beside --metrics

@@ -82,7 +82,8 @@ class Episode:
         return mm_to_metres(self.depth_mm)
 
     def validate(self) -> None:
-        """Raise ``KorolError`` if the arrays disagree in length or dtype."""
+        """Raise ``KorolError`` if the arrays disagree in length or dtype, or a state, action,
+        goal or measure is not finite."""
         t1 = self.robot_state.shape[0]
         lengths = {"robot_state": t1, "action": self.action.shape[0] + 1,
                    "object_state": self.object_state.shape[0], "goal": self.goal.shape[0],
@@ -94,6 +95,14 @@ class Episode:
         for key, dtype in _ARRAYS.items():
             if getattr(self, key).dtype != dtype:
                 raise KorolError(f"episode {self.seed}: {key} is {getattr(self, key).dtype}, expected {np.dtype(dtype)}")
+        floats = {k: getattr(self, k) for k, d in _ARRAYS.items() if d == np.float64}
+        floats.update({f"measure/{k}": np.asarray(v) for k, v in self.measures.items()})
+        for key, values in floats.items():
+            bad = ~np.isfinite(values)
+            if bad.any():
+                frame = int(np.argwhere(bad)[0][0])
+                raise KorolError(f"episode {self.seed}: {key} holds NaN or infinity (first at frame "
+                                 f"{frame}); regenerate the episode or drop its file")
 
 
 def episode_path(folder: str | Path, seed: int) -> Path:
@@ -149,7 +158,10 @@ def read_episode(path: str | Path) -> Episode:
         env=json.loads(str(data.get("env", "{}"))),
         generator=json.loads(str(data.get("generator", "{}"))),
     )
-    episode.validate()
+    try:
+        episode.validate()
+    except KorolError as exc:
+        raise KorolError(f"{path}: {exc}") from None
     return episode
 
 

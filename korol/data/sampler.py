@@ -70,7 +70,7 @@ class WindowDataset(Dataset):
         self.index = window_index(store.episode_ends, episodes, horizon, full_only)
         self.starts = store.episode_starts
         keys = ["robot_state", "object_state", *self.image_keys] + (["goal"] if store.has("goal") else [])
-        self._data = {k: (np.asarray(store.array(k)[:]) if in_memory or k not in IMAGE_KEYS
+        self._data = {k: (store.read(k) if in_memory or k not in IMAGE_KEYS
                           else store.array(k)) for k in keys}
         self.goal_dim = self._data["goal"].shape[1] if "goal" in self._data else 0
 

@@ -20,16 +20,28 @@ Layout (zarr v3; every array chunked along time only, Blosc-zstd compressed, crc
 
 Root attributes: ``korol_store`` (layout version), ``task`` and ``spec``, ``versions``
 (korol, zarr, numpy, and the simulator's from the episodes), ``build`` (the build params),
-``sources`` (sha256 of every episode file), ``chunk_bytes`` (size of every chunk file, so
-``open_store`` detects a truncated chunk without reading the data).
+``sources`` (sha256 of every episode file), and the checksums that ``open_store`` checks:
+
+* ``chunks``: size and sha256 of every chunk file (a truncated or missing chunk is found without
+  reading the data; every chunk also carries zarr's crc32c, checked as it is read);
+* ``array_metadata``: sha256 of every array's ``zarr.json`` (shape, dtype, codecs);
+* ``meta_sha256``: sha256 of the values of every ``meta/`` array (read and checked at open:
+  they are small, and a changed byte there moves an episode boundary or a std);
+* ``attrs_sha256``: sha256 of all the other attributes (canonical JSON).
+
+``Store.fingerprint`` is ``attrs_sha256``: it covers the build params, the sources and every
+chunk's sha256, so it changes whenever the store's content does (training resumes only on the
+same fingerprint).
 
 A store is built under a temporary name beside the output and renamed when complete
-(``korol.atomic.atomic_dir``), so a crash never leaves a half store at the output path.
+(``korol.atomic.atomic_dir``), so a crash never leaves a half store at the output path, and a
+build replaces only a folder that is a korol store (``is_korol_store``).
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,9 +55,9 @@ from korol.data.episodes import Episode, depth_to_mm, mm_to_metres, read_episode
 from korol.data.split import split_episodes
 from korol.errors import KorolError
 
-__all__ = ["LAYOUT_VERSION", "Store", "StoreReport", "build_store", "open_store"]
+__all__ = ["LAYOUT_VERSION", "Store", "StoreReport", "build_store", "is_korol_store", "open_store"]
 
-LAYOUT_VERSION = 1
+LAYOUT_VERSION = 2  # 2: checksums of the attributes, the array metadata and the meta values
 STATE_KEYS = ("robot_state", "action", "object_state", "goal")
 DTYPES = {"robot_state": "float32", "action": "float32", "object_state": "float32",
           "goal": "float32", "rgbd": "uint8", "dct": "float16"}
@@ -153,15 +165,57 @@ def _episode_files(demos: Path, task: str) -> list[Path]:
     return files
 
 
-def _chunk_sizes(root: Path) -> dict[str, int]:
-    sizes = {}
+def _store_files(root: Path) -> tuple[list[Path], list[Path]]:
+    """Return (chunk files, array zarr.json files) under ``root``, sorted (root zarr.json excluded)."""
+    chunks, metadata = [], []
     for dirpath, _, names in os.walk(root):
         for name in names:
-            if name == "zarr.json":
-                continue
             path = Path(dirpath) / name
-            sizes[path.relative_to(root).as_posix()] = path.stat().st_size
-    return sizes
+            if name != "zarr.json":
+                chunks.append(path)
+            elif path.parent != root:
+                metadata.append(path)
+    return sorted(chunks), sorted(metadata)
+
+
+def _chunk_sizes(root: Path) -> dict[str, int]:
+    return {p.relative_to(root).as_posix(): p.stat().st_size for p in _store_files(root)[0]}
+
+
+def _values_sha256(values: np.ndarray) -> str:
+    values = np.ascontiguousarray(values)
+    return hashlib.sha256(f"{values.dtype.str}{values.shape}".encode() + values.tobytes()).hexdigest()
+
+
+def _attrs_sha256(attrs: dict[str, Any]) -> str:
+    """Return the sha256 of the attributes other than ``attrs_sha256``, as JSON reads them back."""
+    rest = {k: v for k, v in attrs.items() if k != "attrs_sha256"}
+    return hashlib.sha256(json.dumps(rest, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def _seal(root: Any, path: Path, meta_names: list[str]) -> None:
+    """Write the checksum attributes of a finished store (see the module docstring)."""
+    chunks, metadata = _store_files(path)
+    root.attrs.update({
+        "chunks": {p.relative_to(path).as_posix(): {"bytes": p.stat().st_size, "sha256": _sha256(p)}
+                   for p in chunks},
+        "array_metadata": {p.relative_to(path).as_posix(): _sha256(p) for p in metadata},
+        "meta_sha256": {name: _values_sha256(root[name][:]) for name in meta_names},
+    })
+    root.attrs["attrs_sha256"] = _attrs_sha256(json.loads(json.dumps(dict(root.attrs))))
+
+
+def is_korol_store(path: Path) -> bool:
+    """Return whether the folder ``path`` is a korol store (of any layout, even a damaged one):
+    what a build may replace."""
+    try:
+        attrs = json.loads((path / "zarr.json").read_text()).get("attributes", {})
+        if "korol_store" in attrs:
+            return True
+    except (OSError, ValueError, AttributeError):
+        pass
+    entries = {p.name for p in path.iterdir()}
+    return "zarr.json" in entries and entries <= {"zarr.json", "data", "meta"}
 
 
 def _versions(first: Episode) -> dict[str, str]:
@@ -209,7 +263,7 @@ def build_store(
     train, val = split_episodes(len(files), val_fraction, seed)
     train_set = set(train.tolist())
 
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, is_korol_store, "korol Zarr store") as tmp:
         first = read_episode(files[0])
         dims = {"robot_state": first.robot_state.shape[1], "action": first.action.shape[1],
                 "object_state": first.object_state.shape[1], "goal": first.goal.shape[1]}
@@ -246,14 +300,16 @@ def build_store(
         if filled:
             for k in keys:
                 arrays[k][written:written + filled] = buffers[k][:filled]
-        meta = root.require_group("meta")
-        for name, values in (("episode_ends", ends),
-                             ("episode_seeds", np.array([m[1] for m in episodes_meta], np.int64)),
-                             ("split/train", train), ("split/val", val)):
-            meta.create_array(name, data=np.asarray(values, np.int64))
+        meta_values = {
+            "episode_ends": ends, "episode_seeds": np.array([m[1] for m in episodes_meta], np.int64),
+            "split/train": train, "split/val": val,
+        }
+        meta_values = {k: np.asarray(v, np.int64) for k, v in meta_values.items()}
         for k in keys:
             for stat, values in moments[k].result().items():
-                meta.create_array(f"stats/{k}/{stat}", data=values.astype(np.float32))
+                meta_values[f"stats/{k}/{stat}"] = values.astype(np.float32)
+        for name, values in meta_values.items():
+            root.create_array(f"meta/{name}", data=values, compressors=_codecs(str(values.dtype)))
         root.attrs.update({
             "korol_store": LAYOUT_VERSION,
             "task": task,
@@ -263,7 +319,7 @@ def build_store(
                       "val_fraction": val_fraction, "seed": seed, "image_size": [h, w]},
             "sources": {f.name: _sha256(f) for f, *_ in episodes_meta},
         })
-        root.attrs["chunk_bytes"] = _chunk_sizes(tmp)
+        _seal(root, tmp, [f"meta/{name}" for name in meta_values])
     size = sum(_chunk_sizes(out).values())
     return StoreReport(out, len(files), total, size, time.perf_counter() - start, raw)
 
@@ -297,19 +353,34 @@ class Store:
     def depth_clip(self) -> float:
         return float(self.attrs["build"]["depth_clip"])
 
+    @property
+    def fingerprint(self) -> str:
+        """Return the sha256 that changes whenever the store's content or build does."""
+        return str(self.attrs["attrs_sha256"])
+
     def has(self, key: str) -> bool:
         return f"data/{key}" in self.root
 
     def array(self, key: str) -> Any:
-        """Return the zarr array ``data/<key>``."""
+        """Return the zarr array ``data/<key>`` (lazy; ``read`` gives checked numpy)."""
         return self.root[f"data/{key}"]
+
+    def read(self, key: str, start: int | None = None, end: int | None = None) -> np.ndarray:
+        """Return frames ``start:end`` of ``data/<key>``; a chunk failing its crc32c is a
+        ``KorolError`` that names the array."""
+        try:
+            return np.asarray(self.array(key)[start:end])
+        except KorolError:
+            raise
+        except Exception as exc:  # zarr raises several types for a corrupt chunk
+            _fail(self.path, f"a chunk of data/{key} is corrupt ({exc})")
 
     def episode(self, index: int, key: str) -> np.ndarray:
         """Return the frames of one episode of ``data/<key>``."""
         start, end = self.episode_starts[index], self.episode_ends[index]
         if key == "goal" and not self.has("goal"):
             return np.zeros((end - start, 0), np.float32)
-        return np.asarray(self.array(key)[start:end])
+        return self.read(key, int(start), int(end))
 
     def stats(self, key: str) -> dict[str, np.ndarray]:
         """Return the training-split stats of ``key`` (mean, std, min, max)."""
@@ -327,8 +398,9 @@ def _fail(path: Path, what: str) -> None:
 def open_store(path: str | Path, task: str | None = None) -> Store:
     """Return the store at ``path`` after checking its layout; errors say what is wrong.
 
-    Checked: it is a korol store of this layout version (and of ``task`` if given); every
-    array is there with its dtype; all data arrays have ``episode_ends[-1]`` frames and
+    Checked: it is a korol store of this layout version (and of ``task`` if given); its
+    attributes, every array's metadata and every ``meta/`` array's values match their
+    checksums; every array is there with its dtype; all data arrays have ``episode_ends[-1]`` frames and
     ``episode_ends`` is increasing with one seed per episode; every chunk file has the size
     recorded at build time (a truncated or missing chunk is named).
     """
@@ -344,8 +416,14 @@ def open_store(path: str | Path, task: str | None = None) -> Store:
     attrs = dict(root.attrs)
     if attrs.get("korol_store") != LAYOUT_VERSION:
         _fail(path, f"not a korol store of layout {LAYOUT_VERSION} (found {attrs.get('korol_store')!r})")
+    if attrs.get("attrs_sha256") != _attrs_sha256(attrs):
+        _fail(path, "its attributes do not match their checksum (zarr.json was changed or is corrupt)")
     if task is not None and attrs.get("task") != task:
         raise KorolError(f"{path}: a store of task {attrs.get('task')!r}, not {task!r}")
+    for rel, digest in attrs["array_metadata"].items():
+        file = path / rel
+        if not file.is_file() or _sha256(file) != digest:
+            _fail(path, f"{rel} is missing or does not match its checksum")
     has_goal = attrs["spec"]["goal_dim"] > 0
     required = [f"data/{k}" for k in DTYPES if k != "goal" or has_goal]
     required += ["meta/episode_ends", "meta/episode_seeds", "meta/split/train", "meta/split/val"]
@@ -355,6 +433,13 @@ def open_store(path: str | Path, task: str | None = None) -> Store:
     for key, dtype in DTYPES.items():
         if f"data/{key}" in root and str(root[f"data/{key}"].dtype) != dtype:
             _fail(path, f"data/{key} has dtype {root[f'data/{key}'].dtype}, expected {dtype}")
+    for name, digest in attrs["meta_sha256"].items():
+        try:
+            values = root[name][:]
+        except Exception as exc:  # a missing or corrupt chunk
+            _fail(path, f"{name} is unreadable ({exc})")
+        if _values_sha256(values) != digest:
+            _fail(path, f"{name} does not match its checksum (the store's meta data is corrupt)")
     ends = np.asarray(root["meta/episode_ends"][:])
     if ends.size == 0 or np.any(np.diff(ends) <= 0) or ends[0] <= 0:
         _fail(path, "meta/episode_ends is empty or not increasing")
@@ -363,12 +448,11 @@ def open_store(path: str | Path, task: str | None = None) -> Store:
     for name in required[: -4]:
         if root[name].shape[0] != ends[-1]:
             _fail(path, f"{name} has {root[name].shape[0]} frames but episode_ends says {ends[-1]}")
-    expected = attrs.get("chunk_bytes", {})
-    for rel, size in expected.items():
+    for rel, chunk in attrs["chunks"].items():
         file = path / rel
         if not file.is_file():
             _fail(path, f"chunk {rel} is missing")
-        if file.stat().st_size != size:
-            _fail(path, f"chunk {rel} is truncated ({file.stat().st_size} of {size} bytes)")
+        if file.stat().st_size != chunk["bytes"]:
+            _fail(path, f"chunk {rel} is truncated ({file.stat().st_size} of {chunk['bytes']} bytes)")
     return Store(path, root)
 

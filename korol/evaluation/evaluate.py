@@ -1,6 +1,7 @@
 """Evaluation on unseen cases: plan, execute, apply the task's rule; rates with Wilson intervals.
 
-Each case is a seed (disjoint from the demo seeds) drawn from a case distribution (``env`` or
+Each case is a seed (disjoint from the demo seeds that the model and the controller record;
+``check_case_seeds`` refuses any overlap) drawn from a case distribution (``env`` or
 ``paper``, ``korol.tasks.base``). The planner sees the freshly reset case (KODex: its measured
 robot and object states; KOROL: its first image), plans the task's horizon, and the plan is
 executed open loop (``korol.evaluation.execute``). Cases run in worker processes when asked;
@@ -17,23 +18,23 @@ Next to success, each case records finer measures (issue "results that mean some
 from __future__ import annotations
 
 import math
-import multiprocessing
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from korol.errors import KorolError
 from korol.evaluation.execute import PlanDiverged, execute_closed_loop, execute_plan
 from korol.models.controller import load_controller
 from korol.tasks.base import TaskEnv
 from korol.tasks.registry import get_task
 from korol.training.controller import make_policy_controller
 from korol.training.methods import get_method
+from korol.workers import WorkerPool
 
-__all__ = ["CaseResult", "EvalConfig", "evaluate", "summarise", "wilson_interval"]
+__all__ = ["CaseResult", "EvalConfig", "check_case_seeds", "evaluate", "summarise", "wilson_interval"]
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -212,6 +213,24 @@ def _run_case(seed: int, video: str | None) -> CaseResult:
     return _WORKER["runner"].run(seed, Path(video) if video else None)
 
 
+def check_case_seeds(seeds: list[int], *checkpoints: str | Path | None) -> None:
+    """Raise ``KorolError`` if a case seed is one of the demo seeds that a checkpoint (a model,
+    a controller) was trained on, as recorded in it (``korol.checkpoint.provenance``)."""
+    from korol.checkpoint import read_checkpoint
+
+    wanted = set(int(s) for s in seeds)
+    for path in checkpoints:
+        if path is None or not Path(path).is_file():  # the runner says which command makes it
+            continue
+        payload = read_checkpoint(path, "checkpoint", "retrain it")
+        overlap = sorted(wanted & set(payload.get("demo_seeds", ())))
+        if overlap:
+            raise KorolError(
+                f"evaluation seeds {min(seeds)}..{max(seeds)} include {len(overlap)} seeds of the demos "
+                f"that {path} was trained on (first {overlap[0]}): set evaluate.first_seed >= "
+                f"{max(payload['demo_seeds']) + 1}")
+
+
 def evaluate(
     cfg: EvalConfig,
     seeds: list[int],
@@ -223,6 +242,9 @@ def evaluate(
     """Run every case and return the results dict written to ``metrics/<task>/<method>.json``."""
     from tqdm import tqdm
 
+    if not seeds:
+        raise KorolError("no evaluation cases: pass --cases >= 1")
+    check_case_seeds(seeds, cfg.model, cfg.controller)
     video_for = {s: str(video_dir / f"case_{s}.gif") for s in seeds[:videos]} if video_dir else {}
     bar = tqdm(total=len(seeds), desc=f"{cfg.task} {cfg.method}", disable=not progress, unit="case")
     results: list[CaseResult] = []
@@ -236,8 +258,7 @@ def evaluate(
         finally:
             runner.close()
     else:
-        ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(cfg,)) as pool:
+        with WorkerPool(workers, _init_worker, (cfg,)) as pool:
             futures = [pool.submit(_run_case, s, video_for.get(s)) for s in seeds]
             for fut in futures:
                 results.append(fut.result())

@@ -12,10 +12,10 @@ cleared first.
 from __future__ import annotations
 
 import json
-import multiprocessing
+import re
 import time
 from collections.abc import Iterator
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,11 +23,13 @@ from typing import Any
 import numpy as np
 
 from korol.atomic import TMP_SUFFIX, write_json
-from korol.data.episodes import Episode, depth_to_mm, episode_path, read_episode, write_episode
+from korol.data.episodes import (Episode, depth_to_mm, episode_path, read_episode, read_episode_info,
+                                 write_episode)
 from korol.errors import KorolError
 from korol.experts import Expert, make_expert
 from korol.tasks.base import TaskEnv
 from korol.tasks.registry import TaskSpec, get_task
+from korol.workers import WorkerPool
 
 __all__ = ["DemoConfig", "DemoReport", "generate_demos", "rollout_expert"]
 
@@ -159,8 +161,37 @@ def _read_manifest(out: Path) -> dict[str, Any] | None:
         return {}  # unreadable: treat as foreign, regenerate
 
 
-def _prepare_folder(out: Path, fingerprint: dict[str, Any]) -> tuple[set[int], set[int]]:
+def is_demo_folder(folder: Path) -> bool:
+    """Return whether ``folder`` holds only what ``generate_demos`` writes (episode files, the
+    manifest, temporaries of a killed writer)."""
+    return all(p.is_file() and (re.fullmatch(r"episode_\d+\.npz", p.name) or p.name == MANIFEST
+                                or p.name.endswith(TMP_SUFFIX))
+               for p in folder.iterdir())
+
+
+def _check_folder(out: Path, task: str) -> None:
+    """Refuse an ``out`` that is not a demo folder of ``task`` (nothing is touched)."""
+    if out.exists() and not out.is_dir():
+        raise KorolError(f"{out}: exists and is not a folder; pass another --out")
+    if not out.is_dir():
+        return
+    if not is_demo_folder(out):
+        foreign = sorted(p.name for p in out.iterdir() if not (p.name == MANIFEST or p.name.startswith("episode_")))
+        raise KorolError(f"{out}: holds files that generate-demos did not write ({', '.join(foreign[:3])}); "
+                         "refusing to use it (pass another --out)")
+    manifest = _read_manifest(out)
+    owner = ((manifest or {}).get("fingerprint") or {}).get("spec", {}).get("name")
+    if owner is None:
+        files = sorted(out.glob("episode_*.npz"))
+        owner = read_episode_info(files[0]).task if files else task
+    if owner != task:
+        raise KorolError(f"{out}: holds demos of task {owner!r}, not {task!r}; refusing to "
+                         f"replace them (pass --out data/demos/{task})")
+
+
+def _prepare_folder(out: Path, task: str, fingerprint: dict[str, Any]) -> tuple[set[int], set[int]]:
     """Return (seeds with episode files, rejected seeds) usable from an earlier run."""
+    _check_folder(out, task)
     out.mkdir(parents=True, exist_ok=True)
     for tmp in out.glob(f"*{TMP_SUFFIX}"):  # left by a killed run
         tmp.unlink()
@@ -174,9 +205,15 @@ def _prepare_folder(out: Path, fingerprint: dict[str, Any]) -> tuple[set[int], s
     done = set()
     for f in files:
         try:
-            done.add(read_episode(f).seed)
-        except KorolError:
-            f.unlink()  # a file from a killed writer cannot be here (atomic), but be safe
+            episode = read_episode(f)
+        except KorolError as exc:  # atomic writes make this rare: a disk error, a hand edit
+            print(f"{exc}; rolling it out again")
+            f.unlink()
+            continue
+        if episode.spec.get("name") != task:
+            raise KorolError(f"{f}: an episode of task {episode.spec.get('name')!r}, not {task!r}; "
+                             "refusing to replace it (pass another --out)")
+        done.add(episode.seed)
     rejected = set(manifest.get("rejected", [])) if manifest else set()
     return done, rejected
 
@@ -191,9 +228,8 @@ def _rollouts(task: str, cfg: DemoConfig, seeds: list[int], horizon: int) -> Ite
         finally:
             _close_worker()
         return
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(cfg.workers, mp_context=ctx, initializer=_init_pool_worker,
-                             initargs=(task, cfg.image_size, cfg.distribution, cfg.expert_options)) as pool:
+    with WorkerPool(cfg.workers, _init_pool_worker,
+                    (task, cfg.image_size, cfg.distribution, cfg.expert_options)) as pool:
         pending: list[Future] = []
         queue = iter(seeds)
         try:
@@ -219,7 +255,7 @@ def generate_demos(task: str, out: str | Path, cfg: DemoConfig, progress: bool =
     out = Path(out)
     horizon = cfg.horizon or spec.horizon
     fingerprint = _fingerprint(spec, cfg, horizon)
-    done, rejected = _prepare_folder(out, fingerprint)
+    done, rejected = _prepare_folder(out, task, fingerprint)
     seeds = list(range(cfg.first_seed, cfg.first_seed + cfg.max_attempts))
 
     def selection() -> list[int]:

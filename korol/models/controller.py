@@ -12,10 +12,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from korol.atomic import save_torch
+from korol.checkpoint import read_checkpoint, save_checkpoint
 from korol.errors import KorolError
 
-__all__ = ["InverseDynamics", "load_controller", "save_controller"]
+__all__ = ["InverseDynamics", "load_controller", "read_controller", "save_controller"]
 
 
 class InverseDynamics(nn.Module):
@@ -65,29 +65,31 @@ class InverseDynamics(nn.Module):
 
 
 def save_controller(path: str | Path, model: InverseDynamics | None, task: str, **extra: Any) -> None:
-    """Save a controller checkpoint (plain state dict and config; ``None``: pose tracking)."""
+    """Save a controller checkpoint (plain state dict and config; ``None``: pose tracking);
+    ``extra`` holds e.g. the store's ``korol.checkpoint.provenance``."""
     if model is None:
         payload = {"kind": "pose_tracking", "task": task, **extra}
     else:
         payload = {"kind": "inverse_dynamics", "task": task, "n": model.n,
                    "action_dim": model.action_dim, "widths": list(model.widths),
                    "state_dict": model.state_dict(), **extra}
-    save_torch(path, payload)
+    save_checkpoint(path, payload)
 
 
 def load_controller(path: str | Path, task: str | None = None) -> InverseDynamics | None:
     """Return the controller of a checkpoint (``None`` for a pose-tracking task), eval mode."""
-    path = Path(path)
-    if not path.is_file():
-        raise KorolError(f"{path}: controller checkpoint not found (run korol-stage train-controller)")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises several types for a foreign or broken file
-        raise KorolError(f"{path}: not a loadable controller checkpoint ({exc})") from None
-    if task is not None and payload.get("task") != task:
-        raise KorolError(f"{path}: a controller of task {payload.get('task')!r}, not {task!r}")
+    payload = read_controller(path, task)
     if payload.get("kind") == "pose_tracking":
         return None
     model = InverseDynamics(payload["n"], payload["action_dim"], tuple(payload["widths"]))
     model.load_state_dict(payload["state_dict"])
     return model.eval()
+
+
+def read_controller(path: str | Path, task: str | None = None) -> dict[str, Any]:
+    """Return a controller checkpoint's checked payload (``load_controller`` builds the model)."""
+    remedy = f"run korol-stage train-controller --task {task or '<task>'}"
+    payload = read_checkpoint(path, "controller checkpoint", remedy)
+    if task is not None and payload.get("task") != task:
+        raise KorolError(f"{path}: a controller of task {payload.get('task')!r}, not {task!r}")
+    return payload

@@ -12,7 +12,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from korol.atomic import save_torch
+from korol.atomic import write_text
+from korol.checkpoint import provenance, save_checkpoint
 from korol.config import Params
 from korol.data.store import Store
 from korol.koopman import fit_operator, lift, lifted_dim, plan
@@ -69,11 +70,10 @@ class KodexMethod:
             "val_plan_rms": float(plan_errors(planner, store, store.val_episodes).mean()),
         }
         if plots_dir is not None:  # a one-row "curve": the closed-form fit has no epochs
-            plots_dir.mkdir(parents=True, exist_ok=True)
-            (plots_dir / f"{self.name}.csv").write_text(
+            write_text(plots_dir / f"{self.name}.csv", 
                 "epoch,train_plan_rms,val_plan_rms\n"
                 f"0,{metrics['train_plan_rms']},{metrics['val_plan_rms']}\n")
-        save_torch(out, {"method": self.name, "task": store.task, "n": n, "m": m,
+        save_checkpoint(out, {"method": self.name, "task": store.task, **provenance(store), "n": n, "m": m,
                          "K": torch.from_numpy(K), "fit": asdict(info), "ridge": params.train.ridge})
         return metrics
 

@@ -23,13 +23,16 @@ the rollout of a Koopman operator K that is refitted on its features every M epo
   untrained encoder, included); ``last`` saves the last epoch's.
 
 Every epoch writes ``latest.pt`` (encoder, K, optimiser, scheduler, epoch, RNG states, resolved
-params, history); a rerun with the same params and data resumes from it and ends with the same
-weights as an uninterrupted run.
+params, history, with a checksum); a rerun resumes from it only when the store's content
+fingerprint, the train params, seed and device and the training code (``TRAINING_CODE``) all
+match, and then ends with the same weights as an uninterrupted run; otherwise it says which of
+them differs and starts from the beginning.
 """
 
 from __future__ import annotations
 
 import csv
+import io
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,7 +41,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from korol.atomic import save_torch
+from korol.atomic import write_text
+from korol.checkpoint import code_fingerprint, provenance, read_checkpoint, save_checkpoint
 from korol.config import Params, TrainParams
 from korol.data.dct import model_input
 from korol.data.sampler import window_index
@@ -111,10 +115,10 @@ class KorolTrainer:
         self.rng = np.random.default_rng(self.seed)
         s = self.store
         self.frames = _Frames(
-            rgbd=np.asarray(s.array("rgbd")[:]),
-            dct=np.asarray(s.array("dct")[:]) if self.cfg.channels == "rgbd+dct" else None,
-            goal=np.asarray(s.array("goal")[:]) if s.has("goal") else np.zeros((s.n_frames, 0), np.float32),
-            robot=np.asarray(s.array("robot_state")[:]),
+            rgbd=s.read("rgbd"),
+            dct=s.read("dct") if self.cfg.channels == "rgbd+dct" else None,
+            goal=s.read("goal") if s.has("goal") else np.zeros((s.n_frames, 0), np.float32),
+            robot=s.read("robot_state"),
             starts=s.episode_starts, ends=s.episode_ends,
         )
         self.n = self.frames.robot.shape[1]
@@ -276,10 +280,34 @@ def _rng_from_state(d: dict[str, Any]) -> np.random.Generator:
     return rng
 
 
-def _fingerprint(params: Params, store: Store) -> dict[str, Any]:
-    """What a resumed run must share with the one that wrote latest.pt."""
-    return {"train": params.train.model_dump(), "seed": params.base.seed,
-            "sources": dict(sorted(store.attrs["sources"].items()))}
+# The modules whose code determines a training result: a change to any of them starts afresh.
+TRAINING_CODE = ("korol.training.korol", "korol.koopman", "korol.models.encoder", "korol.data.dct",
+                 "korol.data.sampler")
+
+
+def _fingerprint(params: Params, store: Store, device: torch.device) -> dict[str, Any]:
+    """What a resumed run must share with the one that wrote latest.pt: the store's content,
+    the resolved train params, seed and device, and the training code."""
+    return {"store": store.fingerprint, "train": params.train.model_dump(), "seed": params.base.seed,
+            "device": device.type, "code": code_fingerprint(*TRAINING_CODE)}
+
+
+_WHAT_DIFFERS = {"store": "the store's content", "train": "the train params", "seed": "base.seed",
+                 "device": "the device", "code": "the training code"}
+
+
+def _resume_state(latest: Path, fingerprint: dict[str, Any]) -> dict[str, Any] | None:
+    """Return the trainer state of ``latest`` if it was written by this very run; else say in
+    one line why training starts afresh and return None. A corrupt file is an error."""
+    if not latest.is_file():
+        return None
+    saved = read_checkpoint(latest, "resume checkpoint", f"delete {latest} to train from the start")
+    theirs = saved.get("fingerprint", {})
+    differs = [what for key, what in _WHAT_DIFFERS.items() if theirs.get(key) != fingerprint[key]]
+    if differs:
+        print(f"{latest}: written with other {', '.join(differs)}; training from the start")
+        return None
+    return saved["state"]
 
 
 HISTORY_FIELDS = ["epoch", "train_loss", "val_loss", "val_plan_rms", "refit", "spectral_radius", "condition_number",
@@ -297,14 +325,11 @@ def train_korol(store: Store, params: Params, out: Path, tracker: Tracker,
     checkpoint_dir = checkpoint_dir or out.with_suffix(".ckpt")
     latest = checkpoint_dir / "latest.pt"
     trainer = KorolTrainer(store, cfg, params.base.seed, device)
-    fingerprint = _fingerprint(params, store)
-    if latest.is_file():
-        saved = torch.load(latest, map_location=device, weights_only=True)
-        if saved.get("fingerprint") == fingerprint:
-            trainer.load_state(saved["state"])
-            print(f"resuming KOROL training from {latest} after epoch {trainer.epoch}")
-        else:
-            print(f"{latest} was written with other params or data; starting afresh")
+    fingerprint = _fingerprint(params, store, device)
+    state = _resume_state(latest, fingerprint)
+    if state is not None:
+        trainer.load_state(state)
+        print(f"resuming KOROL training from {latest} after epoch {trainer.epoch}")
     if trainer.epoch == 0:
         info = trainer.refit_operator()
         trainer.record(_row(0, float("nan"), trainer.validate(), trainer.plan_rms(store.val_episodes),
@@ -325,18 +350,18 @@ def train_korol(store: Store, params: Params, out: Path, tracker: Tracker,
                    refit, info, images_per_s, lr)
         trainer.record(row)
         tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=trainer.epoch)
-        save_torch(latest, {"fingerprint": fingerprint, "state": trainer.state()})
+        save_checkpoint(latest, {"fingerprint": fingerprint, "state": trainer.state()})
     if history_csv is not None:
-        history_csv.parent.mkdir(parents=True, exist_ok=True)
-        with history_csv.open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=HISTORY_FIELDS)
-            writer.writeheader()
-            writer.writerows(trainer.history)
+        text = io.StringIO(newline="")
+        writer = csv.DictWriter(text, fieldnames=HISTORY_FIELDS)
+        writer.writeheader()
+        writer.writerows(trainer.history)
+        write_text(history_csv, text.getvalue())
     if cfg.select == "best":
         encoder, K, epoch = trainer.best["encoder"], trainer.best["K"], trainer.best["epoch"]
     else:
         encoder, K, epoch = trainer.encoder.state_dict(), trainer.K.detach().cpu().double(), trainer.epoch
-    save_torch(out, {"method": "korol", "task": store.task, "n": trainer.n, "encoder": encoder,
+    save_checkpoint(out, {"method": "korol", "task": store.task, **provenance(store), "n": trainer.n, "encoder": encoder,
                      "encoder_config": trainer.encoder.config, "K": K, "channels": cfg.channels,
                      "depth_clip": store.depth_clip, "epochs": trainer.epoch, "selected_epoch": epoch})
     final = trainer.history[-1]

@@ -11,6 +11,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from korol.checkpoint import read_checkpoint
 from korol.config import Params
 from korol.data.store import Store
 from korol.errors import KorolError
@@ -72,18 +73,11 @@ def get_method(name: str) -> Method:
 
 
 def load_checkpoint(path: Path, method: str, spec: TaskSpec) -> dict[str, Any]:
-    """Return a method checkpoint's payload (plain data, ``weights_only``), checking that it is
-    ``method``'s model of ``spec``'s task; errors say which command makes the right one."""
-    import torch
-
-    path = Path(path)
-    if not path.is_file():
-        raise KorolError(f"{path}: model checkpoint not found (run korol-stage train "
-                         f"--task {spec.name} --method {method})")
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as exc:  # torch raises several types for a foreign or broken file
-        raise KorolError(f"{path}: not a loadable checkpoint ({exc})") from None
+    """Return a method checkpoint's payload (plain data, ``weights_only``, checksum checked),
+    checking that it is ``method``'s model of ``spec``'s task; errors say which command makes the
+    right one."""
+    remedy = f"run korol-stage train --task {spec.name} --method {method}"
+    payload = read_checkpoint(path, "model checkpoint", remedy)
     if payload.get("method") != method or payload.get("task") != spec.name:
         raise KorolError(f"{path}: a {payload.get('method')!r} model of task {payload.get('task')!r}, "
                          f"not {method!r} of {spec.name!r}")

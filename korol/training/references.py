@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from korol.atomic import save_torch
+from korol.atomic import write_text
+from korol.checkpoint import provenance, save_checkpoint
 from korol.config import Params
 from korol.data.store import Store
 from korol.tasks.base import TaskEnv
@@ -48,8 +49,7 @@ def _rms(plan: np.ndarray, demo: np.ndarray) -> float:
 
 def _write_curve(plots_dir: Path | None, name: str, val_plan_rms: float) -> None:
     if plots_dir is not None:  # a one-row "curve", as KODex's: nothing is trained over epochs
-        plots_dir.mkdir(parents=True, exist_ok=True)
-        (plots_dir / f"{name}.csv").write_text(f"epoch,val_plan_rms\n0,{val_plan_rms}\n")
+        write_text(plots_dir / f"{name}.csv", f"epoch,val_plan_rms\n0,{val_plan_rms}\n")
 
 
 class MeanPlanPlanner:
@@ -74,7 +74,8 @@ class MeanPlanMethod:
         metrics = {"val_plan_rms": float(np.mean([_rms(mean, x) for x in val])),
                    "train_episodes": len(train)}
         _write_curve(plots_dir, self.name, metrics["val_plan_rms"])
-        save_torch(out, {"method": self.name, "task": store.task, "mean": torch.from_numpy(mean)})
+        save_checkpoint(out, {"method": self.name, "task": store.task, **provenance(store),
+                              "mean": torch.from_numpy(mean)})
         return metrics
 
     def load(self, path: Path, spec: TaskSpec) -> MeanPlanPlanner:
@@ -118,8 +119,8 @@ class NearestDemoMethod:
             errors.append(_rms(planner.trajectories[nearest], x))
         metrics = {"val_plan_rms": float(np.mean(errors)), "train_episodes": len(episodes)}
         _write_curve(plots_dir, self.name, metrics["val_plan_rms"])
-        save_torch(out, {
-            "method": self.name, "task": store.task, "episodes": episodes,
+        save_checkpoint(out, {
+            "method": self.name, "task": store.task, **provenance(store), "episodes": episodes,
             "initial_objects": torch.from_numpy(initial), "scale": torch.from_numpy(planner.scale),
             "trajectories": [torch.from_numpy(t) for t in planner.trajectories],
         })

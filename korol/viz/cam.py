@@ -29,7 +29,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from korol.atomic import atomic_dir
+from korol.atomic import atomic_dir, refuse_foreign
 from korol.data.dct import model_input
 from korol.data.store import Store
 from korol.errors import KorolError
@@ -155,11 +155,19 @@ def render_episode(rgb: np.ndarray, cams: np.ndarray, strip_frames: np.ndarray,
     return strip, overlays, {"scale": scale, "per_frame": per_frame}
 
 
+CAM_FILES = ("strip.png", "episode.gif", "cam.json")
+
+
+def is_cam_folder(folder: Path) -> bool:
+    """Return whether ``folder`` holds only what ``export_episode_cam`` writes (what it may replace)."""
+    return all(p.name in CAM_FILES and p.is_file() for p in folder.iterdir())
+
+
 def _write(out: Path, strip: np.ndarray, gif_frames: list[np.ndarray], summary: dict[str, Any]) -> None:
     """Write strip.png, episode.gif and cam.json under a temporary folder, then rename it to out."""
     import imageio.v2 as imageio
 
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, is_cam_folder, "CAM export folder") as tmp:
         imageio.imwrite(tmp / "strip.png", strip)
         # duration in ms (imageio >= 2.28 writes GIFs with its pillow plugin): 20 frames/s
         imageio.mimsave(tmp / "episode.gif", gif_frames, duration=50, loop=0)
@@ -174,6 +182,7 @@ def export_episode_cam(store: Store, encoder: ObjectEncoder, with_dct: bool, val
     overlay below, each frame enlarged ``display_scale`` times), ``episode.gif`` (every frame's
     overlay) and ``cam.json`` (the summary). The goal, for tasks with one, is the stored one.
     """
+    refuse_foreign(Path(out), is_cam_folder, "CAM export folder")  # before the work
     n_val = len(store.val_episodes)
     if not 0 <= val_index < n_val:
         raise KorolError(f"export_cam.episode={val_index} is out of range: {store.path} has {n_val} "
