@@ -19,8 +19,8 @@ def evaluate(
     out: Annotated[Path | None, typer.Option(help="Metrics JSON (default: metrics/<task>/<method>.json).")] = None,
     videos: Annotated[Path | None, typer.Option(
         help="Rollout GIFs (default: plots/rollouts/<task>/<method>; with --out: <out>_videos beside it).")] = None,
-    cases: Annotated[int | None, typer.Option(min=1, help="Number of unseen cases (default: evaluate.cases).")] = None,
-    workers: Annotated[int | None, typer.Option(min=1, help="Worker processes (default: evaluate.workers).")] = None,
+    cases: Annotated[int | None, typer.Option(help="Number of unseen cases (default: evaluate.cases).")] = None,
+    workers: Annotated[int | None, typer.Option(help="Worker processes (default: evaluate.workers).")] = None,
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
     track: TrackOpt = True,
@@ -33,6 +33,9 @@ def evaluate(
     from korol.tracking import make_tracker
     from korol.training.methods import get_method
 
+    for flag, value in (("--cases", cases), ("--workers", workers)):
+        if value is not None and value < 1:
+            raise KorolError(f"{flag} {value}: expected 1 or more")
     p = read_params(params, set_)
     cfg = p.evaluate
     spec = get_task(task)

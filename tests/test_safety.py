@@ -1,0 +1,382 @@
+"""Nothing lost, nothing stale, nothing corrupt used (issue 22): one test per class of failure.
+
+Deletion refused, atomic replacement and leftovers, stale resume refused, corrupt checkpoints and
+store metadata refused, NaN and out-of-range input refused, worker errors surfaced as one line,
+workers killed with their parent, evaluation seeds that overlap the demos refused, derived outputs
+following --out.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from korol.atomic import check_writable, clean_leftovers
+from korol.checkpoint import read_checkpoint, save_checkpoint
+from korol.config import load_params
+from korol.data.episodes import Episode, episode_path, write_episode
+from korol.data.store import build_store, open_store
+from korol.errors import KorolError
+from korol.evaluation.evaluate import EvalConfig, evaluate
+from korol.experts.generate import DemoConfig, generate_demos
+from korol.tracking import NullTracker
+from korol.training.korol import train_korol
+from korol.training.methods import get_method, load_checkpoint
+from stages.cli import app
+from tests.synthetic import make_blob_store
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _episode(seed: int, task: str = "door", steps: int = 6) -> Episode:
+    x = np.linspace(0, 1, steps + 1)[:, None] * np.ones((1, 2)) + seed
+    return Episode(seed=seed, robot_state=x, action=np.diff(x, axis=0), object_state=np.zeros((steps + 1, 1)),
+                   goal=np.zeros((steps + 1, 0)), rgb=np.zeros((steps + 1, 8, 8, 3), np.uint8),
+                   depth_mm=np.full((steps + 1, 8, 8), 900, np.uint16), measures={}, initial_state={},
+                   success=True, spec={"name": task, "goal_dim": 0})
+
+
+def _demos(folder: Path, n: int = 6, task: str = "door") -> Path:
+    for seed in range(n):
+        write_episode(folder, _episode(seed, task))
+    return folder
+
+
+def _build(demos: Path, out: Path, **kw) -> None:
+    args = {"depth_clip": 2.0, "chunk_frames": 8, "val_fraction": 0.34, "seed": 0, **kw}
+    build_store("door", demos, out, progress=False, **args)
+
+
+def _tree(folder: Path) -> dict[str, bytes]:
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _one_line_error(result) -> str:
+    lines = [line for line in result.output.strip().splitlines() if line.strip()]
+    assert result.exit_code == 2 and len(lines) == 1 and lines[0].startswith("error: "), result.output
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def blob(tmp_path_factory):
+    root = tmp_path_factory.mktemp("blob")
+    return open_store(make_blob_store(root, episodes=8, steps=10, size=16))
+
+
+def _params(*extra: str):
+    return load_params(REPO / "params.yaml", [
+        "train.horizon=6", "train.batch_size=4", "train.iterations_per_epoch=2", "train.refit_every=1",
+        "train.epochs=2", *extra])
+
+
+# --- outputs: a stage replaces only what it made ---------------------------------------------------
+def test_build_dataset_refuses_a_folder_that_is_not_a_store(tmp_path: Path) -> None:
+    demos = _demos(tmp_path / "demos")
+    before = _tree(demos)
+    for target in (demos, tmp_path):  # the demos folder, and a folder above everything (as "..")
+        with pytest.raises(KorolError, match="is not a korol Zarr store; refusing to replace it"):
+            _build(demos, target)
+    assert _tree(demos) == before
+    result = CliRunner().invoke(app, ["build-dataset", "--task", "door", "--demos", str(demos),
+                                      "--out", str(demos), "--no-track", "--params", str(REPO / "params.yaml")])
+    assert "refusing to replace it" in _one_line_error(result)
+    assert _tree(demos) == before
+
+
+def test_a_rebuild_replaces_the_store_and_a_failed_one_keeps_it(tmp_path: Path) -> None:
+    demos = _demos(tmp_path / "demos")
+    out = tmp_path / "s.zarr"
+    _build(demos, out)
+    first = open_store(out).fingerprint
+    _build(demos, out, depth_clip=3.0)  # replaced: a new fingerprint, nothing left beside it
+    assert open_store(out).fingerprint != first and open_store(out).depth_clip == 3.0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["demos", "s.zarr"]
+    bad = _episode(99)
+    bad.robot_state[3, 1] = np.nan
+    np.savez(episode_path(demos, 99), robot_state=bad.robot_state)  # not even an episode file
+    with pytest.raises(KorolError, match="episode_000099.npz"):
+        _build(demos, out)
+    assert open_store(out).depth_clip == 3.0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["demos", "s.zarr"]
+
+
+def _dead_pid() -> int:
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def test_leftovers_of_killed_writers_are_cleaned_and_a_set_aside_store_restored(tmp_path: Path, capsys) -> None:
+    demos = _demos(tmp_path / "demos")
+    out = tmp_path / "s.zarr"
+    _build(demos, out)
+    fingerprint = open_store(out).fingerprint
+    pid = _dead_pid()
+    # killed between "old aside" and "new in": the path is empty, the old store beside it
+    os.replace(out, tmp_path / f".s.zarr.old-{pid}")
+    (tmp_path / f".s.zarr.tmp-{pid}").mkdir()  # a half-built temporary of the same kill
+    _build(demos, out, depth_clip=3.0)  # restores the old store first, then replaces it
+    assert "restored the previous output" in capsys.readouterr().out
+    assert open_store(out).depth_clip == 3.0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["demos", "s.zarr"]
+    os.replace(out, tmp_path / f".s.zarr.old-{pid}")
+    clean_leftovers(out)
+    assert open_store(out).fingerprint != fingerprint  # the newer one, restored as it was
+
+
+def test_generate_demos_refuses_another_tasks_demos_and_foreign_folders(tmp_path: Path) -> None:
+    cfg = DemoConfig(num_demos=2, first_seed=0, max_attempts=4, image_size=16)
+    tool = _demos(tmp_path / "tool", n=3, task="tool")
+    before = _tree(tool)
+    with pytest.raises(KorolError, match="holds demos of task 'tool', not 'door'"):
+        generate_demos("door", tool, cfg, progress=False)
+    assert _tree(tool) == before
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("keep me")
+    with pytest.raises(KorolError, match="holds files that generate-demos did not write"):
+        generate_demos("door", mine, cfg, progress=False)
+    assert (mine / "notes.txt").read_text() == "keep me"
+
+
+def test_outputs_are_checked_writable_before_any_work(tmp_path: Path, blob) -> None:
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(KorolError, match="cannot be written"):
+        check_writable(tmp_path / "file" / "m.json")
+    with pytest.raises(KorolError, match="is a folder, expected a file path"):
+        check_writable(tmp_path)
+    result = CliRunner().invoke(app, [
+        "train", "--task", "door", "--method", "mean-plan", "--dataset", str(blob.path),
+        "--out", str(tmp_path / "m.pt"), "--metrics", str(tmp_path / "file" / "m.json"),
+        "--no-track", "--params", str(REPO / "params.yaml")])
+    assert "cannot be written" in _one_line_error(result)
+    assert not (tmp_path / "m.pt").exists()
+
+
+def test_derived_outputs_follow_out(tmp_path: Path, blob, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)  # the pipeline's default paths are relative: they must stay empty
+    result = CliRunner().invoke(app, [
+        "train", "--task", "door", "--method", "mean-plan", "--dataset", str(blob.path),
+        "--out", str(tmp_path / "ablation" / "m.pt"), "--no-track", "--params", str(REPO / "params.yaml")])
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in (tmp_path / "ablation").iterdir()) == ["m.pt", "m_curves", "m_train.json"]
+    assert (tmp_path / "ablation" / "m_curves" / "mean-plan.csv").is_file()
+    assert not (tmp_path / "metrics").exists() and not (tmp_path / "plots").exists()
+
+
+# --- resume: only from the very same run -------------------------------------------------------------
+def test_resume_is_refused_after_the_store_or_the_code_changed(tmp_path: Path, capsys) -> None:
+    make_blob_store(tmp_path / "a", episodes=8, steps=10, size=16)
+    store = open_store(tmp_path / "a" / "blob.zarr")
+    params = _params()
+    ckpt = tmp_path / "ckpt"
+    assert train_korol(store, params, tmp_path / "k.pt", NullTracker(), checkpoint_dir=ckpt, stop_after=1) == {}
+    latest = ckpt / "latest.pt"
+
+    # the same episodes, rebuilt with another depth clip: the old latest.pt must not be resumed
+    build_store("door", tmp_path / "a" / "demos", tmp_path / "b.zarr", depth_clip=3.0, chunk_frames=64,
+                val_fraction=0.25, seed=0, progress=False)
+    rebuilt = open_store(tmp_path / "b.zarr")
+    assert rebuilt.attrs["sources"] == store.attrs["sources"] and rebuilt.fingerprint != store.fingerprint
+    capsys.readouterr()
+    metrics = train_korol(rebuilt, params, tmp_path / "k.pt", NullTracker(), checkpoint_dir=ckpt, stop_after=1)
+    assert metrics == {}
+    assert "written with other the store's content; training from the start" in capsys.readouterr().out
+    saved = read_checkpoint(latest, "resume checkpoint", "")
+    assert saved["state"]["epoch"] == 1 and saved["fingerprint"]["store"] == rebuilt.fingerprint
+
+    # the training code changed since latest.pt was written
+    saved["fingerprint"]["code"]["korol.koopman"] = "0" * 64
+    save_checkpoint(latest, saved)
+    train_korol(rebuilt, params, tmp_path / "k.pt", NullTracker(), checkpoint_dir=ckpt)
+    assert "other the training code; training from the start" in capsys.readouterr().out
+    assert len(read_checkpoint(latest, "", "")["state"]["history"]) == 3  # epochs 0, 1, 2 of one run
+
+    # the same run again resumes (nothing left to train), a corrupt latest.pt says what to delete
+    train_korol(rebuilt, params, tmp_path / "k.pt", NullTracker(), checkpoint_dir=ckpt)
+    assert "resuming KOROL training" in capsys.readouterr().out
+    data = bytearray(latest.read_bytes())
+    data[len(data) // 2: len(data) // 2 + 64] = bytes(64)
+    latest.write_bytes(bytes(data))
+    with pytest.raises(KorolError, match=f"delete {latest} to train from the start"):
+        train_korol(rebuilt, params, tmp_path / "k.pt", NullTracker(), checkpoint_dir=ckpt)
+
+
+# --- integrity: checkpoints and store metadata ----------------------------------------------------
+def _flip_in_largest_member(path: Path, count: int = 64) -> None:
+    """Flip ``count`` bytes inside the largest tensor's data, leaving the zip readable."""
+    with zipfile.ZipFile(path) as archive:
+        info = max(archive.infolist(), key=lambda i: i.file_size)
+    data = bytearray(path.read_bytes())
+    name_len, extra_len = (int.from_bytes(data[info.header_offset + k: info.header_offset + k + 2], "little")
+                           for k in (26, 28))
+    start = info.header_offset + 30 + name_len + extra_len + info.file_size // 2
+    for i in range(start, start + count):
+        data[i] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+def test_a_checkpoint_with_flipped_bytes_is_refused(tmp_path: Path, blob) -> None:
+    from korol.tasks import get_task
+
+    out = tmp_path / "kodex.pt"
+    get_method("kodex").fit(blob, _params(), out, NullTracker())
+    assert get_method("kodex").load(out, get_task("door")) is not None
+    _flip_in_largest_member(out)
+    torch.load(out, weights_only=True)  # torch itself reads it without complaint
+    with pytest.raises(KorolError, match="kodex.pt: model checkpoint is corrupt .*run korol-stage train"):
+        load_checkpoint(out, "kodex", get_task("door"))
+    torch.save({"method": "kodex", "task": "door"}, tmp_path / "plain.pt")
+    with pytest.raises(KorolError, match="without a checksum"):
+        load_checkpoint(tmp_path / "plain.pt", "kodex", get_task("door"))
+
+
+@pytest.mark.parametrize(("what", "message"), [
+    ("std", "meta/stats/robot_state/std does not match its checksum"),
+    ("episode end", "meta/episode_ends does not match its checksum"),
+    ("attribute", "attributes do not match their checksum"),
+])
+def test_changed_store_metadata_is_refused(tmp_path: Path, what: str, message: str) -> None:
+    import zarr
+
+    demos = _demos(tmp_path / "demos")
+    out = tmp_path / "s.zarr"
+    _build(demos, out)
+    if what == "attribute":
+        meta = json.loads((out / "zarr.json").read_text())
+        meta["attributes"]["build"]["depth_clip"] = 7.0
+        (out / "zarr.json").write_text(json.dumps(meta))
+    else:
+        root = zarr.open_group(out, mode="r+")
+        name = "meta/stats/robot_state/std" if what == "std" else "meta/episode_ends"
+        values = root[name][:]
+        values[0] = 1e38 if what == "std" else values[0] + 1
+        root[name][:] = values
+    with pytest.raises(KorolError, match=message):
+        open_store(out)
+
+
+def test_a_corrupt_data_chunk_is_named_when_read(tmp_path: Path) -> None:
+    demos = _demos(tmp_path / "demos")
+    out = tmp_path / "s.zarr"
+    _build(demos, out)
+    chunk = sorted(p for p in (out / "data" / "robot_state").rglob("*") if p.name != "zarr.json" and p.is_file())[0]
+    data = bytearray(chunk.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # same size: only the crc32c can tell
+    chunk.write_bytes(bytes(data))
+    with pytest.raises(KorolError, match="a chunk of data/robot_state is corrupt"):
+        open_store(out).read("robot_state")
+
+
+# --- NaN, infinity and out-of-range values are refused where they enter -----------------------------
+def test_nan_in_an_episode_is_refused_at_write_and_at_build(tmp_path: Path) -> None:
+    bad = _episode(0)
+    bad.action[2, 0] = np.inf
+    with pytest.raises(KorolError, match="action holds NaN or infinity \\(first at frame 2\\)"):
+        write_episode(tmp_path / "x", bad)
+    demos = _demos(tmp_path / "demos")
+    path = episode_path(demos, 3)
+    with np.load(path) as z:  # a file written elsewhere, with NaN in it
+        arrays = {k: z[k] for k in z.files}
+    arrays["robot_state"][4, 0] = np.nan
+    np.savez_compressed(path, **arrays)
+    with pytest.raises(KorolError, match="episode_000003.npz: episode 3: robot_state holds NaN"):
+        _build(demos, tmp_path / "s.zarr")
+    assert not (tmp_path / "s.zarr").exists()
+
+
+@pytest.mark.parametrize(("override", "message"), [
+    ("train.lr=.inf", "train.lr: Input should be a finite number"),
+    ("build_dataset.depth_clip=.inf", "build_dataset.depth_clip: Input should be a finite number"),
+    ("train.ridge=.nan", "train.ridge: Input should be a finite number"),
+    ("train.epochs=true", "train.epochs: expected a number or a name, not a boolean"),
+])
+def test_infinite_and_boolean_params_are_refused(override: str, message: str) -> None:
+    with pytest.raises(KorolError, match=message):
+        load_params(REPO / "params.yaml", [override])
+
+
+@pytest.mark.parametrize("flags", [["--cases", "0"], ["--workers", "0"], ["--workers", "-1"]])
+def test_out_of_range_flags_are_refused(flags: list[str]) -> None:
+    result = CliRunner().invoke(app, ["evaluate", "--task", "door", "--method", "kodex", *flags, "--no-track",
+                                      "--params", str(REPO / "params.yaml")])
+    assert "expected 1 or more" in _one_line_error(result)
+
+
+# --- workers ---------------------------------------------------------------------------------------------
+@pytest.mark.sim
+def test_an_error_in_a_worker_is_the_serial_runs_one_line(tmp_path: Path) -> None:
+    lines = {}
+    for workers in (1, 2):
+        result = subprocess.run(
+            [str(Path(sys.executable).parent / "korol-stage"), "generate-demos", "--task", "door", "--out",
+             str(tmp_path / f"w{workers}"), "--no-track", "--params", str(REPO / "params.yaml"),
+             "--set", f"generate_demos.workers={workers}", "--set", "generate_demos.num_demos=2",
+             "--set", f"generate_demos.expert_dir={tmp_path / 'no-policies'}"],
+            capture_output=True, text=True, cwd=REPO, env={**os.environ, "KOROL_TRACKING": "off"}, timeout=300)
+        lines[workers] = [line for line in result.stderr.strip().splitlines() if line.startswith("error")]
+        assert result.returncode == 2, result.stderr
+        assert "Traceback" not in result.stderr and "BrokenProcessPool" not in result.stderr, result.stderr
+    assert len(lines[2]) == 1 and lines[2] == lines[1]
+
+
+_ORPHAN_SCRIPT = """
+import os, sys, time
+from korol.workers import WorkerPool
+
+def nothing():
+    pass
+
+if __name__ == "__main__":
+    with WorkerPool(2, nothing, ()) as pool:
+        pids = {pool.submit(os.getpid).result() for _ in range(8)}
+        pool.submit(time.sleep, 120)
+        pool.submit(time.sleep, 120)
+        print(" ".join(map(str, sorted(pids))), flush=True)
+        time.sleep(120)
+"""
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().split(") ")[1][0]
+    except (FileNotFoundError, IndexError):
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_killing_the_parent_ends_its_workers(tmp_path: Path) -> None:
+    script = tmp_path / "parent.py"
+    script.write_text(_ORPHAN_SCRIPT)
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True, cwd=REPO,
+                              env={**os.environ, "PYTHONPATH": str(REPO)})
+    pids = [int(p) for p in parent.stdout.readline().split()]
+    assert pids and all(_alive(p) for p in pids)
+    parent.kill()  # SIGKILL: no cleanup code of the parent runs
+    parent.wait()
+    deadline = time.monotonic() + 10
+    while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(p) for p in pids)
+
+
+# --- seeds -----------------------------------------------------------------------------------------------
+def test_evaluation_refuses_the_models_demo_seeds_whatever_the_flags(tmp_path: Path, blob) -> None:
+    out = tmp_path / "mean.pt"
+    get_method("mean-plan").fit(blob, _params(), out, NullTracker())
+    assert sorted(read_checkpoint(out, "", "")["demo_seeds"]) == list(range(8))
+    cfg = EvalConfig(task="door", method="mean-plan", model=str(out), controller=None,
+                     controller_state="predicted", image_size=16)
+    with pytest.raises(KorolError, match="include 3 seeds of the demos .* set evaluate.first_seed >= 8"):
+        evaluate(cfg, [5, 6, 7, 8, 9], progress=False)
