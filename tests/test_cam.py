@@ -197,3 +197,15 @@ def test_a_failed_write_leaves_the_old_output(tiny_korol, tmp_path: Path, monkey
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cam"]
     assert [p.name for p in out.iterdir()] == ["cam.json"]
     assert (out / "cam.json").read_text() == "kept"
+
+
+def test_export_cam_refuses_a_folder_that_is_not_its_output(tiny_korol, repo: Path, tmp_path: Path) -> None:
+    store, model = tiny_korol
+    demos = tmp_path / "demos"
+    demos.mkdir()
+    (demos / "episode_000000.npz").write_bytes(b"a demo")
+    for target in (demos, tmp_path):  # a demos folder, and a folder above it (as "..")
+        line = _one_error_line(_cli(repo, store, model, target))
+        assert "is not a CAM export folder; refusing to replace it" in line
+    assert (demos / "episode_000000.npz").read_bytes() == b"a demo"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["demos"]
