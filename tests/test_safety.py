@@ -191,7 +191,7 @@ def test_resume_is_refused_after_the_store_or_the_code_changed(tmp_path: Path, c
     capsys.readouterr()
     metrics = train_korol(rebuilt, params, tmp_path / "k.pt", NullTracker(), checkpoint_dir=ckpt, stop_after=1)
     assert metrics == {}
-    assert "written with other the store's content; training from the start" in capsys.readouterr().out
+    assert "not resumed, the store's content changed since it was written" in capsys.readouterr().out
     saved = read_checkpoint(latest, "resume checkpoint", "")
     assert saved["state"]["epoch"] == 1 and saved["fingerprint"]["store"] == rebuilt.fingerprint
 
@@ -199,7 +199,7 @@ def test_resume_is_refused_after_the_store_or_the_code_changed(tmp_path: Path, c
     saved["fingerprint"]["code"]["korol.koopman"] = "0" * 64
     save_checkpoint(latest, saved)
     train_korol(rebuilt, params, tmp_path / "k.pt", NullTracker(), checkpoint_dir=ckpt)
-    assert "other the training code; training from the start" in capsys.readouterr().out
+    assert "not resumed, the training code changed" in capsys.readouterr().out
     assert len(read_checkpoint(latest, "", "")["state"]["history"]) == 3  # epochs 0, 1, 2 of one run
 
     # the same run again resumes (nothing left to train), a corrupt latest.pt says what to delete

@@ -213,16 +213,19 @@ def _run_case(seed: int, video: str | None) -> CaseResult:
     return _WORKER["runner"].run(seed, Path(video) if video else None)
 
 
-def check_case_seeds(seeds: list[int], *checkpoints: str | Path | None) -> None:
+def check_case_seeds(seeds: list[int], *checkpoints: tuple[str | Path | None, str, str]) -> None:
     """Raise ``KorolError`` if a case seed is one of the demo seeds that a checkpoint (a model,
-    a controller) was trained on, as recorded in it (``korol.checkpoint.provenance``)."""
+    a controller) was trained on, as recorded in it (``korol.checkpoint.provenance``).
+
+    ``checkpoints`` are ``(path, what, remedy)`` as ``read_checkpoint`` takes them.
+    """
     from korol.checkpoint import read_checkpoint
 
     wanted = set(int(s) for s in seeds)
-    for path in checkpoints:
+    for path, what, remedy in checkpoints:
         if path is None or not Path(path).is_file():  # the runner says which command makes it
             continue
-        payload = read_checkpoint(path, "checkpoint", "retrain it")
+        payload = read_checkpoint(path, what, remedy)
         overlap = sorted(wanted & set(payload.get("demo_seeds", ())))
         if overlap:
             raise KorolError(
@@ -244,7 +247,9 @@ def evaluate(
 
     if not seeds:
         raise KorolError("no evaluation cases: pass --cases >= 1")
-    check_case_seeds(seeds, cfg.model, cfg.controller)
+    check_case_seeds(
+        seeds, (cfg.model, "model checkpoint", f"run korol-stage train --task {cfg.task} --method {cfg.method}"),
+        (cfg.controller, "controller checkpoint", f"run korol-stage train-controller --task {cfg.task}"))
     video_for = {s: str(video_dir / f"case_{s}.gif") for s in seeds[:videos]} if video_dir else {}
     bar = tqdm(total=len(seeds), desc=f"{cfg.task} {cfg.method}", disable=not progress, unit="case")
     results: list[CaseResult] = []

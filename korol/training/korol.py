@@ -305,7 +305,8 @@ def _resume_state(latest: Path, fingerprint: dict[str, Any]) -> dict[str, Any] |
     theirs = saved.get("fingerprint", {})
     differs = [what for key, what in _WHAT_DIFFERS.items() if theirs.get(key) != fingerprint[key]]
     if differs:
-        print(f"{latest}: written with other {', '.join(differs)}; training from the start")
+        print(f"{latest}: not resumed, {' and '.join(differs)} changed since it was written; "
+              "training from the start")
         return None
     return saved["state"]
 
