@@ -13,7 +13,7 @@ export PYOPENGL_PLATFORM ?= egl
 export KOROL_DAPG_DIR ?= $(firstword $(wildcard $(CURDIR)/../shared/experts/dapg /work/shared/experts/dapg))
 DEBIAN_PACKAGES := libegl1 libgl1 libgl1-mesa-dri libglib2.0-0
 
-.PHONY: help setup sysdeps test test-all repro repro-paper bench bench-koopman bench-demos bench-dataset bench-korol clean-venv
+.PHONY: help setup sysdeps test test-all repro repro-paper bench bench-koopman bench-demos bench-dataset bench-korol bench-checkpoint clean-venv
 
 help:
 	@echo "make test           run the default test suite (sets everything up first)"
@@ -25,6 +25,7 @@ help:
 	@echo "make bench-demos    expert yield, sim and render speed, 50 seeds per ADROIT task"
 	@echo "make bench-dataset  store build and sampler throughput against raw reads"
 	@echo "make bench-korol    a KOROL training step against the encoder alone"
+	@echo "make bench-checkpoint  save and load of a latest.pt with and without its checksum"
 
 setup: sysdeps $(STAMP)
 
@@ -72,7 +73,7 @@ repro-paper: setup
 	$(VENV)/bin/dvc queue start --jobs 1
 	@echo "queued; follow with: dvc queue status, then dvc exp show"
 
-bench: bench-koopman bench-dataset bench-korol bench-demos
+bench: bench-koopman bench-dataset bench-korol bench-demos bench-checkpoint
 
 bench-koopman: setup
 	$(PY) bench/koopman.py
@@ -85,6 +86,9 @@ bench-dataset: setup
 
 bench-korol: setup
 	$(PY) bench/korol_step.py --store data/datasets/door.zarr
+
+bench-checkpoint: setup
+	$(PY) bench/checkpoint.py
 
 clean-venv:
 	rm -rf $(VENV)

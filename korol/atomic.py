@@ -122,14 +122,42 @@ def atomic_dir(path: str | Path, owned: Callable[[Path], bool], what: str) -> It
     shutil.rmtree(old, ignore_errors=True)
 
 
-def check_writable(*paths: str | Path | None, folders: tuple[str | Path | None, ...] = ()) -> None:
-    """Raise ``KorolError`` before any work if an output could not be written: ``paths`` are
-    files (an existing folder there is refused), ``folders`` folders; ``None`` entries are
-    skipped. Nothing is created."""
-    for target, is_dir in [(p, False) for p in paths] + [(f, True) for f in folders]:
+def _is_kind(path: Path, kind: str) -> bool:
+    """Return whether the existing file ``path`` is an output of ``kind`` (what may replace it)."""
+    import zipfile
+
+    if kind == "checkpoint":  # torch.save writes a zip archive
+        return zipfile.is_zipfile(path)
+    if kind in ("json", "csv"):
+        try:
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError):
+            return False
+        if kind == "csv":
+            return True
+        try:
+            return isinstance(json.loads(text), dict)
+        except ValueError:
+            return False
+    raise ValueError(kind)
+
+
+def check_writable(*, checkpoints: tuple[str | Path | None, ...] = (), json_files: tuple[str | Path | None, ...] = (),
+                   csv_files: tuple[str | Path | None, ...] = (), folders: tuple[str | Path | None, ...] = ()) -> None:
+    """Raise ``KorolError`` before any work if an output could not be written, or would replace
+    a file of another kind: an existing checkpoint path must hold a torch checkpoint (a zip
+    archive), a JSON path a JSON object, a CSV path text; a folder is refused where a file goes
+    and the other way round. ``None`` entries are skipped; nothing is created."""
+    targets = [(p, kind) for kind, group in (("checkpoint", checkpoints), ("json", json_files),
+                                              ("csv", csv_files), ("folder", folders)) for p in group]
+    for target, kind in targets:
         if target is None:
             continue
         target = Path(target)
+        is_dir = kind == "folder"
+        if not is_dir and target.is_file() and not _is_kind(target, kind):
+            raise KorolError(f"{target}: exists and is not a {kind} file; refusing to replace it "
+                             "(pass another path, or remove it yourself)")
         if not is_dir and target.is_dir():
             raise KorolError(f"{target}: is a folder, expected a file path; pass another path")
         if is_dir and target.exists() and not target.is_dir():

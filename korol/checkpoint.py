@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import hashlib
 import importlib
-import io
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -78,10 +77,8 @@ def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> None:
 
     full = {**payload, "korol_checkpoint": FORMAT_VERSION}
     full["checksum"] = payload_digest(full)
-    buffer = io.BytesIO()
-    torch.save(full, buffer)  # serialise first: a failure leaves no file behind
-    with atomic_file(path) as tmp:
-        tmp.write_bytes(buffer.getvalue())
+    with atomic_file(path) as tmp:  # a failure removes the temporary, the old file stays
+        torch.save(full, tmp)
 
 
 def _first_line(exc: BaseException) -> str:

@@ -44,7 +44,7 @@ def evaluate(
     controller = controller or Path("models") / task / "controller.pt"
     video_dir = videos or (out.with_name(f"{out.stem}_videos") if out else Path("plots/rollouts") / task / method)
     out = out or Path("metrics") / task / f"{method}.json"
-    check_writable(out, folders=(video_dir,))
+    check_writable(json_files=(out,), folders=(video_dir,))
     if not model.is_file():
         raise KorolError(f"{model}: model checkpoint not found (run korol-stage train --task {task} --method {method})")
     if spec.actuation == "inverse_dynamics" and not controller.is_file():

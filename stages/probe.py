@@ -34,7 +34,7 @@ def probe(
     spec = get_task(task)
     model = model or Path("models") / task / "korol.pt"
     out = out or Path("metrics") / task / "korol_probe.json"
-    check_writable(out)
+    check_writable(json_files=(out,))
     planner = KorolMethod().load(model, spec)  # checks it is a KOROL model of this task
     store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
     torch.manual_seed(p.base.seed)  # the training run's own initial encoder (KorolTrainer)

@@ -40,7 +40,7 @@ def train(
     out = out or Path("models") / task / f"{method}.pt"
     metrics = metrics or Path("metrics") / task / f"{method}_train.json"
     plots = plots or Path("plots/train") / task
-    check_writable(out, metrics, folders=(plots,))
+    check_writable(checkpoints=(out,), json_files=(metrics,), folders=(plots,))
     store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
     with make_tracker(task, f"train-{method}", enabled=track, stage="train", method=method) as tracker:
         tracker.log_params({"train": p.train.model_dump(), "base.seed": p.base.seed, "task": task,

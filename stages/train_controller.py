@@ -43,7 +43,7 @@ def train_controller(
     out = out or Path("models") / task / "controller.pt"
     metrics = metrics or Path("metrics") / task / "controller.json"
     loss_csv = metrics.with_name(f"{metrics.stem}_loss.csv")
-    check_writable(out, metrics, loss_csv)
+    check_writable(checkpoints=(out,), json_files=(metrics,), csv_files=(loss_csv,))
     if spec.actuation == "pose_tracking":
         save_controller(out, None, task)
         write_json(metrics, {"task": task, "kind": "pose_tracking"})

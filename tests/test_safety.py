@@ -152,9 +152,15 @@ def test_generate_demos_refuses_another_tasks_demos_and_foreign_folders(tmp_path
 def test_outputs_are_checked_writable_before_any_work(tmp_path: Path, blob) -> None:
     (tmp_path / "file").write_text("x")
     with pytest.raises(KorolError, match="cannot be written"):
-        check_writable(tmp_path / "file" / "m.json")
+        check_writable(json_files=(tmp_path / "file" / "m.json",))
     with pytest.raises(KorolError, match="is a folder, expected a file path"):
-        check_writable(tmp_path)
+        check_writable(checkpoints=(tmp_path,))
+    with pytest.raises(KorolError, match="file: exists and is not a checkpoint file; refusing to replace it"):
+        check_writable(checkpoints=(tmp_path / "file",))  # e.g. train --out README.md
+    with pytest.raises(KorolError, match="exists and is not a json file"):
+        check_writable(json_files=(tmp_path / "file",))
+    (tmp_path / "ok.json").write_text('{"task": "door"}')
+    check_writable(json_files=(tmp_path / "ok.json",), csv_files=(tmp_path / "file",), folders=(tmp_path,))
     result = CliRunner().invoke(app, [
         "train", "--task", "door", "--method", "mean-plan", "--dataset", str(blob.path),
         "--out", str(tmp_path / "m.pt"), "--metrics", str(tmp_path / "file" / "m.json"),
