@@ -27,7 +27,7 @@ from typing import Any
 
 from korol.errors import KorolError
 
-__all__ = ["TMP_SUFFIX", "atomic_dir", "atomic_file", "check_writable", "write_json", "write_text"]
+__all__ = ["TMP_SUFFIX", "atomic_dir", "atomic_file", "check_writable", "write_csv", "write_json", "write_text"]
 
 TMP_SUFFIX = ".tmp"
 
@@ -83,7 +83,7 @@ def clean_leftovers(path: str | Path) -> None:
             shutil.rmtree(entry, ignore_errors=True)
 
 
-def refuse_foreign(path: Path, owned: Callable[[Path], bool], what: str) -> None:
+def _refuse_foreign(path: Path, owned: Callable[[Path], bool], what: str) -> None:
     """Raise ``KorolError`` unless ``path`` is absent, an empty folder, or ``owned``."""
     if not path.exists() and not path.is_symlink():
         return
@@ -101,7 +101,7 @@ def atomic_dir(path: str | Path, owned: Callable[[Path], bool], what: str) -> It
     completes. ``owned(path)`` says whether an existing folder is this kind of output (``what``,
     e.g. "korol Zarr store"); anything else at ``path`` is refused before any work."""
     path = Path(path)
-    refuse_foreign(path, owned, what)
+    _refuse_foreign(path, owned, what)
     clean_leftovers(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}{TMP_SUFFIX}-{os.getpid()}")
@@ -112,7 +112,7 @@ def atomic_dir(path: str | Path, owned: Callable[[Path], bool], what: str) -> It
     tmp.mkdir()
     try:
         yield tmp
-        refuse_foreign(path, owned, what)  # something may have appeared there meanwhile
+        _refuse_foreign(path, owned, what)  # something may have appeared there meanwhile
         if path.exists():
             os.replace(path, old)
         os.replace(tmp, path)
@@ -175,6 +175,18 @@ def write_text(path: str | Path, text: str) -> None:
     """Write ``text`` to ``path`` atomically (creating its folder)."""
     with atomic_file(path) as tmp:
         tmp.write_text(text)
+
+
+def write_csv(path: str | Path, rows: list[dict[str, Any]], fieldnames: list[str]) -> None:
+    """Write ``rows`` as CSV with a header atomically."""
+    import csv
+    import io
+
+    text = io.StringIO(newline="")
+    writer = csv.DictWriter(text, fieldnames=fieldnames)
+    writer.writeheader()
+    writer.writerows(rows)
+    write_text(path, text.getvalue())
 
 
 def write_json(path: str | Path, data: Any, **dumps: Any) -> None:

@@ -32,10 +32,7 @@ __all__ = ["FORMAT_VERSION", "code_fingerprint", "payload_digest", "provenance",
 FORMAT_VERSION = 1
 
 
-def _feed(h: Any, obj: Any) -> None:
-    import numpy as np
-    import torch
-
+def _feed(h: Any, obj: Any, np: Any, torch: Any) -> None:
     if isinstance(obj, torch.Tensor):
         t = obj.detach().cpu().contiguous()
         h.update(f"T{t.dtype}{tuple(t.shape)}".encode())
@@ -43,12 +40,12 @@ def _feed(h: Any, obj: Any) -> None:
     elif isinstance(obj, dict):
         h.update(f"D{len(obj)}".encode())
         for key in sorted(obj, key=lambda k: (type(k).__name__, str(k))):
-            _feed(h, key)
-            _feed(h, obj[key])
+            _feed(h, key, np, torch)
+            _feed(h, obj[key], np, torch)
     elif isinstance(obj, (list, tuple)):
         h.update(f"{'L' if isinstance(obj, list) else 'U'}{len(obj)}".encode())
         for item in obj:
-            _feed(h, item)
+            _feed(h, item, np, torch)
     elif isinstance(obj, bool) or obj is None:
         h.update(f"B{obj}".encode())
     elif isinstance(obj, int):
@@ -66,8 +63,11 @@ def _feed(h: Any, obj: Any) -> None:
 
 def payload_digest(payload: Any) -> str:
     """Return the sha256 (hex) of a checkpoint payload's content (see the module docstring)."""
+    import numpy as np
+    import torch
+
     h = hashlib.sha256()
-    _feed(h, payload)
+    _feed(h, payload, np, torch)  # the modules passed down: imported once, not per element
     return h.hexdigest()
 
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import csv
-import io
 from pathlib import Path
 from typing import Annotated
 
@@ -27,7 +25,7 @@ def train_controller(
     """Fit the inverse-dynamics MLP on consecutive robot states (ADROIT tasks)."""
     import numpy as np
 
-    from korol.atomic import check_writable, write_json, write_text
+    from korol.atomic import check_writable, write_csv, write_json, write_text
     from korol.checkpoint import provenance
     from korol.data.store import open_store
     from korol.models.controller import save_controller
@@ -71,11 +69,7 @@ def train_controller(
         }
         tracker.log_metrics({k: v for k, v in summary.items() if isinstance(v, float)})
     write_json(metrics, summary)
-    text = io.StringIO(newline="")
-    writer = csv.DictWriter(text, fieldnames=["epoch", "train_loss", "val_loss"])
-    writer.writeheader()
-    writer.writerows(fit.history)
-    write_text(loss_csv, text.getvalue())
+    write_csv(loss_csv, fit.history, ["epoch", "train_loss", "val_loss"])
     typer.echo(
         f"{task}: controller {out} (best epoch {fit.best_epoch} of {len(fit.history)}, val MSE "
         f"{fit.best_val_loss:.4f}); replay success on {len(store.val_episodes)} validation demos: "

@@ -178,10 +178,6 @@ def _store_files(root: Path) -> tuple[list[Path], list[Path]]:
     return sorted(chunks), sorted(metadata)
 
 
-def _chunk_sizes(root: Path) -> dict[str, int]:
-    return {p.relative_to(root).as_posix(): p.stat().st_size for p in _store_files(root)[0]}
-
-
 def _values_sha256(values: np.ndarray) -> str:
     values = np.ascontiguousarray(values)
     return hashlib.sha256(f"{values.dtype.str}{values.shape}".encode() + values.tobytes()).hexdigest()
@@ -193,14 +189,15 @@ def _attrs_sha256(attrs: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(rest, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
-def _seal(root: Any, path: Path, meta_names: list[str]) -> None:
-    """Write the checksum attributes of a finished store (see the module docstring)."""
+def _seal(root: Any, path: Path, meta_values: dict[str, np.ndarray]) -> None:
+    """Write the checksum attributes of a finished store (see the module docstring);
+    ``meta_values`` are the ``meta/`` arrays as written, by name."""
     chunks, metadata = _store_files(path)
     root.attrs.update({
         "chunks": {p.relative_to(path).as_posix(): {"bytes": p.stat().st_size, "sha256": _sha256(p)}
                    for p in chunks},
         "array_metadata": {p.relative_to(path).as_posix(): _sha256(p) for p in metadata},
-        "meta_sha256": {name: _values_sha256(root[name][:]) for name in meta_names},
+        "meta_sha256": {name: _values_sha256(values) for name, values in meta_values.items()},
     })
     root.attrs["attrs_sha256"] = _attrs_sha256(json.loads(json.dumps(dict(root.attrs))))
 
@@ -319,8 +316,8 @@ def build_store(
                       "val_fraction": val_fraction, "seed": seed, "image_size": [h, w]},
             "sources": {f.name: _sha256(f) for f, *_ in episodes_meta},
         })
-        _seal(root, tmp, [f"meta/{name}" for name in meta_values])
-    size = sum(_chunk_sizes(out).values())
+        _seal(root, tmp, {f"meta/{name}": values for name, values in meta_values.items()})
+        size = sum(chunk["bytes"] for chunk in root.attrs["chunks"].values())
     return StoreReport(out, len(files), total, size, time.perf_counter() - start, raw)
 
 
@@ -370,8 +367,6 @@ class Store:
         ``KorolError`` that names the array."""
         try:
             return np.asarray(self.array(key)[start:end])
-        except KorolError:
-            raise
         except Exception as exc:  # zarr raises several types for a corrupt chunk
             _fail(self.path, f"a chunk of data/{key} is corrupt ({exc})")
 
@@ -433,14 +428,15 @@ def open_store(path: str | Path, task: str | None = None) -> Store:
     for key, dtype in DTYPES.items():
         if f"data/{key}" in root and str(root[f"data/{key}"].dtype) != dtype:
             _fail(path, f"data/{key} has dtype {root[f'data/{key}'].dtype}, expected {dtype}")
+    meta: dict[str, np.ndarray] = {}
     for name, digest in attrs["meta_sha256"].items():
         try:
-            values = root[name][:]
+            meta[name] = root[name][:]
         except Exception as exc:  # a missing or corrupt chunk
             _fail(path, f"{name} is unreadable ({exc})")
-        if _values_sha256(values) != digest:
+        if _values_sha256(meta[name]) != digest:
             _fail(path, f"{name} does not match its checksum (the store's meta data is corrupt)")
-    ends = np.asarray(root["meta/episode_ends"][:])
+    ends = np.asarray(meta["meta/episode_ends"])
     if ends.size == 0 or np.any(np.diff(ends) <= 0) or ends[0] <= 0:
         _fail(path, "meta/episode_ends is empty or not increasing")
     if root["meta/episode_seeds"].shape != ends.shape:

@@ -161,42 +161,37 @@ def _read_manifest(out: Path) -> dict[str, Any] | None:
         return {}  # unreadable: treat as foreign, regenerate
 
 
-def is_demo_folder(folder: Path) -> bool:
-    """Return whether ``folder`` holds only what ``generate_demos`` writes (episode files, the
-    manifest, temporaries of a killed writer)."""
-    return all(p.is_file() and (re.fullmatch(r"episode_\d+\.npz", p.name) or p.name == MANIFEST
-                                or p.name.endswith(TMP_SUFFIX))
-               for p in folder.iterdir())
+def _is_demo_file(path: Path) -> bool:
+    """Return whether ``path`` is something ``generate_demos`` writes (an episode file, the
+    manifest, a temporary of a killed writer)."""
+    return path.is_file() and bool(re.fullmatch(r"episode_\d+\.npz", path.name) or path.name == MANIFEST
+                                   or path.name.endswith(TMP_SUFFIX))
 
 
-def _check_folder(out: Path, task: str) -> None:
-    """Refuse an ``out`` that is not a demo folder of ``task`` (nothing is touched)."""
-    if out.exists() and not out.is_dir():
-        raise KorolError(f"{out}: exists and is not a folder; pass another --out")
-    if not out.is_dir():
-        return
-    if not is_demo_folder(out):
-        foreign = sorted(p.name for p in out.iterdir() if not (p.name == MANIFEST or p.name.startswith("episode_")))
-        raise KorolError(f"{out}: holds files that generate-demos did not write ({', '.join(foreign[:3])}); "
-                         "refusing to use it (pass another --out)")
-    manifest = _read_manifest(out)
-    owner = ((manifest or {}).get("fingerprint") or {}).get("spec", {}).get("name")
-    if owner is None:
-        files = sorted(out.glob("episode_*.npz"))
-        owner = read_episode_info(files[0]).task if files else task
+def _refuse_other_task(out: Path, owner: Any, task: str) -> None:
     if owner != task:
         raise KorolError(f"{out}: holds demos of task {owner!r}, not {task!r}; refusing to "
                          f"replace them (pass --out data/demos/{task})")
 
 
 def _prepare_folder(out: Path, task: str, fingerprint: dict[str, Any]) -> tuple[set[int], set[int]]:
-    """Return (seeds with episode files, rejected seeds) usable from an earlier run."""
-    _check_folder(out, task)
+    """Return (seeds with episode files, rejected seeds) usable from an earlier run; refuse an
+    ``out`` that is not a demo folder of ``task`` before touching anything."""
+    if out.exists() and not out.is_dir():
+        raise KorolError(f"{out}: exists and is not a folder; pass another --out")
+    foreign = sorted(p.name for p in out.iterdir() if not _is_demo_file(p)) if out.is_dir() else []
+    if foreign:
+        raise KorolError(f"{out}: holds files that generate-demos did not write ({', '.join(foreign[:3])}); "
+                         "refusing to use it (pass another --out)")
+    manifest = _read_manifest(out)
+    files = sorted(out.glob("episode_*.npz"))
+    owner = ((manifest or {}).get("fingerprint") or {}).get("spec", {}).get("name")
+    if owner is None and files:  # no manifest, or an unreadable one: the episodes say
+        owner = read_episode_info(files[0]).task
+    _refuse_other_task(out, owner or task, task)
     out.mkdir(parents=True, exist_ok=True)
     for tmp in out.glob(f"*{TMP_SUFFIX}"):  # left by a killed run
         tmp.unlink()
-    manifest = _read_manifest(out)
-    files = sorted(out.glob("episode_*.npz"))
     if manifest is not None and manifest.get("fingerprint") != fingerprint:
         print(f"{out}: episodes were generated with other settings; regenerating them")
         for f in files:
@@ -210,9 +205,7 @@ def _prepare_folder(out: Path, task: str, fingerprint: dict[str, Any]) -> tuple[
             print(f"{exc}; rolling it out again")
             f.unlink()
             continue
-        if episode.spec.get("name") != task:
-            raise KorolError(f"{f}: an episode of task {episode.spec.get('name')!r}, not {task!r}; "
-                             "refusing to replace it (pass another --out)")
+        _refuse_other_task(out, episode.spec.get("name"), task)  # a folder without a manifest
         done.add(episode.seed)
     rejected = set(manifest.get("rejected", [])) if manifest else set()
     return done, rejected

@@ -15,7 +15,7 @@ from torch import nn
 from korol.checkpoint import read_checkpoint, save_checkpoint
 from korol.errors import KorolError
 
-__all__ = ["InverseDynamics", "load_controller", "read_controller", "save_controller"]
+__all__ = ["InverseDynamics", "load_controller", "save_controller"]
 
 
 class InverseDynamics(nn.Module):
@@ -78,18 +78,12 @@ def save_controller(path: str | Path, model: InverseDynamics | None, task: str, 
 
 def load_controller(path: str | Path, task: str | None = None) -> InverseDynamics | None:
     """Return the controller of a checkpoint (``None`` for a pose-tracking task), eval mode."""
-    payload = read_controller(path, task)
+    remedy = f"run korol-stage train-controller --task {task or '<task>'}"
+    payload = read_checkpoint(path, "controller checkpoint", remedy)
+    if task is not None and payload.get("task") != task:
+        raise KorolError(f"{path}: a controller of task {payload.get('task')!r}, not {task!r}")
     if payload.get("kind") == "pose_tracking":
         return None
     model = InverseDynamics(payload["n"], payload["action_dim"], tuple(payload["widths"]))
     model.load_state_dict(payload["state_dict"])
     return model.eval()
-
-
-def read_controller(path: str | Path, task: str | None = None) -> dict[str, Any]:
-    """Return a controller checkpoint's checked payload (``load_controller`` builds the model)."""
-    remedy = f"run korol-stage train-controller --task {task or '<task>'}"
-    payload = read_checkpoint(path, "controller checkpoint", remedy)
-    if task is not None and payload.get("task") != task:
-        raise KorolError(f"{path}: a controller of task {payload.get('task')!r}, not {task!r}")
-    return payload

@@ -31,8 +31,6 @@ them differs and starts from the beginning.
 
 from __future__ import annotations
 
-import csv
-import io
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -41,7 +39,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from korol.atomic import write_text
+from korol.atomic import write_csv
 from korol.checkpoint import code_fingerprint, provenance, read_checkpoint, save_checkpoint
 from korol.config import Params, TrainParams
 from korol.data.dct import model_input
@@ -353,11 +351,7 @@ def train_korol(store: Store, params: Params, out: Path, tracker: Tracker,
         tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=trainer.epoch)
         save_checkpoint(latest, {"fingerprint": fingerprint, "state": trainer.state()})
     if history_csv is not None:
-        text = io.StringIO(newline="")
-        writer = csv.DictWriter(text, fieldnames=HISTORY_FIELDS)
-        writer.writeheader()
-        writer.writerows(trainer.history)
-        write_text(history_csv, text.getvalue())
+        write_csv(history_csv, trainer.history, HISTORY_FIELDS)
     if cfg.select == "best":
         encoder, K, epoch = trainer.best["encoder"], trainer.best["K"], trainer.best["epoch"]
     else:

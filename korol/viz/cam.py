@@ -29,7 +29,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from korol.atomic import atomic_dir, refuse_foreign
+from korol.atomic import atomic_dir
 from korol.data.dct import model_input
 from korol.data.store import Store
 from korol.errors import KorolError
@@ -163,15 +163,14 @@ def is_cam_folder(folder: Path) -> bool:
     return all(p.name in CAM_FILES and p.is_file() for p in folder.iterdir())
 
 
-def _write(out: Path, strip: np.ndarray, gif_frames: list[np.ndarray], summary: dict[str, Any]) -> None:
-    """Write strip.png, episode.gif and cam.json under a temporary folder, then rename it to out."""
+def _write(folder: Path, strip: np.ndarray, gif_frames: list[np.ndarray], summary: dict[str, Any]) -> None:
+    """Write strip.png, episode.gif and cam.json into ``folder``."""
     import imageio.v2 as imageio
 
-    with atomic_dir(out, is_cam_folder, "CAM export folder") as tmp:
-        imageio.imwrite(tmp / "strip.png", strip)
-        # duration in ms (imageio >= 2.28 writes GIFs with its pillow plugin): 20 frames/s
-        imageio.mimsave(tmp / "episode.gif", gif_frames, duration=50, loop=0)
-        (tmp / "cam.json").write_text(json.dumps(summary, indent=1))
+    imageio.imwrite(folder / "strip.png", strip)
+    # duration in ms (imageio >= 2.28 writes GIFs with its pillow plugin): 20 frames/s
+    imageio.mimsave(folder / "episode.gif", gif_frames, duration=50, loop=0)
+    (folder / "cam.json").write_text(json.dumps(summary, indent=1))
 
 
 def export_episode_cam(store: Store, encoder: ObjectEncoder, with_dct: bool, val_index: int,
@@ -182,7 +181,13 @@ def export_episode_cam(store: Store, encoder: ObjectEncoder, with_dct: bool, val
     overlay below, each frame enlarged ``display_scale`` times), ``episode.gif`` (every frame's
     overlay) and ``cam.json`` (the summary). The goal, for tasks with one, is the stored one.
     """
-    refuse_foreign(Path(out), is_cam_folder, "CAM export folder")  # before the work
+    # a foreign out is refused before the work; a failure leaves the old output as it was
+    with atomic_dir(Path(out), is_cam_folder, "CAM export folder") as tmp:
+        return _export(store, encoder, with_dct, val_index, n_frames, tmp, display_scale)
+
+
+def _export(store: Store, encoder: ObjectEncoder, with_dct: bool, val_index: int, n_frames: int,
+            folder: Path, display_scale: int) -> dict[str, Any]:
     n_val = len(store.val_episodes)
     if not 0 <= val_index < n_val:
         raise KorolError(f"export_cam.episode={val_index} is out of range: {store.path} has {n_val} "
@@ -208,5 +213,5 @@ def export_episode_cam(store: Store, encoder: ObjectEncoder, with_dct: bool, val
         "combine": "sum_j relu(CAM_j), CAM_j = sum_k (d o_j / d pooled_k) A_k; one scale per strip",
         **stats,
     }
-    _write(Path(out), strip, gif_frames, summary)
+    _write(folder, strip, gif_frames, summary)
     return summary
