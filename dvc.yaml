@@ -1,5 +1,5 @@
 # The pipeline of ../shared/DESIGN.md "Data flow", one stage per `korol-stage` command.
-# Tasks and methods come from params.yaml (base.tasks, base.methods).
+# Tasks and method variants come from params.yaml (base.tasks, base.methods, methods).
 stages:
   generate_demos:
     foreach: ${base.tasks}
@@ -65,6 +65,22 @@ stages:
             x: epoch
             y: val_loss
 
+  method_code:
+    # what each variant's results depend on (korol/methods/_code.py): its settings and the hashes
+    # of the modules its method imports. Reruns on any change to korol but rewrites the same file
+    # unless this variant's code or settings changed, so only that variant's stages rerun.
+    foreach: ${methods}
+    do:
+      cmd: korol-stage method-code --method ${key} --out build/methods/${key}.json
+      deps:
+        - stages/method_code.py
+        - korol
+      params:
+        - methods.${key}
+      outs:
+        - build/methods/${key}.json:
+            cache: false
+
   train:
     matrix:
       task: ${base.tasks}
@@ -75,18 +91,11 @@ stages:
       --metrics metrics/${item.task}/${item.method}_train.json --plots plots/train/${item.task}
     deps:
       - stages/train.py
-      - korol/training/methods.py
-      - korol/checkpoint.py
-      - korol/training/${item.method}.py
-      - korol/koopman.py
-      - korol/models/encoder.py
-      - korol/data/dct.py
-      - korol/data/sampler.py
+      - build/methods/${item.method}.json
       - data/datasets/${item.task}.zarr
     params:
       - base.seed
       - base.device
-      - train
     metrics:
       - metrics/${item.task}/${item.method}_train.json:
           cache: false
@@ -94,27 +103,6 @@ stages:
       - models/${item.task}/${item.method}.pt
       # per-epoch curves (KOROL: losses, refits, K's spectral radius); report draws them
       - plots/train/${item.task}/${item.method}.csv:
-          cache: false
-
-  train_reference:
-    # the trivial references (korol/training/references.py): fitted in seconds from the store
-    matrix:
-      task: ${base.tasks}
-      method: ${base.references}
-    cmd: >-
-      korol-stage train --task ${item.task} --method ${item.method}
-      --dataset data/datasets/${item.task}.zarr --out models/${item.task}/${item.method}.pt
-      --metrics metrics/${item.task}/${item.method}_train.json --plots plots/train/${item.task}
-    deps:
-      - stages/train.py
-      - korol/training/methods.py
-      - korol/checkpoint.py
-      - korol/training/references.py
-      - data/datasets/${item.task}.zarr
-    outs:
-      - models/${item.task}/${item.method}.pt
-    metrics:
-      - metrics/${item.task}/${item.method}_train.json:
           cache: false
 
   evaluate:
@@ -127,15 +115,12 @@ stages:
       --out metrics/${item.task}/${item.method}.json --videos plots/rollouts/${item.task}/${item.method}
     deps: &evaluate_deps
       - stages/evaluate.py
+      - build/methods/${item.method}.json
       - korol/evaluation/evaluate.py
       - korol/evaluation/execute.py
-      - korol/training/methods.py
       - korol/training/controller.py
-      - korol/training/${item.method}.py
-      - korol/models
-      - korol/data/dct.py
-      - korol/data/store.py
-      - korol/koopman.py
+      - korol/models/controller.py
+      - korol/workers.py
       - korol/tasks
       - korol/experts
       - models/${item.task}/${item.method}.pt
@@ -151,16 +136,16 @@ stages:
       - plots/rollouts/${item.task}/${item.method}
 
   evaluate_closed_loop:
-    # not in the reference: re-encode the current frame and re-plan every k steps
+    # not in the reference: observe again and re-plan every k steps (the variant's
+    # closed_loop_replan_every, else evaluate.closed_loop_replan_every)
     matrix:
       task: ${base.tasks}
-      method: ${base.methods}
+      method: ${base.closed_loop}
     cmd: >-
-      korol-stage evaluate --task ${item.task} --method ${item.method}
+      korol-stage evaluate --task ${item.task} --method ${item.method} --closed-loop
       --model models/${item.task}/${item.method}.pt --controller models/${item.task}/controller.pt
       --out metrics/${item.task}/${item.method}_closed_loop.json
       --videos plots/rollouts/${item.task}/${item.method}_closed_loop
-      --set evaluate.replan_every=${evaluate.closed_loop_replan_every}
     deps: *evaluate_deps
     params: *evaluate_params
     metrics:
@@ -169,79 +154,54 @@ stages:
     outs:
       - plots/rollouts/${item.task}/${item.method}_closed_loop
 
-  evaluate_reference:
-    matrix:
-      task: ${base.tasks}
-      method: ${base.references}
-    cmd: >-
-      korol-stage evaluate --task ${item.task} --method ${item.method}
-      --model models/${item.task}/${item.method}.pt --controller models/${item.task}/controller.pt
-      --out metrics/${item.task}/${item.method}.json --videos plots/rollouts/${item.task}/${item.method}
-    deps:
-      - stages/evaluate.py
-      - korol/evaluation/evaluate.py
-      - korol/evaluation/execute.py
-      - korol/training/methods.py
-      - korol/training/controller.py
-      - korol/training/references.py
-      - korol/models/controller.py
-      - korol/tasks
-      - korol/experts
-      - models/${item.task}/${item.method}.pt
-      - models/${item.task}/controller.pt
-    params: *evaluate_params
-    metrics:
-      - metrics/${item.task}/${item.method}.json:
-          cache: false
-    outs:
-      - plots/rollouts/${item.task}/${item.method}
-
   probe:
-    # linear probe: R^2 of the ground-truth object state from KOROL's feature (held-out episodes)
+    # linear probe: R^2 of the ground-truth object state from the feature of every variant
+    # whose model has a learned image encoder (held-out episodes)
     foreach: ${base.tasks}
     do:
       cmd: >-
-        korol-stage probe --task ${item} --model models/${item}/korol.pt
-        --dataset data/datasets/${item}.zarr --out metrics/${item}/korol_probe.json
+        korol-stage probe --task ${item} --models models/${item}
+        --dataset data/datasets/${item}.zarr --out metrics/${item}/probe.json
       deps:
         - stages/probe.py
+        - stages/common.py
         - korol/evaluation/probe.py
+        - korol/methods
         - korol/training/korol.py
         - korol/models/encoder.py
         - korol/data/dct.py
-        - models/${item}/korol.pt
+        - models/${item}
         - data/datasets/${item}.zarr
       params:
-        - base.seed
-        - train
+        - base.methods
         - evaluate.probe_ridge
       metrics:
-        - metrics/${item}/korol_probe.json:
+        - metrics/${item}/probe.json:
             cache: false
 
   export_cam:
     foreach: ${base.tasks}
     do:
       cmd: >-
-        korol-stage export-cam --task ${item} --model models/${item}/korol.pt
+        korol-stage export-cam --task ${item} --models models/${item}
         --dataset data/datasets/${item}.zarr --out plots/cam/${item}
       deps:
         - stages/export_cam.py
+        - stages/common.py
         - korol/viz
-        - korol/training/korol.py
+        - korol/methods
         - korol/models/encoder.py
         - korol/data/dct.py
-        - models/${item}/korol.pt
+        - models/${item}
         - data/datasets/${item}.zarr
       params:
+        - base.methods
         - base.device
         - export_cam
-      plots:
-        - plots/cam/${item}/strip.png:
-            cache: false
       outs:
-        - plots/cam/${item}/episode.gif
-        - plots/cam/${item}/cam.json:
+        # one folder per variant with an image encoder: strip.png, episode.gif, cam.json (in git
+        # but the GIF)
+        - plots/cam/${item}:
             cache: false
 
   report:
@@ -256,7 +216,7 @@ stages:
     params:
       - base.tasks
       - base.methods
-      - base.references
+      - base.closed_loop
     outs:
       - reports/results.md:
           cache: false

@@ -3,8 +3,9 @@
 base:
   seed: 0
   tasks: [door, tool, relocation, reorientation, toy-relocation, pickup, insertion]
-  methods: [kodex, korol]
-  references: [mean-plan, nearest-demo]   # trivial references, evaluated on the same cases
+  # variants of `methods` below that dvc.yaml trains and evaluates on every task (open loop)
+  methods: [kodex, korol, bc-gt, bc-image, mean-plan, nearest-demo]
+  closed_loop: [kodex, korol, bc-image]   # also evaluated re-planning (evaluate_closed_loop)
   device: cpu            # cpu | cuda | auto
 
 generate_demos:
@@ -28,26 +29,6 @@ train_controller:
   lr: 1.0e-3
   patience: 50           # epochs without a better validation loss before stopping
 
-# The CPU profile trains on ~1/300 of the paper's images, so it departs from the reference where
-# that was measured to matter (README, "KOROL training"); the paper profile (Makefile) sets the
-# reference's values back: lr 1e-4, ridge 0, first_frame_fraction 0, loss_weights none, select last,
-# channels rgbd+dct.
-train:
-  feature_size: 8
-  horizon: 40
-  batch_size: 8
-  epochs: 60
-  iterations_per_epoch: 20
-  refit_every: 20        # M of Algorithm 1; 0: fit K once before training only
-  first_frame_fraction: 0.5   # windows per batch starting at t0 = 0, where execution plans from
-  lr: 1.0e-3             # the paper's 1e-4 barely moves f_theta in 600 steps
-  lr_final_fraction: 0.1
-  backbone: resnet18
-  channels: rgbd         # rgbd | rgbd+dct (the paper's; here no better: door 76 -> 88%, insertion 58 -> 62% without)
-  ridge: 1.0e-3          # K = A pinv(G + ridge I), for KOROL and KODex alike; the reference: 0
-  loss_weights: std      # none: the reference's L1 | std: each robot-state dim over its std (insertion 34% -> 58%)
-  select: last           # last: the last epoch; best: the epoch with the lowest val_plan_rms
-
 evaluate:
   cases: 50
   first_seed: 100000
@@ -62,3 +43,59 @@ evaluate:
 export_cam:
   episode: 0
   frames: 6
+
+# Method variants: each names its method (korol/methods/<module>.py registers it) and that
+# method's own typed settings; editing one re-runs only that variant's stages. `module:` names a
+# module of your own to import first; `closed_loop_replan_every` overrides the evaluate one.
+methods:
+  kodex:
+    method: kodex
+    ridge: 1.0e-3          # K = A pinv(G + ridge I); the reference: 0
+  # The default KOROL departs from the reference where that was measured to matter on this
+  # budget (README, "KOROL training"); the paper profile (Makefile) sets the reference's values
+  # back: lr 1e-4, ridge 0, first_frame_fraction 0, loss_weights none, channels rgbd+dct.
+  korol:
+    method: korol
+    encoder: &encoder      # shared by the image methods (korol/methods/__init__.py EncoderSettings)
+      feature_size: 8
+      backbone: resnet18
+      channels: rgbd       # rgbd | rgbd+dct (the paper's; here no better: door 76 -> 88%, insertion 58 -> 62% without)
+    horizon: 40
+    batch_size: 8
+    epochs: 60
+    iterations_per_epoch: 20
+    refit_every: 20        # M of Algorithm 1; 0: fit K once before training only
+    first_frame_fraction: 0.5   # windows per batch starting at t0 = 0, where execution plans from
+    lr: 1.0e-3             # the paper's 1e-4 barely moves f_theta in 600 steps
+    lr_final_fraction: 0.1
+    ridge: 1.0e-3          # K = A pinv(G + ridge I), for KOROL and KODex alike; the reference: 0
+    loss_weights: std      # none: the reference's L1 | std: each robot-state dim over its std (insertion 34% -> 58%)
+    select: last           # last: the last epoch; best: the epoch with the lowest val_plan_rms
+  # Behavior Cloning as the KOROL reference runs it (../shared/notes/baselines.md, "BC")
+  bc-gt:
+    method: bc
+    observation: gt
+    encoder: null
+    hidden: [64, 128, 64]
+    lr: 1.0e-4
+    lr_decay: 0.9
+    lr_decay_every: 50     # epochs
+    batch_size: 8
+    epochs: 1001           # the reference's door and tool; one random transition per demo each
+    validate_every: 50
+  bc-image:
+    method: bc
+    observation: image
+    encoder: *encoder
+    hidden: [64, 128, 64]
+    lr: 1.0e-4
+    lr_decay: 0.9
+    lr_decay_every: 50
+    batch_size: 8
+    epochs: 240            # CPU scale: 1,200 steps = KOROL's 9,600 images (the reference: 1001)
+    validate_every: 40
+    closed_loop_replan_every: 1   # closed loop re-encodes every step, as an image policy runs
+  mean-plan:
+    method: mean-plan      # trivial references, evaluated on the same cases
+  nearest-demo:
+    method: nearest-demo

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
 from pydantic_core import PydanticCustomError
 
 from korol.errors import KorolError
@@ -28,7 +28,6 @@ __all__ = [
     "GenerateDemosParams",
     "Params",
     "TrainControllerParams",
-    "TrainParams",
     "apply_overrides",
     "load_params",
 ]
@@ -60,8 +59,8 @@ class BaseParams(_Section):
 
     seed: int = Field(ge=0)
     tasks: tuple[str, ...] = Field(min_length=1)
-    methods: tuple[str, ...] = Field(min_length=1)  # what dvc.yaml trains and evaluates per task
-    references: tuple[str, ...]  # trivial references dvc.yaml fits and evaluates per task
+    methods: tuple[str, ...] = Field(min_length=1)  # variants dvc.yaml trains and evaluates per task
+    closed_loop: tuple[str, ...]  # of those, the variants also evaluated re-planning (evaluate_closed_loop)
     device: Literal["cpu", "cuda", "auto"]
 
 
@@ -95,25 +94,6 @@ class TrainControllerParams(_Section):
     patience: int = PositiveInt
 
 
-class TrainParams(_Section):
-    """``train``: KOROL (Algorithm 1) and KODex."""
-
-    feature_size: int = PositiveInt
-    horizon: int = PositiveInt
-    batch_size: int = PositiveInt
-    epochs: int = PositiveInt
-    iterations_per_epoch: int = PositiveInt
-    refit_every: int = Field(ge=0)  # M of Algorithm 1; 0: fit K once before training only
-    first_frame_fraction: float = Field(ge=0, le=1)  # windows per batch starting at t0 = 0 (reference: 0)
-    lr: float = Field(gt=0)
-    lr_final_fraction: float = Field(gt=0, le=1)  # linear decay to lr * this at the last epoch
-    backbone: Literal["resnet18", "resnet34", "resnet50"]
-    channels: Literal["rgbd", "rgbd+dct"]
-    ridge: float = Field(ge=0)
-    loss_weights: Literal["none", "std"]  # none: the reference's L1; std: each state dim over its std
-    select: Literal["last", "best"]  # the saved (f_theta, K): the last epoch's, or the lowest val_plan_rms
-
-
 class EvaluateParams(_Section):
     """``evaluate``: unseen cases in simulation."""
 
@@ -142,9 +122,32 @@ class Params(_Section):
     generate_demos: GenerateDemosParams
     build_dataset: BuildDatasetParams
     train_controller: TrainControllerParams
-    train: TrainParams
     evaluate: EvaluateParams
     export_cam: ExportCamParams
+    # variant name -> {method: <registered method>, [module: <module to import>], settings...};
+    # the settings are typed by the method (korol.methods.resolve_variant checks them on use)
+    methods: dict[str, dict[str, Any]]
+    _source: str = PrivateAttr(default="params.yaml")  # the file (and --set overrides), for errors
+
+    @property
+    def source(self) -> str:
+        """The params file this was read from, with its overrides (what errors name)."""
+        return self._source
+
+    @model_validator(mode="after")
+    def _variants_exist(self) -> Params:
+        for name, entry in self.methods.items():
+            if not isinstance(entry.get("method"), str):
+                raise ValueError(f"methods.{name}.method: missing key (the registered method the variant runs)")
+        for key in ("methods", "closed_loop"):
+            unknown = [v for v in getattr(self.base, key) if v not in self.methods]
+            if unknown:
+                raise ValueError(f"base.{key}: {unknown[0]!r} is not a variant of methods "
+                                 f"(known: {', '.join(sorted(self.methods))})")
+        extra = [v for v in self.base.closed_loop if v not in self.base.methods]
+        if extra:
+            raise ValueError(f"base.closed_loop: {extra[0]!r} is not in base.methods; add it there too")
+        return self
 
     @model_validator(mode="after")
     def _demo_and_test_seeds_disjoint(self) -> Params:
@@ -225,7 +228,9 @@ def parse_params(raw: Any, source: str = "params.yaml") -> Params:
     if not isinstance(raw, dict):
         raise ConfigError(f"{source}: expected a mapping of sections, got {type(raw).__name__}")
     try:
-        return Params.model_validate(raw)
+        params = Params.model_validate(raw)
+        params._source = source
+        return params
     except ValidationError as exc:
         # A typo shows as an unknown key and a missing one: name the typo first.
         errors = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")

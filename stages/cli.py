@@ -8,6 +8,7 @@ from stages.build_dataset import build_dataset
 from stages.evaluate import evaluate
 from stages.export_cam import export_cam
 from stages.generate_demos import generate_demos
+from stages.method_code import method_code
 from stages.probe import probe
 from stages.report import report
 from stages.train import train
@@ -24,6 +25,7 @@ for name, command in [
     ("generate-demos", generate_demos),
     ("build-dataset", build_dataset),
     ("train-controller", train_controller),
+    ("method-code", method_code),
     ("train", train),
     ("evaluate", evaluate),
     ("probe", probe),

@@ -21,17 +21,20 @@ def evaluate(
         help="Rollout GIFs (default: plots/rollouts/<task>/<method>; with --out: <out>_videos beside it).")] = None,
     cases: Annotated[int | None, typer.Option(help="Number of unseen cases (default: evaluate.cases).")] = None,
     workers: Annotated[int | None, typer.Option(help="Worker processes (default: evaluate.workers).")] = None,
+    closed_loop: Annotated[bool, typer.Option(
+        "--closed-loop", help="Re-plan every k steps: the variant's closed_loop_replan_every, else "
+        "evaluate.closed_loop_replan_every (default: evaluate.replan_every, 0 = open loop).")] = False,
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
     track: TrackOpt = True,
 ) -> None:
-    """Run the method on unseen seeds; success rate with a 95% interval."""
+    """Run a method variant on unseen seeds; success rate with a 95% interval."""
     from korol.atomic import check_writable, write_json
     from korol.errors import KorolError
     from korol.evaluation.evaluate import EvalConfig, evaluate as run
+    from korol.methods import resolve_variant
     from korol.tasks import get_task
     from korol.tracking import make_tracker
-    from korol.training.methods import get_method
 
     for flag, value in (("--cases", cases), ("--workers", workers)):
         if value is not None and value < 1:
@@ -39,7 +42,10 @@ def evaluate(
     p = read_params(params, set_)
     cfg = p.evaluate
     spec = get_task(task)
-    get_method(method)
+    variant = resolve_variant(p, method)
+    replan_every = cfg.replan_every
+    if closed_loop:
+        replan_every = variant.closed_loop_replan_every or cfg.closed_loop_replan_every
     model = model or Path("models") / task / f"{method}.pt"
     controller = controller or Path("models") / task / "controller.pt"
     video_dir = videos or (out.with_name(f"{out.stem}_videos") if out else Path("plots/rollouts") / task / method)
@@ -52,15 +58,17 @@ def evaluate(
     n_cases = cases if cases is not None else cfg.cases
     seeds = list(range(cfg.first_seed, cfg.first_seed + n_cases))
     expert_dir = p.generate_demos.expert_dir
-    run_name = f"evaluate-{method}" + (f"-replan{cfg.replan_every}" if cfg.replan_every else "")
-    results = {"task": task, "method": method, "distributions": list(cfg.distributions),
+    run_name = f"evaluate-{method}" + (f"-replan{replan_every}" if replan_every else "")
+    results = {"task": task, "method": method, "runs": variant.method.name,
+               "reference": variant.method.reference, "distributions": list(cfg.distributions),
                "demo_distribution": p.generate_demos.distribution}
     ran: dict[str, str] = {}  # drawn distribution -> the name it ran under
     execution = (f"controller sees the {cfg.controller_state} state"
                  if spec.actuation == "inverse_dynamics" else "plan tracked by OSC")
     with make_tracker(task, run_name, enabled=track, stage="evaluate", method=method,
-                      replan_every=str(cfg.replan_every)) as tracker:
-        tracker.log_params({"evaluate": {**cfg.model_dump(), "cases": n_cases}, "task": task,
+                      replan_every=str(replan_every)) as tracker:
+        tracker.log_params({"evaluate": {**cfg.model_dump(), "cases": n_cases, "replan_every": replan_every},
+                            "task": task,
                             "method": method, "demo_distribution": p.generate_demos.distribution})
         for distribution in cfg.distributions:
             drawn = distribution if spec.paper_cases_differ else "env"
@@ -76,9 +84,9 @@ def evaluate(
             eval_cfg = EvalConfig(
                 task=task, method=method, model=str(model), controller=str(controller),
                 controller_state=cfg.controller_state, image_size=p.generate_demos.image_size,
-                replan_every=cfg.replan_every, distribution=distribution,
+                replan_every=replan_every, distribution=distribution,
                 # the expert's own run per case gives the plan error (open loop only)
-                expert_reference=not cfg.replan_every,
+                expert_reference=not replan_every,
                 expert_options=(("expert_dir", expert_dir),) if expert_dir else (),
             )
             res = run(eval_cfg, seeds, workers=workers if workers is not None else cfg.workers, videos=cfg.videos,
@@ -90,7 +98,7 @@ def evaluate(
                 f"{res['successes']}/{res['cases']} unseen cases ({res['success_rate']:.1%}, 95% CI "
                 f"{res['ci95_low']:.1%}-{res['ci95_high']:.1%}; seeds {seeds[0]}..{seeds[-1]}, "
                 f"{execution}, "
-                f"{'open loop' if not cfg.replan_every else f're-planning every {cfg.replan_every} steps'})"
+                f"{'open loop' if not replan_every else f're-planning every {replan_every} steps'})"
             )
         write_json(out, results)
         tracker.log_artifact(out)

@@ -1,4 +1,4 @@
-"""``korol-stage export-cam``: class activation maps of the learned object features."""
+"""``korol-stage export-cam``: class activation maps of each image variant's learned features."""
 
 from __future__ import annotations
 
@@ -7,40 +7,47 @@ from typing import Annotated
 
 import typer
 
-from stages.common import ParamsOpt, SetOpt, TaskOpt, TrackOpt, handle_errors, read_params
+from stages.common import ParamsOpt, SetOpt, TaskOpt, TrackOpt, encoder_variants, handle_errors, read_params
 
 
 @handle_errors
 def export_cam(
     task: TaskOpt,
-    model: Annotated[Path | None, typer.Option(help="KOROL checkpoint (default: models/<task>/korol.pt).")] = None,
+    method: Annotated[list[str] | None, typer.Option(
+        "--method", help="Variant to draw (repeatable; default: every base.methods variant with an image encoder).")] = None,
+    models: Annotated[Path | None, typer.Option(help="Folder of the checkpoints (default: models/<task>).")] = None,
     dataset: Annotated[Path | None, typer.Option(help="Zarr store (default: data/datasets/<task>.zarr).")] = None,
-    out: Annotated[Path | None, typer.Option(help="Folder of PNG/GIF (default: plots/cam/<task>).")] = None,
+    out: Annotated[Path | None, typer.Option(help="Folder of <variant>/ PNG, GIF, JSON (default: plots/cam/<task>).")] = None,
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
     track: TrackOpt = True,
 ) -> None:
-    """Overlay CAMs of the object features on a validation episode's frames."""
+    """Overlay CAMs of the object features on a validation episode's frames, per variant."""
+    from korol.atomic import atomic_dir
     from korol.data.store import open_store
-    from korol.tasks import get_task
     from korol.tracking import make_tracker
-    from korol.training.korol import KorolMethod, resolve_device
-    from korol.viz.cam import export_episode_cam
+    from korol.training.korol import resolve_device
+    from korol.viz.cam import export_episode_cam, is_cam_folder
 
     p = read_params(params, set_)
     cfg = p.export_cam
-    spec = get_task(task)
-    model = model or Path("models") / task / "korol.pt"
     out = out or Path("plots/cam") / task
-    planner = KorolMethod().load(model, spec)  # checks it is a KOROL model of this task
-    encoder = planner.encoder.to(resolve_device(p.base.device))
+    variants = encoder_variants(p, task, models or Path("models") / task, method)
     store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
-    with make_tracker(task, "export-cam", enabled=track, stage="export-cam", method="korol") as tracker:
-        tracker.log_params({"export_cam": cfg.model_dump(), "task": task, "method": "korol"})
-        summary = export_episode_cam(store, encoder, planner.with_dct, cfg.episode, cfg.frames, out)
-        tracker.log_metrics({"cam_scale": summary["scale"]})
-        for name in ("strip.png", "episode.gif", "cam.json"):
-            tracker.log_artifact(out / name, "cam")
-    typer.echo(f"{task}: CAMs of validation episode {cfg.episode} (store episode {summary['episode']}, "
-               f"seed {summary['seed']}, {summary['episode_frames']} frames, strip frames "
-               f"{summary['strip_frames']}) -> {out}")
+
+    def is_cam_set(folder: Path) -> bool:
+        return all(d.is_dir() and is_cam_folder(d) for d in folder.iterdir())
+
+    with atomic_dir(out, is_cam_set, "CAM export folder (one CAM folder per variant)") as tmp:
+        for name, agent, _ in variants:
+            encoder, with_dct = agent.feature_encoder()
+            encoder = encoder.to(resolve_device(p.base.device))
+            summary = export_episode_cam(store, encoder, with_dct, cfg.episode, cfg.frames, tmp / name)
+            typer.echo(f"{task}: {name} CAMs of validation episode {cfg.episode} (store episode "
+                       f"{summary['episode']}, seed {summary['seed']}, strip frames {summary['strip_frames']})")
+            with make_tracker(task, f"export-cam-{name}", enabled=track, stage="export-cam", method=name) as tracker:
+                tracker.log_params({"export_cam": cfg.model_dump(), "task": task, "method": name})
+                tracker.log_metrics({"cam_scale": summary["scale"]})
+                for f in ("strip.png", "episode.gif", "cam.json"):
+                    tracker.log_artifact(tmp / name / f, f"cam/{name}")
+    typer.echo(f"{task}: CAMs of {len(variants)} variants -> {out}")

@@ -1,4 +1,4 @@
-"""``korol-stage train``: a registered method (KOROL, KODex, ...) on a task's store."""
+"""``korol-stage train``: a method variant (KOROL, KODex, BC, ...) on a task's store."""
 
 from __future__ import annotations
 
@@ -24,16 +24,16 @@ def train(
     set_: SetOpt = None,
     track: TrackOpt = True,
 ) -> None:
-    """Train a method's model (KOROL: feature extractor and Koopman operator)."""
+    """Train a method variant's model (KOROL: feature extractor and Koopman operator)."""
     from korol.atomic import check_writable, write_json
     from korol.data.store import open_store
+    from korol.methods import FitRun, resolve_variant
     from korol.tasks import get_task
     from korol.tracking import make_tracker
-    from korol.training.methods import get_method
 
     p = read_params(params, set_)
     get_task(task)
-    impl = get_method(method)
+    variant = resolve_variant(p, method)
     if out is not None:  # derived outputs follow --out, so an ablation never overwrites the pipeline's
         metrics = metrics or out.with_name(f"{out.stem}_train.json")
         plots = plots or out.with_name(f"{out.stem}_curves")
@@ -42,11 +42,16 @@ def train(
     plots = plots or Path("plots/train") / task
     check_writable(checkpoints=(out,), json_files=(metrics,), folders=(plots,))
     store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
+    name = variant.method.name
     with make_tracker(task, f"train-{method}", enabled=track, stage="train", method=method) as tracker:
-        tracker.log_params({"train": p.train.model_dump(), "base.seed": p.base.seed, "task": task,
-                            "method": method})
-        summary = impl.fit(store, p, out, tracker, plots_dir=plots)
+        settings = variant.settings.model_dump(mode="json")
+        tracker.log_params({"settings": settings, "base.seed": p.base.seed, "task": task,
+                            "variant": method, "method": name})
+        run = FitRun(variant=method, settings=variant.settings, seed=p.base.seed, device=p.base.device,
+                     out=out, tracker=tracker, curves=plots / f"{method}.csv",
+                     module=p.methods[method].get("module"))
+        summary = variant.method.fit(store, run)
         tracker.log_metrics(summary)
-    write_json(metrics, {"task": task, "method": method, **summary})
+    write_json(metrics, {"task": task, "method": method, "runs": name, **summary})
     shown = ", ".join(f"{k} {v:.4g}" for k, v in summary.items())
-    typer.echo(f"{task}: {method} model {out} ({shown})")
+    typer.echo(f"{task}: {method} ({name}) model {out} ({shown})")

@@ -9,6 +9,7 @@ import pytest
 import yaml
 
 from korol.config import ConfigError, load_params
+from korol.methods import resolve_variant
 
 
 @pytest.fixture
@@ -27,11 +28,14 @@ def params_file(tmp_path: Path, repo: Path):
 
 def test_repo_params_load_into_frozen_typed_models(repo: Path) -> None:
     params = load_params(repo / "params.yaml")
-    assert params.train.feature_size == 8
-    assert isinstance(params.train.lr, float)
+    korol = resolve_variant(params, "korol").settings
+    assert korol.encoder.feature_size == 8
+    assert isinstance(korol.lr, float)
     assert params.base.tasks[0] == "door"
     with pytest.raises(pydantic.ValidationError):
-        params.train.epochs = 1  # type: ignore[misc]
+        korol.epochs = 1  # type: ignore[misc]
+    for name in params.methods:  # every variant of the repo's params is valid
+        resolve_variant(params, name)
 
 
 def _one_line_error(path: Path, overrides=()) -> str:
@@ -42,34 +46,51 @@ def _one_line_error(path: Path, overrides=()) -> str:
     return message
 
 
+def _variant_error(path: Path, overrides=(), variant: str = "korol") -> str:
+    with pytest.raises(ConfigError) as info:
+        resolve_variant(load_params(path, overrides), variant)
+    message = str(info.value)
+    assert "\n" not in message
+    return message
+
+
 def test_typo_key_names_the_key_the_file_and_the_known_keys(params_file) -> None:
-    path = params_file(lambda t: t["train"].update(epoks=t["train"].pop("epochs")))
-    message = _one_line_error(path)
+    korol = lambda t: t["methods"]["korol"]  # noqa: E731
+    path = params_file(lambda t: korol(t).update(epoks=korol(t).pop("epochs")))
+    message = _variant_error(path)
     assert message.startswith(str(path))
-    assert "train.epoks: unknown key" in message
+    assert "methods.korol.epoks: unknown key" in message
     assert "did you mean epochs?" in message
-    assert "train.epochs: missing key" in _one_line_error(
-        params_file(lambda t: t["train"].pop("epochs"))
-    )
+    assert "methods.korol.epochs: missing key" in _variant_error(
+        params_file(lambda t: korol(t).pop("epochs")))
+    message = _one_line_error(params_file(lambda t: t.update(trian={"epochs": 3})))
+    assert "trian: unknown key" in message
 
 
 def test_wrong_type_names_the_key_and_the_value(params_file) -> None:
-    message = _one_line_error(params_file(lambda t: t["train"].update(epochs="many")))
-    assert "train.epochs" in message and "'many'" in message
-    message = _one_line_error(params_file(lambda t: t["train"].update(channels="rgb")))
-    assert "train.channels" in message and "'rgbd+dct'" in message
+    korol = lambda t: t["methods"]["korol"]  # noqa: E731
+    message = _variant_error(params_file(lambda t: korol(t).update(epochs="many")))
+    assert "methods.korol.epochs" in message and "'many'" in message
+    message = _variant_error(params_file(lambda t: korol(t)["encoder"].update(channels="rgb")))
+    assert "methods.korol.encoder.channels" in message and "'rgb'" in message
 
 
-def test_unknown_section_is_rejected(params_file) -> None:
-    message = _one_line_error(params_file(lambda t: t.update(trian={"epochs": 3})))
-    assert "trian: unknown key" in message and "train" in message
+def test_variants_name_known_methods_and_entries(params_file) -> None:
+    message = _one_line_error(params_file(lambda t: t["base"].update(methods=["korol", "kodx"])))
+    assert "base.methods: 'kodx' is not a variant of methods" in message
+    message = _one_line_error(params_file(lambda t: t["methods"]["korol"].pop("method")))
+    assert "methods.korol.method: missing key" in message
+    message = _variant_error(params_file(lambda t: t["methods"]["korol"].update(method="korl")))
+    assert "unknown method 'korl'" in message or "korl" in message
+    message = _one_line_error(params_file(lambda t: t["base"].update(closed_loop=["nearest-demo", "x"])))
+    assert "'x' is not a variant" in message
 
 
 def test_set_overrides_are_typed_and_checked(repo: Path) -> None:
-    params = load_params(repo / "params.yaml", ["train.epochs=7", "base.tasks=[tool]"])
-    assert params.train.epochs == 7 and params.base.tasks == ("tool",)
-    assert "train.epochz: unknown key" in _one_line_error(repo / "params.yaml", ["train.epochz=7"])
-    assert "--set train.epochs=-1" in _one_line_error(repo / "params.yaml", ["train.epochs=-1"])
+    params = load_params(repo / "params.yaml", ["methods.korol.epochs=7", "base.tasks=[tool]"])
+    assert resolve_variant(params, "korol").settings.epochs == 7 and params.base.tasks == ("tool",)
+    assert "methods.korol.epochz: unknown key" in _variant_error(repo / "params.yaml", ["methods.korol.epochz=7"])
+    assert "--set methods.korol.epochs=-1" in _variant_error(repo / "params.yaml", ["methods.korol.epochs=-1"])
     assert "expected section.key=value" in _one_line_error(repo / "params.yaml", ["train.epochs"])
 
 
@@ -95,7 +116,8 @@ def test_the_paper_profile_of_the_makefile_is_valid_params(repo: Path) -> None:
     assert len(overrides) >= 10
     p = load_params(repo / "params.yaml", [*overrides, "base.seed=4"])
     assert p.generate_demos.image_size == 256 and p.generate_demos.num_demos == 200
-    assert p.train.epochs == 300 and p.evaluate.cases == 200
-    # the reference's training, where the CPU profile departs from it (params.yaml, train)
-    assert (p.train.lr, p.train.ridge, p.train.first_frame_fraction) == (1e-4, 0, 0)
-    assert (p.train.loss_weights, p.train.select, p.train.channels) == ("none", "last", "rgbd+dct")
+    k = resolve_variant(p, "korol").settings
+    assert k.epochs == 300 and p.evaluate.cases == 200
+    # the reference's training, where the CPU profile departs from it (params.yaml, methods.korol)
+    assert (k.lr, k.ridge, k.first_frame_fraction) == (1e-4, 0, 0)
+    assert (k.loss_weights, k.select, k.encoder.channels) == ("none", "last", "rgbd+dct")

@@ -26,12 +26,12 @@ from typing import Any
 import numpy as np
 
 from korol.errors import KorolError
-from korol.evaluation.execute import PlanDiverged, execute_closed_loop, execute_plan
+from korol.evaluation.execute import PlanDiverged, run_episode
+from korol.methods import load_agent
 from korol.models.controller import load_controller
 from korol.tasks.base import TaskEnv
 from korol.tasks.registry import get_task
 from korol.training.controller import make_policy_controller
-from korol.training.methods import get_method
 from korol.workers import WorkerPool
 
 __all__ = ["CaseResult", "EvalConfig", "check_case_seeds", "evaluate", "summarise", "wilson_interval"]
@@ -55,11 +55,11 @@ class EvalConfig:
     """Everything a worker needs to rebuild the evaluation (paths, not objects)."""
 
     task: str
-    method: str
+    method: str  # the variant
     model: str
     controller: str | None
     controller_state: str
-    image_size: int
+    image_size: int  # the env's frames (videos); an image agent's own size from its checkpoint wins
     horizon: int | None = None  # None: the task's
     replan_every: int = 0  # 0: open loop (the reference); k: closed loop, replanning every k steps
     distribution: str = "env"  # where the cases are drawn from (korol.tasks.base.DISTRIBUTIONS)
@@ -118,16 +118,16 @@ class _RecordingEnv:
         return out
 
 
-class _TimedPlanner:
-    """Delegates to a planner and adds up the seconds spent planning."""
+class _Timer:
+    """Adds up the seconds spent in the agent's ``act`` calls."""
 
-    def __init__(self, planner) -> None:
-        self.planner, self.seconds = planner, 0.0
+    def __init__(self) -> None:
+        self.seconds = 0.0
 
-    def plan(self, env: TaskEnv, horizon: int) -> np.ndarray:
+    def __call__(self, act):
         start = time.perf_counter()
         try:
-            return self.planner.plan(env, horizon)
+            return act()
         finally:
             self.seconds += time.perf_counter() - start
 
@@ -136,8 +136,9 @@ class _Runner:
     def __init__(self, cfg: EvalConfig) -> None:
         self.cfg = cfg
         self.spec = get_task(cfg.task)
-        self.env = self.spec.make_env(image_size=cfg.image_size, distribution=cfg.distribution)
-        self.planner = get_method(cfg.method).load(Path(cfg.model), self.spec)
+        self.agent = load_agent(Path(cfg.model), cfg.method, self.spec)
+        size = self.agent.image.size if self.agent.image is not None else cfg.image_size
+        self.env = self.spec.make_env(image_size=size, distribution=cfg.distribution)
         model = load_controller(cfg.controller, cfg.task) if cfg.controller else None
         self.controller = (make_policy_controller(self.env, model, cfg.controller_state)
                            if model is not None else None)
@@ -162,23 +163,20 @@ class _Runner:
         horizon = self.cfg.horizon or self.spec.horizon
         expert = self.run_expert(seed, horizon) if self.expert is not None else None
         env = _RecordingEnv(self.env) if video is not None else self.env
-        planner = _TimedPlanner(self.planner)
+        timer = _Timer()
         plan = margin = None
         start = time.perf_counter()
         try:
-            if self.cfg.replan_every:  # plans from inside the run, every k steps
-                history = execute_closed_loop(env, seed, planner, horizon, self.cfg.replan_every,
-                                              controller=self.controller)
-            else:
-                self.env.reset(seed)
-                plan = planner.plan(self.env, horizon)
-                history = execute_plan(env, seed, plan, controller=self.controller)
+            episode = run_episode(env, seed, self.agent, horizon, self.cfg.replan_every,
+                                  controller=self.controller, on_act=timer)
+            history = episode.history
+            plan = episode.first_chunk if episode.calls == 1 else None  # open loop: the one plan
             success, final = bool(self.env.success(history)), dict(history[-1])
             margin = float(self.env.margin(history))
         except PlanDiverged:  # a diverged rollout is a failed case, not a crash
             success, final, plan = False, {"plan_diverged": 1.0}, None
-        sim_s = time.perf_counter() - start - planner.seconds
-        plan_s = planner.seconds
+        sim_s = time.perf_counter() - start - timer.seconds
+        plan_s = timer.seconds
         finer: dict[str, Any] = {"margin": margin}
         if expert is not None:
             finer.update(expert_success=expert.success, expert_margin=expert.margin)

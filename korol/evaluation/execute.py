@@ -7,19 +7,23 @@ How a plan becomes actions is the task spec's ``actuation``:
 * ``inverse_dynamics`` (ADROIT): a learned controller ``C(x_t, x_t+1) -> a_t`` turns consecutive
   planned states into an action, ``a_t = controller(plan[t], plan[t+1])``.
 
-Execution is open loop, as in the paper: the plan is fixed before the first step.
+``execute_plan`` carries out one fixed plan (open loop, as in the paper); ``run_episode`` lets an
+agent of ``korol.methods`` act: a planner's plan executed whole or re-planned every k steps, a
+policy's chunks one after another.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
 from korol.errors import KorolError
+from korol.methods import Agent, Observation
 from korol.tasks.base import Measures, TaskEnv
 
-__all__ = ["Controller", "PlanDiverged", "execute_closed_loop", "execute_plan"]
+__all__ = ["Controller", "Episode", "PlanDiverged", "execute_plan", "observe", "run_episode"]
 
 Controller = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -42,6 +46,86 @@ def execute_plan(env: TaskEnv, seed: int, plan: np.ndarray,
                          f"with T >= 1, got {plan.shape}")
     if not np.all(np.isfinite(plan)):
         raise PlanDiverged(f"{spec.name}: the plan has non-finite values")
+    _check_actuation(spec, controller)
+    env.reset(seed)
+    history = []
+    for t in range(len(plan) - 1):
+        action = plan[t + 1] if controller is None else controller(plan[t], plan[t + 1])
+        history.append(env.step(np.asarray(action, dtype=np.float64)))
+    return history
+
+
+def observe(env: TaskEnv, agent: Agent) -> Observation:
+    """Return what ``agent`` declared it needs of ``env``'s current step, and nothing else
+    (the frame is rendered only when it asks for ``rgbd``, at the size it was trained on)."""
+    from korol.data.store import rgbd_from_render
+
+    needs = agent.needs
+    rgbd = None
+    if "rgbd" in needs:
+        if agent.image is None or agent.image.size != env.image_size:
+            raise KorolError(f"{env.spec.name}: the agent wants {agent.image.size if agent.image else '?'} px "
+                             f"frames and the env renders {env.image_size} px")
+        rgb, depth = env.render()
+        rgbd = rgbd_from_render(rgb, depth, agent.image.depth_clip)
+    return Observation(
+        robot_state=env.robot_state() if "robot_state" in needs else None,
+        object_state=env.object_state() if "object_state" in needs else None,
+        rgbd=rgbd,
+        goal=env.goal() if "goal" in needs else None,
+    )
+
+
+@dataclass
+class Episode:
+    """One executed episode: the measures of each step, the first chunk the agent returned
+    (an open-loop planner's whole plan) and how many times it was asked."""
+
+    history: list[Measures]
+    first_chunk: np.ndarray
+    calls: int
+
+
+def run_episode(env: TaskEnv, seed: int, agent: Agent, horizon: int, replan_every: int = 0,
+                controller: Controller | None = None, on_act=None) -> Episode:
+    """Reset ``env`` to case ``seed`` and let ``agent`` act for ``horizon`` steps.
+
+    Each call's chunk ``(k + 1, n)`` is executed step by step as ``execute_plan`` does (row t and
+    t + 1 through the controller, or row t + 1 as the pose target), for its k steps, or only the
+    first ``replan_every`` of them when that is set (closed loop: a planner re-plans every k
+    steps from what it observes then); then the agent is asked again until the horizon is done.
+    ``replan_every = 0`` with a planner is the paper's open loop: one plan, executed whole.
+    An agent with ``history > 1`` is observed after every step; ``on_act`` wraps each call
+    (for timing).
+    """
+    from collections import deque
+
+    if replan_every < 0:
+        raise KorolError(f"replan_every must be >= 0, got {replan_every}")
+    _check_actuation(env.spec, controller)
+    env.reset(seed)
+    agent.reset()
+    seen: deque[Observation] = deque(maxlen=max(1, agent.history))
+    seen.append(observe(env, agent))
+    history: list[Measures] = []
+    first, calls, t = None, 0, 0
+    while t < horizon:
+        act = (lambda: agent.act(list(seen), horizon - t)) if on_act is None else (
+            lambda: on_act(lambda: agent.act(list(seen), horizon - t)))
+        chunk = _checked_chunk(env.spec, act(), horizon - t, t)
+        calls += 1
+        first = chunk if first is None else first
+        steps = len(chunk) - 1 if not replan_every else min(len(chunk) - 1, replan_every)
+        for k in range(steps):
+            action = chunk[k + 1] if controller is None else controller(chunk[k], chunk[k + 1])
+            history.append(env.step(np.asarray(action, dtype=np.float64)))
+            if agent.history > 1 or (k == steps - 1 and t + steps < horizon):
+                seen.append(observe(env, agent))
+        t += steps
+    return Episode(history, first, calls)
+
+
+def _check_actuation(spec, controller: Controller | None) -> None:
     if spec.actuation == "inverse_dynamics":
         if controller is None:
             raise KorolError(f"{spec.name}: actuation is inverse_dynamics, so executing a plan "
@@ -53,34 +137,12 @@ def execute_plan(env: TaskEnv, seed: int, plan: np.ndarray,
     else:
         raise KorolError(f"{spec.name}: unknown actuation {spec.actuation!r}")
 
-    env.reset(seed)
-    history = []
-    for t in range(len(plan) - 1):
-        action = plan[t + 1] if controller is None else controller(plan[t], plan[t + 1])
-        history.append(env.step(np.asarray(action, dtype=np.float64)))
-    return history
 
-
-def execute_closed_loop(env: TaskEnv, seed: int, planner, horizon: int, replan_every: int,
-                        controller: Controller | None = None) -> list[Measures]:
-    """Return the measures of each step of a closed-loop run: every ``replan_every`` steps the
-    planner plans the rest of the horizon again from the env's *current* frame and measured
-    robot state (KOROL re-encodes the image; KODex re-reads the object state), and the next
-    ``replan_every`` steps of that plan are executed as ``execute_plan`` would.
-
-    None of the reference implementations has this; ``replan_every >= horizon`` is open loop.
-    """
-    if replan_every < 1:
-        raise KorolError(f"replan_every must be >= 1, got {replan_every}")
-    env.reset(seed)
-    history: list[Measures] = []
-    t = 0
-    while t < horizon:
-        plan = np.asarray(planner.plan(env, horizon - t), dtype=np.float64)
-        if not np.all(np.isfinite(plan)):
-            raise PlanDiverged(f"{env.spec.name}: the plan diverged (non-finite) at step {t}")
-        for k in range(min(replan_every, horizon - t)):
-            action = plan[k + 1] if controller is None else controller(plan[k], plan[k + 1])
-            history.append(env.step(np.asarray(action, dtype=np.float64)))
-        t += replan_every
-    return history
+def _checked_chunk(spec, chunk: np.ndarray, steps_left: int, t: int) -> np.ndarray:
+    chunk = np.asarray(chunk, dtype=np.float64)
+    if chunk.ndim != 2 or chunk.shape[1] != spec.robot_state_dim or not 2 <= len(chunk) <= steps_left + 1:
+        raise KorolError(f"{spec.name}: an agent must return robot states (k+1, {spec.robot_state_dim}) "
+                         f"with 1 <= k <= {steps_left} at step {t}, got {chunk.shape}")
+    if not np.all(np.isfinite(chunk)):
+        raise PlanDiverged(f"{spec.name}: the plan has non-finite values at step {t}")
+    return chunk

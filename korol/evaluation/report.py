@@ -51,34 +51,38 @@ def _summary(res: dict[str, Any]) -> dict[str, Any]:
 
 
 def collect(metrics: Path, tasks: Sequence[str], methods: Sequence[str],
-            references: Sequence[str]) -> tuple[list[Row], list[Path]]:
-    """Return the report rows and the metrics files that were expected but missing."""
+            closed_loop: Sequence[str]) -> tuple[list[Row], list[Path]]:
+    """Return the report rows and the metrics files that were expected but missing.
+
+    ``methods`` are the variants evaluated open loop, ``closed_loop`` those also evaluated
+    re-planning; a variant whose method declares itself a reference (``Method.reference``, as
+    its results record) is shown as one; the probe R^2 comes from ``<task>/probe.json``.
+    """
     rows: list[Row] = []
     missing: list[Path] = []
     for task in tasks:
         expert: Row | None = None
-        for method in [*methods, *references]:
+        probe = _read(metrics / task / "probe.json") or {}
+        for method in methods:
             for suffix in ("", "_closed_loop"):
-                if suffix and method in references:
+                if suffix and method not in closed_loop:
                     continue
                 path = metrics / task / f"{method}{suffix}.json"
                 data = _read(path)
                 if data is None:
-                    if not suffix:
-                        missing.append(path)
+                    missing.append(path)
                     continue
                 dists = data.get("distributions")
                 if not dists:
                     raise KorolError(f"{path}: no 'distributions' key (written by an older "
                                      "korol-stage evaluate); rerun evaluate")
                 replan = data[dists[0]].get("replan_every", 0)
-                mode = ("reference" if method in references else
+                mode = ("reference" if data.get("reference") else
                         f"closed loop ({replan})" if replan else "open loop")
                 row = Row(task, method, mode, {d: _summary(data[d]) for d in dists})
-                if method == "korol" and not suffix:
-                    probe = _read(metrics / task / "korol_probe.json")
-                    if probe is not None:
-                        row.probe = (probe["trained"]["mean_r2"], probe["untrained"]["mean_r2"])
+                found = probe.get("variants", {}).get(method)
+                if found is not None and not suffix:
+                    row.probe = (found["trained"]["mean_r2"], found["untrained"]["mean_r2"])
                 rows.append(row)
                 if expert is None and not suffix and all(
                         data[d].get("expert_success_rate") is not None for d in dists):

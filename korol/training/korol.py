@@ -34,26 +34,25 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 
 from korol.atomic import write_csv
-from korol.checkpoint import code_fingerprint, provenance, read_checkpoint, save_checkpoint
-from korol.config import Params, TrainParams
+from korol.checkpoint import code_fingerprint, read_checkpoint, save_checkpoint
 from korol.data.dct import model_input
 from korol.data.sampler import window_index
-from korol.data.store import Store, rgbd_from_render
+from korol.data.store import Store
 from korol.errors import KorolError
-from korol.koopman import FitInfo, fit_operator, lift, lifted_dim, plan, spectral_radius
+from korol.koopman import FitInfo, fit_operator, lift, plan, spectral_radius
 from korol.models.encoder import ObjectEncoder
-from korol.tasks.base import TaskEnv
-from korol.tasks.registry import TaskSpec
-from korol.tracking import Tracker
-from korol.training.methods import load_checkpoint
 
-__all__ = ["KorolMethod", "KorolPlanner", "KorolTrainer"]
+if TYPE_CHECKING:
+    from korol.methods import EncoderSettings, FitRun
+    from korol.methods.korol import KorolSettings
+
+__all__ = ["KorolTrainer", "build_encoder", "resolve_device", "train_korol"]
 
 
 def resolve_device(name: str) -> torch.device:
@@ -65,7 +64,7 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
-def build_encoder(cfg: TrainParams, store: Store) -> ObjectEncoder:
+def build_encoder(cfg: EncoderSettings, store: Store) -> ObjectEncoder:
     """Return a fresh encoder for the store's images, standardised with its training stats."""
     with_dct = cfg.channels == "rgbd+dct"
     size = store.array("rgbd").shape[-1]
@@ -103,7 +102,7 @@ class KorolTrainer:
     """State of one KOROL training run; see the module docstring for the algorithm."""
 
     store: Store
-    cfg: TrainParams
+    cfg: KorolSettings
     seed: int
     device: torch.device = field(default_factory=lambda: torch.device("cpu"))
     encode_batch: int = 64
@@ -114,7 +113,7 @@ class KorolTrainer:
         s = self.store
         self.frames = _Frames(
             rgbd=s.read("rgbd"),
-            dct=s.read("dct") if self.cfg.channels == "rgbd+dct" else None,
+            dct=s.read("dct") if self.cfg.encoder.channels == "rgbd+dct" else None,
             goal=s.read("goal") if s.has("goal") else np.zeros((s.n_frames, 0), np.float32),
             robot=s.read("robot_state"),
             starts=s.episode_starts, ends=s.episode_ends,
@@ -122,7 +121,7 @@ class KorolTrainer:
         self.n = self.frames.robot.shape[1]
         weights = loss_weights(s.stats("robot_state")["std"], self.cfg.loss_weights)
         self.loss_weights = torch.from_numpy(weights).to(self.device)
-        self.encoder = build_encoder(self.cfg, s).to(self.device)
+        self.encoder = build_encoder(self.cfg.encoder, s).to(self.device)
         self.optimiser = torch.optim.Adam(self.encoder.parameters(), lr=self.cfg.lr, betas=(0.9, 0.999))
         final = self.cfg.lr_final_fraction
         epochs = self.cfg.epochs
@@ -283,14 +282,14 @@ TRAINING_CODE = ("korol.training.korol", "korol.koopman", "korol.models.encoder"
                  "korol.data.sampler")
 
 
-def _fingerprint(params: Params, store: Store, device: torch.device) -> dict[str, Any]:
+def _fingerprint(run: FitRun, store: Store, device: torch.device) -> dict[str, Any]:
     """What a resumed run must share with the one that wrote latest.pt: the store's content,
-    the resolved train params, seed and device, and the training code."""
-    return {"store": store.fingerprint, "train": params.train.model_dump(), "seed": params.base.seed,
+    the variant's resolved settings, seed and device, and the training code."""
+    return {"store": store.fingerprint, "train": run.settings.model_dump(), "seed": run.seed,
             "device": device.type, "code": code_fingerprint(*TRAINING_CODE)}
 
 
-_WHAT_DIFFERS = {"store": "the store's content", "train": "the train params", "seed": "base.seed",
+_WHAT_DIFFERS = {"store": "the store's content", "train": "the variant's settings", "seed": "base.seed",
                  "device": "the device", "code": "the training code"}
 
 
@@ -313,18 +312,18 @@ HISTORY_FIELDS = ["epoch", "train_loss", "val_loss", "val_plan_rms", "refit", "s
                   "images_per_s", "lr"]
 
 
-def train_korol(store: Store, params: Params, out: Path, tracker: Tracker,
-                checkpoint_dir: Path | None = None, history_csv: Path | None = None,
+def train_korol(store: Store, run: FitRun, checkpoint_dir: Path | None = None,
                 stop_after: int | None = None) -> dict[str, float]:
-    """Run Algorithm 1 (resuming from ``checkpoint_dir/latest.pt`` when it matches) and write
-    ``out`` (encoder + K + config); return the final metrics. ``stop_after`` ends the run after
-    that many epochs in total without writing ``out`` (to test resuming)."""
-    cfg = params.train
-    device = resolve_device(params.base.device)
+    """Run Algorithm 1 with ``run.settings`` (resuming from ``checkpoint_dir/latest.pt`` when it
+    matches) and write ``run.out`` (encoder + K + config) and the curves ``run.curves``; return
+    the final metrics. ``stop_after`` ends the run after that many epochs in total without
+    writing ``run.out`` (to test resuming)."""
+    cfg, out, tracker, history_csv = run.settings, Path(run.out), run.tracker, run.curves
+    device = resolve_device(run.device)
     checkpoint_dir = checkpoint_dir or out.with_suffix(".ckpt")
     latest = checkpoint_dir / "latest.pt"
-    trainer = KorolTrainer(store, cfg, params.base.seed, device)
-    fingerprint = _fingerprint(params, store, device)
+    trainer = KorolTrainer(store, cfg, run.seed, device)
+    fingerprint = _fingerprint(run, store, device)
     state = _resume_state(latest, fingerprint)
     if state is not None:
         trainer.load_state(state)
@@ -356,8 +355,8 @@ def train_korol(store: Store, params: Params, out: Path, tracker: Tracker,
         encoder, K, epoch = trainer.best["encoder"], trainer.best["K"], trainer.best["epoch"]
     else:
         encoder, K, epoch = trainer.encoder.state_dict(), trainer.K.detach().cpu().double(), trainer.epoch
-    save_checkpoint(out, {"method": "korol", "task": store.task, **provenance(store), "n": trainer.n, "encoder": encoder,
-                     "encoder_config": trainer.encoder.config, "K": K, "channels": cfg.channels,
+    save_checkpoint(out, {**run.header(store, "korol"), "n": trainer.n, "encoder": encoder,
+                     "encoder_config": trainer.encoder.config, "K": K, "channels": cfg.encoder.channels,
                      "depth_clip": store.depth_clip, "epochs": trainer.epoch, "selected_epoch": epoch})
     final = trainer.history[-1]
     refits = sum(1 for r in trainer.history if r["refit"])
@@ -376,42 +375,3 @@ def _row(epoch: int, train_loss: float, val_loss: float, val_plan_rms: float, re
             "spectral_radius": info.spectral_radius if info else float("nan"),
             "condition_number": info.condition_number if info else float("nan"),
             "images_per_s": images_per_s, "lr": lr}
-
-
-class KorolPlanner:
-    """Plans from the env's current frame: o_0 = f_theta(y_0), K rolls the lifted state out."""
-
-    def __init__(self, encoder: ObjectEncoder, K: np.ndarray, n: int, channels: str, depth_clip: float) -> None:
-        self.encoder, self.n = encoder.eval(), n
-        self.K = np.asarray(K, np.float64)
-        self.with_dct, self.depth_clip = channels == "rgbd+dct", depth_clip
-
-    @torch.no_grad()
-    def feature(self, env: TaskEnv) -> np.ndarray:
-        """Return the object feature (m,) of the env's current camera frame."""
-        rgb, depth = env.render()
-        image = model_input(rgbd_from_render(rgb, depth, self.depth_clip), with_dct=self.with_dct)
-        goal = env.goal()
-        goal_t = torch.from_numpy(goal.astype(np.float32))[None] if goal.size else None
-        return self.encoder(torch.from_numpy(image)[None], goal_t)[0].double().numpy()
-
-    def plan(self, env: TaskEnv, horizon: int) -> np.ndarray:
-        return plan(self.K, env.robot_state(), self.feature(env), horizon)
-
-
-class KorolMethod:
-    name = "korol"
-
-    def fit(self, store: Store, params: Params, out: Path, tracker: Tracker,
-            plots_dir: Path | None = None) -> dict[str, float]:
-        history = plots_dir / "korol.csv" if plots_dir is not None else None
-        return train_korol(store, params, Path(out), tracker, history_csv=history)
-
-    def load(self, path: Path, spec: TaskSpec) -> KorolPlanner:
-        payload = load_checkpoint(path, self.name, spec)
-        encoder = ObjectEncoder(**payload["encoder_config"])
-        encoder.load_state_dict(payload["encoder"])
-        K = payload["K"].numpy()
-        if K.shape[0] != lifted_dim(payload["n"], payload["encoder_config"]["feature_size"]):
-            raise KorolError(f"{path}: K and the encoder disagree in size; retrain")
-        return KorolPlanner(encoder, K, payload["n"], payload["channels"], payload["depth_clip"])

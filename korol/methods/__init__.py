@@ -1,0 +1,270 @@
+"""One contract for every method, planners and policies alike, and the registry they join.
+
+A **method** (``Method``) turns a task's store into a checkpoint (``fit``) and a checkpoint into
+an **agent** (``load``). A **variant** is a named entry of params.yaml's ``methods:`` map: the
+method it runs and that method's typed settings (``Method.Settings``), so ``korol`` and
+``korol-no-refit`` are two entries of one method, and ``bc-gt`` and ``bc-image`` two of another.
+
+An agent declares what it observes (``Agent.needs``, a subset of ``OBSERVATIONS``; an image is
+rendered only when ``rgbd`` is in it, at ``Agent.image``'s size) and how many past observations
+it wants (``Agent.history``). The evaluation runner (``korol.evaluation.rollout``) builds exactly
+those from the env and hands the agent nothing else: an image method never sees the ground-truth
+object state. At each call ``act`` returns robot states ``(k + 1, n)``: row 0 the state the chunk
+starts from (as the agent sees it), rows 1..k its next targets.
+
+* A **planner** returns the whole rest of the horizon (``k = steps_left``) from the first
+  observation; the runner executes it open loop, or re-plans every ``replan_every`` steps.
+* A **policy** returns a short chunk (``k = 1`` for a one-step policy, 8 of 16 for Diffusion
+  Policy) from the current observations; the runner executes it and asks again.
+
+How targets become simulator actions stays with the task (``TaskSpec.actuation``): ADROIT's
+inverse-dynamics controller, Kinova's pose tracking.
+
+Methods register themselves with ``@register`` in their own module. The built-in ones are the
+modules of this package, imported on the first lookup; a variant entry's ``module:`` key names
+any other importable module to import first (a method of your own, without editing korol).
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib
+import pkgutil
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from korol.config import ConfigError
+from korol.errors import KorolError
+
+__all__ = [
+    "Agent", "EncoderSettings", "FitRun", "ImageInput", "Method", "OBSERVATIONS", "Observation",
+    "Settings", "Variant", "get_method", "list_methods", "load_agent", "read_model", "register",
+    "resolve_variant",
+]
+
+# What an agent may ask the runner for: the measured robot state, the ground-truth object state
+# (KODex, BC w GT), the RGB-D frame of the task's camera (KOROL, image baselines), the task goal.
+OBSERVATIONS = ("robot_state", "object_state", "rgbd", "goal")
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One step's observations; a field an agent did not ask for is None."""
+
+    robot_state: np.ndarray | None = None  # (n,) float64
+    object_state: np.ndarray | None = None  # (m,) float64
+    rgbd: np.ndarray | None = None  # (4, H, W) uint8, as the store holds frames
+    goal: np.ndarray | None = None  # (g,) float64, empty for tasks without a goal
+
+
+@dataclass(frozen=True)
+class ImageInput:
+    """How an image agent's frames are made: side in pixels and the depth clip (metres), both
+    those of the store it was trained on (so evaluate reads them from the checkpoint)."""
+
+    size: int
+    depth_clip: float
+
+
+class Agent:
+    """A loaded model acting in episodes; see the module docstring for the contract."""
+
+    needs: frozenset[str] = frozenset()
+    image: ImageInput | None = None
+    history: int = 1  # observations handed to ``act``, oldest first
+    kind: str = "planner"  # planner | policy (reporting only)
+
+    def reset(self) -> None:
+        """Start a new episode (a policy clears its history and internal state)."""
+
+    def act(self, observations: Sequence[Observation], steps_left: int) -> np.ndarray:
+        """Return robot states ``(k + 1, n)``, 1 <= k <= steps_left: row 0 the current state
+        as the agent sees it, rows 1..k the targets of the next k steps."""
+        raise NotImplementedError
+
+    def feature_encoder(self) -> tuple[Any, bool] | None:
+        """Return ``(encoder, with_dct)`` when the agent has a learned image encoder (an
+        ``ObjectEncoder``: probe and CAM export use it), else None."""
+        return None
+
+
+class Settings(BaseModel):
+    """Base of every method's typed settings: unknown keys and inf/NaN refused, frozen."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+class EncoderSettings(Settings):
+    """The image encoder shared by the image methods (``korol.models.encoder.ObjectEncoder``);
+    typed once here, written once in params.yaml (a YAML anchor) and reused by each variant."""
+
+    feature_size: int = Field(gt=0)
+    backbone: str = Field(pattern="^resnet(18|34|50)$")
+    channels: str = Field(pattern="^(rgbd|rgbd\\+dct)$")  # rgbd+dct: the paper's 8 channels
+
+
+@dataclass
+class FitRun:
+    """What ``Method.fit`` gets besides the store: the variant, its settings, the run's seed and
+    device, the checkpoint to write and where curves go (``curves``: a CSV path or None)."""
+
+    variant: str
+    settings: Any
+    seed: int
+    device: str
+    out: Path
+    tracker: Any
+    curves: Path | None = None
+    module: str | None = None  # the variant's ``module:``, recorded so that load finds the method
+
+    def header(self, store: Any, method: str) -> dict[str, Any]:
+        """Return what every checkpoint of this run records: method, variant, resolved settings,
+        seed, task and the store's provenance (``korol.checkpoint.provenance``)."""
+        from korol.checkpoint import provenance
+
+        header = {"method": method, "variant": self.variant, "settings": self.settings.model_dump(),
+                  "seed": self.seed, "task": store.task, **provenance(store)}
+        if self.module:
+            header["module"] = self.module
+        return header
+
+
+class Method:
+    """A training recipe: ``fit`` a store into a checkpoint, ``load`` a checkpoint as an agent."""
+
+    name: ClassVar[str]
+    Settings: ClassVar[type[Settings]] = Settings
+    reference: ClassVar[bool] = False  # a trivial reference (the report shows it apart)
+
+    def fit(self, store: Any, run: FitRun) -> dict[str, float]:
+        """Train on the store's training episodes, write ``run.out`` (its payload starting with
+        ``run.header(store, self.name)``) and the curves, and return the run's metrics."""
+        raise NotImplementedError
+
+    def load(self, payload: Mapping[str, Any], spec: Any) -> Agent:
+        """Return the agent of a checkpoint payload written by ``fit``."""
+        raise NotImplementedError
+
+
+_REGISTRY: dict[str, type[Method]] = {}
+_BUILTINS_LOADED = False
+
+
+def register(cls: type[Method]) -> type[Method]:
+    """Class decorator: make a method known under ``cls.name``."""
+    name = getattr(cls, "name", None)
+    if not isinstance(name, str) or not name:
+        raise KorolError(f"{cls.__qualname__}: a method needs a non-empty name")
+    known = _REGISTRY.get(name)
+    if known is not None and known.__qualname__ != cls.__qualname__:
+        raise KorolError(f"method {name!r} is registered twice ({known.__module__} and {cls.__module__})")
+    _REGISTRY[name] = cls
+    return cls
+
+
+def _load_builtins() -> None:
+    global _BUILTINS_LOADED
+    if not _BUILTINS_LOADED:
+        _BUILTINS_LOADED = True
+        for info in pkgutil.iter_modules(__path__):
+            if not info.name.startswith("_"):
+                importlib.import_module(f"{__name__}.{info.name}")
+
+
+def list_methods() -> list[str]:
+    """Return the names of the registered methods."""
+    _load_builtins()
+    return sorted(_REGISTRY)
+
+
+def get_method(name: str) -> Method:
+    """Return a registered method by name, or raise ``KorolError`` naming the known ones."""
+    _load_builtins()
+    cls = _REGISTRY.get(name)
+    if cls is None:
+        raise KorolError(f"unknown method {name!r}; known methods: {', '.join(list_methods())}")
+    return cls()
+
+
+# Keys of a ``methods:`` entry that belong to the runner, not to the method's settings.
+ENTRY_KEYS = ("method", "module", "closed_loop_replan_every")
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A resolved ``methods:`` entry."""
+
+    name: str
+    method: Method
+    settings: Any
+    closed_loop_replan_every: int | None = None
+
+
+def resolve_variant(params: Any, name: str, source: str | None = None) -> Variant:
+    """Return variant ``name`` of the params' ``methods:`` map, its settings validated by its
+    method's ``Settings``; every error is one line naming ``methods.<name>.<key>`` and the params
+    file (``source``, default: the one ``params`` was read from)."""
+    source = source or getattr(params, "source", "params.yaml")
+    entries = params.methods
+    if name not in entries:
+        raise ConfigError(f"{source}: no variant {name!r} in methods (known: {', '.join(sorted(entries))})")
+    entry = dict(entries[name])
+    module = entry.get("module")
+    if module is not None:
+        try:
+            importlib.import_module(str(module))
+        except ImportError as exc:
+            raise ConfigError(f"{source}: methods.{name}.module: cannot import {module!r} ({exc})") from None
+    try:
+        method = get_method(str(entry["method"]))
+    except KorolError as exc:
+        raise ConfigError(f"{source}: methods.{name}.method: {exc}") from None
+    every = entry.get("closed_loop_replan_every")
+    if every is not None and (isinstance(every, bool) or not isinstance(every, int) or every < 1):
+        raise ConfigError(f"{source}: methods.{name}.closed_loop_replan_every: expected an integer >= 1 "
+                         f"or null (got {every!r})")
+    raw = {k: v for k, v in entry.items() if k not in ENTRY_KEYS}
+    try:
+        settings = method.Settings.model_validate(raw)
+    except ValidationError as exc:
+        err = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")[0]  # a typo first
+        key = ".".join(str(k) for k in err["loc"])
+        known = ", ".join(sorted(method.Settings.model_fields))
+        close = difflib.get_close_matches(str(err["loc"][-1]), list(method.Settings.model_fields), n=1)
+        hint = f" (did you mean {close[0]}?)" if close and err["type"] == "extra_forbidden" else ""
+        what = (f"unknown key{hint}" if err["type"] == "extra_forbidden" else
+                "missing key" if err["type"] == "missing" else f"{err['msg']} (got {err.get('input')!r})")
+        more = f" (and {len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
+        raise ConfigError(f"{source}: methods.{name}.{key}: {what}{more}; the {method.name} method's "
+                         f"settings are {known}") from None
+    return Variant(name, method, settings, every)
+
+
+def read_model(path: str | Path, variant: str, task: str) -> dict[str, Any]:
+    """Return a model checkpoint's payload (checksum checked), refusing one of another variant
+    or task; the errors say which command makes the right one."""
+    from korol.checkpoint import read_checkpoint
+
+    remedy = f"run korol-stage train --task {task} --method {variant}"
+    payload = read_checkpoint(path, "model checkpoint", remedy)
+    theirs = payload.get("variant")
+    if theirs is None:
+        raise KorolError(f"{path}: a checkpoint without a variant (written before variants): {remedy}")
+    if theirs != variant or payload.get("task") != task:
+        raise KorolError(f"{path}: a {theirs!r} model of task {payload.get('task')!r}, "
+                         f"not {variant!r} of {task!r}")
+    return payload
+
+
+def load_agent(path: str | Path, variant: str, spec: Any) -> Agent:
+    """Return the agent of a variant's checkpoint, loaded by the method it records."""
+    payload = read_model(path, variant, spec.name)
+    module = payload.get("module")
+    if module:
+        importlib.import_module(str(module))
+    return get_method(str(payload["method"])).load(payload, spec)

@@ -1,0 +1,233 @@
+"""Behavior Cloning, the paper's "BC w GT" and "BC (image)" baselines, as the KOROL reference runs
+them (``../shared/notes/baselines.md``, "BC"):
+
+* an MLP (hidden 64, 128, 64, ReLU) maps the state s_t = [x_t, o_t] to the next one, s_{t+1};
+  ``observation = gt``: o_t is the ground-truth object state and the loss is the MSE of the whole
+  next state; ``observation = image``: o_t = f(y_t), the feature of an encoder built like KOROL's
+  (``EncoderSettings``) and trained jointly, and the loss is on the robot part only;
+* Adam, lr multiplied by ``lr_decay`` every ``lr_decay_every`` epochs; an epoch is one random
+  transition per training demo (the reference's ``Dataset.__len__`` is the number of demos), in
+  batches of ``batch_size``;
+* execution (the reference's): read o_0 (or encode the first frame), roll the MLP out open loop
+  on its own predictions, hand the predicted robot states to the task's actuation. With the image
+  variant the fed-back o part is never trained, which is why the paper's BC (image) is 0%
+  everywhere. Re-planning every k steps (``evaluate_closed_loop``; ``bc-image`` sets k = 1)
+  re-encodes the current frame with the measured robot state instead, as an image policy is
+  normally used.
+
+Departures, said beside their values in params.yaml: states are standardised with the store's
+training statistics before the MLP (the reference's scaling is not in the notes), and the image
+variant's CPU budget is a few hundred epochs, not the reference's 1001-2001.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from pydantic import Field, model_validator
+from torch import nn
+
+from korol.atomic import write_csv
+from korol.checkpoint import save_checkpoint
+from korol.data.dct import model_input
+from korol.data.store import Store
+from korol.methods import Agent, EncoderSettings, FitRun, ImageInput, Method, Observation, Settings, register
+from korol.methods.korol import image_agent_parts
+from korol.models.encoder import ObjectEncoder
+
+__all__ = ["BcAgent", "BcMethod", "BcSettings", "StateMLP"]
+
+
+class BcSettings(Settings):
+    observation: Literal["gt", "image"]  # gt: ground-truth object state; image: encoder feature
+    encoder: EncoderSettings | None  # the image variant's encoder; null for gt
+    hidden: tuple[int, ...] = Field(min_length=1)
+    lr: float = Field(gt=0)
+    lr_decay: float = Field(gt=0, le=1)
+    lr_decay_every: int = Field(gt=0)  # epochs
+    batch_size: int = Field(gt=0)
+    epochs: int = Field(gt=0)
+    validate_every: int = Field(gt=0)  # epochs between the val rows of the curve
+
+    @model_validator(mode="after")
+    def _encoder_iff_image(self) -> BcSettings:
+        if (self.observation == "image") != (self.encoder is not None):
+            raise ValueError("encoder: set it for observation image, null for gt")
+        return self
+
+
+class StateMLP(nn.Module):
+    """s_t (standardised) -> s_{t+1} (standardised): Linear-ReLU layers of ``hidden`` widths."""
+
+    def __init__(self, size: int, hidden: Sequence[int]) -> None:
+        super().__init__()
+        layers: list[nn.Module] = []
+        width = size
+        for h in hidden:
+            layers += [nn.Linear(width, h), nn.ReLU()]
+            width = h
+        layers.append(nn.Linear(width, size))
+        self.net = nn.Sequential(*layers)
+        self.register_buffer("mean", torch.zeros(size))
+        self.register_buffer("std", torch.ones(size))
+
+    def set_normalisation(self, mean: np.ndarray, std: np.ndarray) -> None:
+        self.mean.copy_(torch.as_tensor(mean, dtype=torch.float32))
+        self.std.copy_(torch.as_tensor(np.where(np.asarray(std) < 1e-6, 1.0, std), dtype=torch.float32))
+
+    def forward(self, s: torch.Tensor) -> torch.Tensor:
+        """Return the next state in the units of ``s``."""
+        return self.net((s - self.mean) / self.std) * self.std + self.mean
+
+    def loss(self, s: torch.Tensor, s_next: torch.Tensor, dims: int) -> torch.Tensor:
+        """MSE of the standardised next state over its first ``dims`` entries."""
+        predicted = self.net((s - self.mean) / self.std)
+        target = (s_next - self.mean) / self.std
+        return ((predicted - target)[:, :dims] ** 2).mean()
+
+
+class BcAgent(Agent):
+    """Rolls the MLP out from the current state (a planner: open loop, or re-planned)."""
+
+    def __init__(self, mlp: StateMLP, n: int, encoder: ObjectEncoder | None = None,
+                 image: ImageInput | None = None, with_dct: bool = False) -> None:
+        self.mlp, self.n, self.encoder, self.image, self.with_dct = mlp.eval(), n, encoder, image, with_dct
+        self.needs = frozenset({"robot_state", "rgbd", "goal"} if encoder is not None
+                               else {"robot_state", "object_state"})
+
+    @torch.no_grad()
+    def _object(self, obs: Observation) -> torch.Tensor:
+        if self.encoder is None:
+            return torch.from_numpy(np.asarray(obs.object_state, np.float32))
+        image = torch.from_numpy(model_input(obs.rgbd, with_dct=self.with_dct))[None]
+        goal = (torch.from_numpy(obs.goal.astype(np.float32))[None]
+                if obs.goal is not None and obs.goal.size else None)
+        return self.encoder(image, goal)[0]
+
+    @torch.no_grad()
+    def act(self, observations: Sequence[Observation], steps_left: int) -> np.ndarray:
+        now = observations[-1]
+        s = torch.cat([torch.from_numpy(np.asarray(now.robot_state, np.float32)), self._object(now)])[None]
+        states = [s]
+        for _ in range(steps_left):
+            s = self.mlp(s)
+            states.append(s)
+        return torch.cat(states)[:, : self.n].double().numpy()
+
+    def feature_encoder(self) -> tuple[ObjectEncoder, bool] | None:
+        return (self.encoder, self.with_dct) if self.encoder is not None else None
+
+
+@register
+class BcMethod(Method):
+    name = "bc"
+    Settings = BcSettings
+
+    def fit(self, store: Store, run: FitRun) -> dict[str, float]:
+        from korol.training.korol import build_encoder, resolve_device
+
+        cfg: BcSettings = run.settings
+        device = resolve_device(run.device)
+        torch.manual_seed(run.seed)
+        rng = np.random.default_rng(run.seed)
+        robot = store.read("robot_state")
+        n = robot.shape[1]
+        encoder = build_encoder(cfg.encoder, store).to(device) if cfg.encoder is not None else None
+        with_dct = cfg.encoder is not None and cfg.encoder.channels == "rgbd+dct"
+        if encoder is None:
+            obj = store.read("object_state")
+            m = obj.shape[1]
+            stats = [store.stats("robot_state"), store.stats("object_state")]
+            mean = np.concatenate([s["mean"] for s in stats])
+            std = np.concatenate([s["std"] for s in stats])
+        else:
+            rgbd = store.read("rgbd")
+            dct = store.read("dct") if with_dct else None
+            goal = store.read("goal") if store.has("goal") else None
+            m = cfg.encoder.feature_size
+            rs = store.stats("robot_state")
+            mean = np.concatenate([rs["mean"], np.zeros(m)])
+            std = np.concatenate([rs["std"], np.ones(m)])
+        mlp = StateMLP(n + m, cfg.hidden)
+        mlp.set_normalisation(mean, std)
+        mlp.to(device)
+        modules = [mlp] + ([encoder] if encoder is not None else [])
+        optimiser = torch.optim.Adam([p for mod in modules for p in mod.parameters()], lr=cfg.lr)
+        scheduler = torch.optim.lr_scheduler.StepLR(optimiser, cfg.lr_decay_every, cfg.lr_decay)
+        starts, ends = store.episode_starts, store.episode_ends
+        train = np.asarray(store.train_episodes)
+
+        def states(frames: np.ndarray, train_mode: bool) -> torch.Tensor:
+            x = torch.from_numpy(robot[frames]).to(device)
+            if encoder is None:
+                return torch.cat([x, torch.from_numpy(obj[frames]).to(device)], dim=1)
+            encoder.train(train_mode)
+            images = torch.from_numpy(model_input(rgbd[frames], dct[frames] if dct is not None else None,
+                                                  with_dct=with_dct)).to(device)
+            g = torch.from_numpy(goal[frames]).to(device) if goal is not None else None
+            return torch.cat([x, encoder(images, g)], dim=1)
+
+        def step_loss(frames: np.ndarray, train_mode: bool) -> torch.Tensor:
+            s, s_next = states(frames, train_mode), states(frames + 1, train_mode)
+            if encoder is not None:  # the next state's o part is not a target (reference)
+                return mlp.loss(s, s_next, n)
+            return mlp.loss(s, s_next, n + m)
+
+        history: list[dict[str, float]] = []
+        for epoch in range(1, cfg.epochs + 1):
+            mlp.train()
+            order = rng.permutation(train)
+            t = rng.integers(0, ends[order] - starts[order] - 1)  # one transition (t, t+1) per demo
+            frames = starts[order] + t
+            losses = []
+            for i in range(0, len(frames), cfg.batch_size):
+                loss = step_loss(frames[i:i + cfg.batch_size], True)
+                optimiser.zero_grad()
+                loss.backward()
+                optimiser.step()
+                losses.append(loss.item())
+            scheduler.step()
+            if epoch % cfg.validate_every == 0 or epoch == cfg.epochs:
+                agent = BcAgent(mlp, n, encoder, None, with_dct)
+                history.append({"epoch": epoch, "train_loss": float(np.mean(losses)),
+                                "val_plan_rms": _val_plan_rms(agent, store, robot, states),
+                                "lr": scheduler.get_last_lr()[0]})
+                run.tracker.log_metrics({k: v for k, v in history[-1].items() if k != "epoch"}, step=epoch)
+        if run.curves is not None:
+            write_csv(run.curves, history, ["epoch", "train_loss", "val_plan_rms", "lr"])
+        payload = {**run.header(store, self.name), "n": n, "m": m, "mlp": mlp.cpu().state_dict(),
+                   "hidden": list(cfg.hidden)}
+        if encoder is not None:
+            payload.update(encoder=encoder.cpu().state_dict(), encoder_config=encoder.config,
+                           channels=cfg.encoder.channels, depth_clip=store.depth_clip)
+        save_checkpoint(run.out, payload)
+        return {"final_train_loss": history[-1]["train_loss"], "final_val_plan_rms": history[-1]["val_plan_rms"],
+                "epochs": cfg.epochs, "steps": cfg.epochs * -(-len(train) // cfg.batch_size)}
+
+    def load(self, payload: Mapping[str, Any], spec: Any) -> BcAgent:
+        mlp = StateMLP(payload["n"] + payload["m"], payload["hidden"])
+        mlp.load_state_dict(payload["mlp"])
+        if "encoder" not in payload:
+            return BcAgent(mlp, payload["n"])
+        encoder, image, with_dct = image_agent_parts(payload)
+        return BcAgent(mlp, payload["n"], encoder, image, with_dct)
+
+
+@torch.no_grad()
+def _val_plan_rms(agent: BcAgent, store: Store, robot: np.ndarray, states) -> float:
+    """Return the mean RMS of the open-loop rollout from each held-out episode's first frame
+    against its demo (what execution does)."""
+    errors = []
+    for e in store.val_episodes:
+        start, end = int(store.episode_starts[e]), int(store.episode_ends[e])
+        s = states(np.array([start]), False)
+        rolled = [s]
+        for _ in range(end - start - 1):
+            s = agent.mlp.eval()(s)
+            rolled.append(s)
+        planned = torch.cat(rolled)[:, : agent.n].double().cpu().numpy()
+        errors.append(float(np.sqrt(np.mean((planned - robot[start:end]) ** 2))))
+    return float(np.mean(errors))

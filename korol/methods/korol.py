@@ -1,0 +1,92 @@
+"""KOROL (the paper's method): an object-feature extractor f_theta learned through the rollout of
+a Koopman operator K (Algorithm 1, ``korol.training.korol``). A planner: it observes the robot
+state, the RGB-D frame and the goal; o_0 = f_theta(y_0), z_0 = lift(x_0, o_0), z_{t+1} = K z_t,
+and the plan is the unlifted robot states (eqs. 3-4).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from pydantic import Field
+
+from korol.data.dct import model_input
+from korol.data.store import Store
+from korol.errors import KorolError
+from korol.koopman import lifted_dim, plan
+from korol.methods import Agent, EncoderSettings, FitRun, ImageInput, Method, Observation, Settings, register
+from korol.models.encoder import ObjectEncoder
+
+__all__ = ["KorolAgent", "KorolMethod", "KorolSettings", "image_agent_parts"]
+
+
+class KorolSettings(Settings):
+    """Algorithm 1's settings (``korol.training.korol`` says what each one does)."""
+
+    encoder: EncoderSettings
+    horizon: int = Field(gt=0)  # N of eq. 5
+    batch_size: int = Field(gt=0)
+    epochs: int = Field(gt=0)
+    iterations_per_epoch: int = Field(gt=0)
+    refit_every: int = Field(ge=0)  # M of Algorithm 1; 0: fit K once before training only
+    first_frame_fraction: float = Field(ge=0, le=1)  # windows per batch starting at t0 = 0 (reference: 0)
+    lr: float = Field(gt=0)
+    lr_final_fraction: float = Field(gt=0, le=1)  # linear decay to lr * this at the last epoch
+    ridge: float = Field(ge=0)  # K = A pinv(G + ridge I); the reference: 0
+    loss_weights: Literal["none", "std"]  # none: the reference's L1; std: each state dim over its std
+    select: Literal["last", "best"]  # the saved (f_theta, K): the last epoch's, or the lowest val_plan_rms
+
+
+def image_agent_parts(payload: Mapping[str, Any]) -> tuple[ObjectEncoder, ImageInput, bool]:
+    """Return the encoder (eval mode), the image input and whether the DCT channels are used,
+    of a checkpoint that stores ``encoder``, ``encoder_config``, ``channels`` and ``depth_clip``."""
+    encoder = ObjectEncoder(**payload["encoder_config"])
+    encoder.load_state_dict(payload["encoder"])
+    image = ImageInput(int(payload["encoder_config"]["image_size"]), float(payload["depth_clip"]))
+    return encoder.eval(), image, payload["channels"] == "rgbd+dct"
+
+
+class KorolAgent(Agent):
+    """Plans from the current frame: o_0 = f_theta(y_0), K rolls the lifted state out."""
+
+    needs = frozenset({"robot_state", "rgbd", "goal"})
+
+    def __init__(self, encoder: ObjectEncoder, K: np.ndarray, image: ImageInput, with_dct: bool) -> None:
+        self.encoder, self.image, self.with_dct = encoder.eval(), image, with_dct
+        self.K = np.asarray(K, np.float64)
+
+    @torch.no_grad()
+    def feature(self, obs: Observation) -> np.ndarray:
+        """Return the object feature (m,) of an observation's frame (and goal)."""
+        image = model_input(obs.rgbd, with_dct=self.with_dct)
+        goal = obs.goal
+        goal_t = torch.from_numpy(goal.astype(np.float32))[None] if goal is not None and goal.size else None
+        return self.encoder(torch.from_numpy(image)[None], goal_t)[0].double().numpy()
+
+    def act(self, observations: Sequence[Observation], steps_left: int) -> np.ndarray:
+        now = observations[-1]
+        return plan(self.K, now.robot_state, self.feature(now), steps_left)
+
+    def feature_encoder(self) -> tuple[ObjectEncoder, bool]:
+        return self.encoder, self.with_dct
+
+
+@register
+class KorolMethod(Method):
+    name = "korol"
+    Settings = KorolSettings
+
+    def fit(self, store: Store, run: FitRun) -> dict[str, float]:
+        from korol.training.korol import train_korol
+
+        return train_korol(store, run)
+
+    def load(self, payload: Mapping[str, Any], spec: Any) -> KorolAgent:
+        encoder, image, with_dct = image_agent_parts(payload)
+        K = payload["K"].numpy()
+        if K.shape[0] != lifted_dim(payload["n"], payload["encoder_config"]["feature_size"]):
+            raise KorolError(f"{spec.name}: the KOROL checkpoint's K and encoder disagree in size; retrain")
+        return KorolAgent(encoder, K, image, with_dct)

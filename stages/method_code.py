@@ -1,0 +1,33 @@
+"""``korol-stage method-code``: what a variant's results depend on, as a JSON file for DVC."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from stages.common import MethodOpt, ParamsOpt, SetOpt, handle_errors, read_params
+
+
+@handle_errors
+def method_code(
+    method: MethodOpt,
+    out: Annotated[Path | None, typer.Option(help="JSON file (default: build/methods/<method>.json).")] = None,
+    params: ParamsOpt = Path("params.yaml"),
+    set_: SetOpt = None,
+) -> None:
+    """Write the variant's method, settings and the hashes of the modules its method imports."""
+    import json
+
+    from korol.atomic import check_writable, write_text
+    from korol.methods._code import variant_code
+
+    p = read_params(params, set_)
+    out = out or Path("build/methods") / f"{method}.json"
+    check_writable(json_files=(out,))
+    code = variant_code(p, method)
+    text = json.dumps(code, indent=1, sort_keys=True) + "\n"
+    if not out.is_file() or out.read_text() != text:  # unchanged: left alone, mtime and all
+        write_text(out, text)
+    typer.echo(f"{method}: {code['method']} method, {len(code['code'])} modules -> {out}")
