@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from korol.config import load_params
+from korol.methods import resolve_variant
 from korol.data.store import open_store
 from korol.koopman import plan
 from korol.training.korol import KorolTrainer
@@ -37,7 +38,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(2)
     params = load_params(args.params)
-    cfg = params.train
+    cfg = resolve_variant(params, "korol").settings
     trainer = KorolTrainer(open_store(args.store), cfg, params.base.seed)
     start = time.perf_counter()
     trainer.refit_operator()
@@ -68,7 +69,7 @@ def main() -> None:
         torch.from_numpy(trainer.frames.robot[starts[:, None] + np.arange(trainer.horizon + 1)])
 
     x = torch.from_numpy(trainer.frames.robot[t0])
-    feature = torch.randn(b, cfg.feature_size, requires_grad=True)
+    feature = torch.randn(b, cfg.encoder.feature_size, requires_grad=True)
 
     def rollout_only():
         plan(trainer.K, x, feature, trainer.horizon).abs().sum().backward()
@@ -77,7 +78,7 @@ def main() -> None:
     data_s, roll_s = _rate(data_only, args.steps), _rate(rollout_only, args.steps)
     size = images.shape[-1]
     print(f"image {images.shape[1]}x{size}x{size}, batch {b}, horizon {trainer.horizon}, "
-          f"p = {trainer.K.shape[0]}, backbone {cfg.backbone}, {torch.get_num_threads()} threads")
+          f"p = {trainer.K.shape[0]}, backbone {cfg.encoder.backbone}, {torch.get_num_threads()} threads")
     print(f"encoder forward+backward  {b / enc_s:7.1f} images/s  ({enc_s * 1e3:6.1f} ms/batch)")
     print(f"full training step        {b / step_s:7.1f} images/s  ({step_s * 1e3:6.1f} ms/batch): "
           f"{enc_s / step_s:.2f}x the encoder's rate")

@@ -38,7 +38,7 @@ def export_cam(
     def is_cam_set(folder: Path) -> bool:
         return all(d.is_dir() and is_cam_folder(d) for d in folder.iterdir())
 
-    with atomic_dir(out, is_cam_set, "CAM export folder (one CAM folder per variant)") as tmp:
+    with atomic_dir(out, is_cam_set, "CAM export folder") as tmp:
         for name, agent, _ in variants:
             encoder, with_dct = agent.feature_encoder()
             encoder = encoder.to(resolve_device(p.base.device))

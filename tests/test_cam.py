@@ -17,7 +17,7 @@ from korol.checkpoint import save_checkpoint
 from korol.config import load_params
 from korol.data.store import open_store
 from korol.models.encoder import ObjectEncoder
-from korol.tracking import NullTracker
+from korol.methods import fit_variant, make_run
 from korol.training.korol import train_korol
 from korol.viz.cam import (
     centroid, combine_cams, export_episode_cam, head_jacobian, linearised_cam, render_episode, upsample,
@@ -130,14 +130,15 @@ def tiny_korol(tmp_path_factory):
     root = tmp_path_factory.mktemp("cam")
     store = open_store(make_blob_store(root, episodes=8, steps=8, size=64))
     params = load_params(REPO / "params.yaml", [
-        "train.epochs=1", "train.refit_every=0", "train.horizon=4", "train.batch_size=4",
-        "train.iterations_per_epoch=1", "train.channels=rgbd+dct"])
-    train_korol(store, params, root / "korol.pt", NullTracker())
+        "methods.korol.epochs=1", "methods.korol.refit_every=0", "methods.korol.horizon=4", "methods.korol.batch_size=4",
+        "methods.korol.iterations_per_epoch=1", "methods.korol.encoder.channels=rgbd+dct"])
+    train_korol(store, make_run(params, "korol", root / "korol.pt")[1])
     return store, root / "korol.pt"
 
 
 def _cli(repo: Path, store, model: Path, out: Path, *sets: str):
-    args = ["export-cam", "--task", "door", "--model", str(model), "--dataset", str(store.path),
+    args = ["export-cam", "--task", "door", "--models", str(model.parent), "--method", model.stem,
+            "--dataset", str(store.path),
             "--out", str(out), "--params", str(repo / "params.yaml"), "--no-track"]
     for s in sets:
         args += ["--set", s]
@@ -158,6 +159,8 @@ def test_export_cam_end_to_end(tiny_korol, repo: Path, tmp_path: Path) -> None:
     out = tmp_path / "cam"
     result = _cli(repo, store, model, out, "export_cam.frames=3", "export_cam.episode=1")
     assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in out.iterdir()) == ["korol"]  # one folder per variant
+    out = out / "korol"
     assert imageio.imread(out / "strip.png").shape == (2 * 256, 3 * 256, 3)
     with Image.open(out / "episode.gif") as gif:  # pillow merges identical frames, adding durations
         assert gif.size == (256, 256)
@@ -171,19 +174,22 @@ def test_export_cam_end_to_end(tiny_korol, repo: Path, tmp_path: Path) -> None:
     assert "export_cam.episode=99 is out of range" in line and not (tmp_path / "bad").exists()
     line = _one_error_line(_cli(repo, store, tmp_path / "none.pt", tmp_path / "bad"))
     assert "model checkpoint not found" in line
-    save_checkpoint(tmp_path / "kodex.pt", {"method": "kodex", "task": "door"})
+    save_checkpoint(tmp_path / "kodex.pt", {"method": "kodex", "variant": "korol", "task": "door"})
     line = _one_error_line(_cli(repo, store, tmp_path / "kodex.pt", tmp_path / "bad"))
-    assert "'kodex' model" in line
+    assert "a 'korol' model of task 'door', not 'kodex'" in line
+    fit_variant(load_params(REPO / "params.yaml"), "kodex", store, tmp_path / "kodex.pt")
+    line = _one_error_line(_cli(repo, store, tmp_path / "kodex.pt", tmp_path / "bad"))
+    assert "kodex: its model has no learned image encoder" in line
 
 
 def test_a_failed_write_leaves_the_old_output(tiny_korol, tmp_path: Path, monkeypatch) -> None:
     import imageio.v2 as imageio
 
     from korol.tasks import get_task
-    from korol.training.korol import KorolMethod
+    from korol.methods import load_agent
 
     store, model = tiny_korol
-    encoder = KorolMethod().load(model, get_task("door")).encoder
+    encoder = load_agent(model, "korol", get_task("door")).encoder
     out = tmp_path / "cam"
     out.mkdir()
     (out / "cam.json").write_text("kept")  # an earlier export

@@ -33,11 +33,11 @@ def test_each_stage_takes_task_params_and_paths(stage: str) -> None:
 
 def test_bad_params_give_a_one_line_error_and_exit_2(repo: Path, tmp_path: Path) -> None:
     result = runner.invoke(
-        app, ["train", "--task", "door", "--params", str(repo / "params.yaml"), "--set", "train.epoks=3"]
+        app, ["train", "--task", "door", "--params", str(repo / "params.yaml"), "--set", "methods.korol.epoks=3"]
     )
     assert result.exit_code == EXIT_BAD_INPUT
     lines = [line for line in result.output.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: ") and "train.epoks" in lines[0]
+    assert len(lines) == 1 and lines[0].startswith("error: ") and "methods.korol.epoks" in lines[0]
     result = runner.invoke(app, ["train", "--task", "door", "--params", str(tmp_path / "x.yaml")])
     assert result.exit_code == EXIT_BAD_INPUT and "params file not found" in result.output
 

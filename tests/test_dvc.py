@@ -8,8 +8,8 @@ from pathlib import Path
 
 import yaml
 
-STAGES = ["generate_demos", "build_dataset", "train_controller", "train", "train_reference",
-          "evaluate", "evaluate_closed_loop", "evaluate_reference", "probe", "export_cam"]
+STAGES = ["generate_demos", "build_dataset", "train_controller", "train", "evaluate",
+          "evaluate_closed_loop", "probe", "export_cam"]
 
 
 def test_dvc_lists_every_stage_for_every_task(repo: Path) -> None:
@@ -38,3 +38,23 @@ def test_editing_the_viz_code_reruns_export_cam_only(repo: Path) -> None:
     for name, stage in pipeline.items():
         deps = (stage.get("do") or stage)["deps"]
         assert ("korol/viz" in deps) == (name == "export_cam"), name
+
+
+def test_a_variants_stages_depend_on_its_own_code_and_settings_only(repo: Path) -> None:
+    """The method_code file of a variant (what its train and evaluate stages depend on) changes
+    with its own settings and its method's modules, and not with another variant's."""
+    from korol.config import load_params
+    from korol.methods._code import variant_code
+
+    base = load_params(repo / "params.yaml")
+    edited = load_params(repo / "params.yaml", ["methods.bc-gt.lr=2.0e-4"])
+    assert variant_code(edited, "korol") == variant_code(base, "korol")
+    assert variant_code(edited, "bc-gt") != variant_code(base, "bc-gt")
+    assert variant_code(edited, "bc-image") == variant_code(base, "bc-image")
+    korol, bc, kodex = (set(variant_code(base, v)["code"]) for v in ("korol", "bc-gt", "kodex"))
+    assert "korol.methods.bc" in bc and "korol.methods.bc" not in korol | kodex
+    assert {"korol.training.korol", "korol.models.encoder", "korol.koopman"} <= korol
+    assert "korol.models.encoder" not in kodex and "korol.tasks" not in korol | bc | kodex
+    pipeline = yaml.safe_load((repo / "dvc.yaml").read_text())["stages"]
+    for name in ("train", "evaluate", "evaluate_closed_loop"):
+        assert "build/methods/${item.method}.json" in pipeline[name]["deps"], name

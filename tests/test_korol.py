@@ -12,8 +12,8 @@ import torch
 from korol.config import load_params
 from korol.data.store import open_store
 from korol.models.encoder import HarmonicEmbedding, ObjectEncoder
-from korol.tracking import NullTracker
-from korol.training.korol import KorolMethod, train_korol
+from korol.methods import Observation, load_agent, make_run, resolve_variant
+from korol.training.korol import train_korol
 from tests.synthetic import blob_image, make_blob_store
 
 
@@ -42,8 +42,8 @@ def test_encoder_input_paths(channels: int, goal_dim: int) -> None:
 def _params(tmp: Path, *extra: str):
     repo = Path(__file__).resolve().parents[1]
     return load_params(repo / "params.yaml", [
-        "train.horizon=8", "train.channels=rgbd+dct", "train.lr=1.0e-3", "train.batch_size=8",
-        "train.iterations_per_epoch=4", *extra])
+        "methods.korol.horizon=8", "methods.korol.encoder.channels=rgbd+dct", "methods.korol.lr=1.0e-3", "methods.korol.batch_size=8",
+        "methods.korol.iterations_per_epoch=4", *extra])
 
 
 @pytest.fixture(scope="module")
@@ -54,20 +54,20 @@ def blob_store(tmp_path_factory):
 
 @pytest.mark.slow
 def test_training_beats_k_fitted_on_the_frozen_random_encoder(blob_store, tmp_path: Path) -> None:
-    params = _params(tmp_path, "train.epochs=12", "train.refit_every=4")
-    metrics = train_korol(blob_store, params, tmp_path / "k.pt", NullTracker())
+    params = _params(tmp_path, "methods.korol.epochs=12", "methods.korol.refit_every=4")
+    metrics = train_korol(blob_store, make_run(params, "korol", tmp_path / "k.pt")[1])
     # epoch 0 is the frozen random encoder with K fitted on its features
     assert metrics["final_val_loss"] < 0.5 * metrics["initial_val_loss"], metrics
 
 
 def test_resume_after_a_kill_ends_with_the_same_weights(blob_store, tmp_path: Path) -> None:
-    params = _params(tmp_path, "train.epochs=2", "train.refit_every=1")
-    train_korol(blob_store, params, tmp_path / "a.pt", NullTracker(), checkpoint_dir=tmp_path / "a")
+    params = _params(tmp_path, "methods.korol.epochs=2", "methods.korol.refit_every=1")
+    train_korol(blob_store, make_run(params, "korol", tmp_path / "a.pt")[1], checkpoint_dir=tmp_path / "a")
     # "killed" after epoch 1: latest.pt holds epoch 1; the rerun resumes from it
-    assert train_korol(blob_store, params, tmp_path / "b.pt", NullTracker(), checkpoint_dir=tmp_path / "b",
+    assert train_korol(blob_store, make_run(params, "korol", tmp_path / "b.pt")[1], checkpoint_dir=tmp_path / "b",
                        stop_after=1) == {}
     assert torch.load(tmp_path / "b" / "latest.pt", weights_only=True)["state"]["epoch"] == 1
-    train_korol(blob_store, params, tmp_path / "b.pt", NullTracker(), checkpoint_dir=tmp_path / "b")
+    train_korol(blob_store, make_run(params, "korol", tmp_path / "b.pt")[1], checkpoint_dir=tmp_path / "b")
     a = torch.load(tmp_path / "a.pt", weights_only=True)
     b = torch.load(tmp_path / "b.pt", weights_only=True)
     assert torch.equal(a["K"], b["K"])
@@ -79,27 +79,23 @@ def test_planner_reads_a_live_frame_like_a_stored_one(blob_store, tmp_path: Path
     from korol.data.dct import model_input
     from korol.tasks import get_task
 
-    params = _params(tmp_path, "train.epochs=1", "train.refit_every=0")
-    train_korol(blob_store, params, tmp_path / "k.pt", NullTracker())
-    planner = KorolMethod().load(tmp_path / "k.pt", get_task("door"))
+    params = _params(tmp_path, "methods.korol.epochs=1", "methods.korol.refit_every=0")
+    train_korol(blob_store, make_run(params, "korol", tmp_path / "k.pt")[1])
+    from korol.data.store import rgbd_from_render
+
+    planner = load_agent(tmp_path / "k.pt", "korol", get_task("door"))
     g = blob_store.episode(0, "object_state")[0].astype(np.float64)
-
-    class FrameEnv:  # episode 0's scene, rendered live (depth in metres, not yet rounded)
-        def render(self):
-            rgb, depth_mm = blob_image(g, 16)
-            return rgb, depth_mm.astype(np.float64) / 1000.0 + 1e-5
-
-        def goal(self):
-            return np.zeros(0)
-
-        def robot_state(self):
-            return blob_store.episode(0, "robot_state")[0].astype(np.float64)
+    # episode 0's scene, rendered live (depth in metres, not yet rounded), as the runner observes it
+    rgb, depth_mm = blob_image(g, 16)
+    live = rgbd_from_render(rgb, depth_mm.astype(np.float64) / 1000.0 + 1e-5, planner.image.depth_clip)
+    now = Observation(robot_state=blob_store.episode(0, "robot_state")[0].astype(np.float64), rgbd=live,
+                      goal=np.zeros(0))
 
     stored = model_input(blob_store.episode(0, "rgbd")[:1], blob_store.episode(0, "dct")[:1])
     with torch.no_grad():
         expected = planner.encoder(torch.from_numpy(stored))[0].double().numpy()
-    np.testing.assert_array_equal(planner.feature(FrameEnv()), expected)
-    plan = planner.plan(FrameEnv(), 5)
+    np.testing.assert_array_equal(planner.feature(now), expected)
+    plan = planner.act([now], 5)
     assert plan.shape == (6, 2) and np.all(np.isfinite(plan))
 
 
@@ -108,7 +104,7 @@ def test_first_frame_fraction_sets_how_many_windows_start_at_t0(blob_store, tmp_
                                                                 fraction: float) -> None:
     from korol.training.korol import KorolTrainer
 
-    cfg = _params(tmp_path, f"train.first_frame_fraction={fraction}").train
+    cfg = resolve_variant(_params(tmp_path, f"methods.korol.first_frame_fraction={fraction}"), "korol").settings
     trainer = KorolTrainer(blob_store, cfg, seed=0)
     trainer.refit_operator()
     seen = []
@@ -126,16 +122,15 @@ def test_first_frame_fraction_sets_how_many_windows_start_at_t0(blob_store, tmp_
 def test_the_saved_model_is_the_selected_epochs(blob_store, tmp_path: Path, select: str) -> None:
     from korol.training.korol import KorolTrainer
 
-    params = _params(tmp_path, "train.epochs=3", "train.refit_every=1", f"train.select={select}")
-    metrics = train_korol(blob_store, params, tmp_path / "k.pt", NullTracker(),
-                          history_csv=tmp_path / "h.csv")
+    params = _params(tmp_path, "methods.korol.epochs=3", "methods.korol.refit_every=1", f"methods.korol.select={select}")
+    metrics = train_korol(blob_store, make_run(params, "korol", tmp_path / "k.pt", curves=tmp_path / "h.csv")[1])
     history = np.genfromtxt(tmp_path / "h.csv", delimiter=",", names=True)
     want = int(np.argmin(history["val_plan_rms"])) if select == "best" else 3
     assert metrics["selected_epoch"] == want
     saved = torch.load(tmp_path / "k.pt", weights_only=True)
     assert saved["selected_epoch"] == want and saved["epochs"] == 3
     # the saved (f_theta, K) reproduce the selected epoch's val_plan_rms
-    trainer = KorolTrainer(blob_store, params.train, seed=1)
+    trainer = KorolTrainer(blob_store, resolve_variant(params, "korol").settings, seed=1)
     trainer.encoder.load_state_dict(saved["encoder"])
     trainer.K = saved["K"].float()
     assert trainer.plan_rms(blob_store.val_episodes) == pytest.approx(history["val_plan_rms"][want], rel=1e-6)
@@ -144,7 +139,7 @@ def test_the_saved_model_is_the_selected_epochs(blob_store, tmp_path: Path, sele
 def test_the_best_snapshot_is_a_copy_kept_until_beaten(blob_store, tmp_path: Path) -> None:
     from korol.training.korol import KorolTrainer
 
-    trainer = KorolTrainer(blob_store, _params(tmp_path, "train.select=best").train, seed=0)
+    trainer = KorolTrainer(blob_store, resolve_variant(_params(tmp_path, "methods.korol.select=best"), "korol").settings, seed=0)
     trainer.refit_operator()
     trainer.consider_best(0.5)
     kept = {k: v.clone() for k, v in trainer.encoder.state_dict().items()}
@@ -178,7 +173,7 @@ def test_the_rollout_loss_is_the_weighted_l1(blob_store, tmp_path: Path, kind: s
     from korol.koopman import lift, rollout, unlift
     from korol.training.korol import KorolTrainer
 
-    trainer = KorolTrainer(blob_store, _params(tmp_path, f"train.loss_weights={kind}").train, seed=0)
+    trainer = KorolTrainer(blob_store, resolve_variant(_params(tmp_path, f"methods.korol.loss_weights={kind}"), "korol").settings, seed=0)
     trainer.refit_operator()
     windows = trainer.train_windows[:4]
     with torch.no_grad():

@@ -14,15 +14,20 @@ import pytest
 import yaml
 
 TINY = {
-    "base": {"tasks": ["door", "insertion"], "methods": ["kodex", "korol"],
-             "references": ["mean-plan", "nearest-demo"]},
+    "base": {"tasks": ["door", "insertion"],
+             "methods": ["kodex", "korol", "bc-gt", "bc-image", "mean-plan", "nearest-demo"],
+             "closed_loop": ["kodex", "bc-image"]},
     "generate_demos": {"num_demos": 2, "image_size": 16, "workers": 1},
     "build_dataset": {"chunk_frames": 64},
     "train_controller": {"epochs": 2, "patience": 2},
-    "train": {"epochs": 2, "iterations_per_epoch": 1, "refit_every": 1, "batch_size": 2, "horizon": 10},
     "evaluate": {"cases": 2, "workers": 1, "videos": 1, "closed_loop_replan_every": 40,
                  "distributions": ["paper", "env"]},
     "export_cam": {"frames": 3},
+}
+TINY_METHODS = {
+    "korol": {"epochs": 2, "iterations_per_epoch": 1, "refit_every": 1, "batch_size": 2, "horizon": 10},
+    "bc-gt": {"epochs": 2, "validate_every": 1},
+    "bc-image": {"epochs": 2, "validate_every": 1},
 }
 
 
@@ -30,6 +35,8 @@ def _tiny_params(repo: Path) -> dict:
     params = yaml.safe_load((repo / "params.yaml").read_text())
     for section, values in TINY.items():
         params[section].update(values)
+    for variant, values in TINY_METHODS.items():
+        params["methods"][variant].update(values)
     return params
 
 
@@ -55,20 +62,26 @@ def test_dvc_repro_runs_every_stage_then_does_nothing(repo: Path, tmp_path: Path
 
     log = _run([dvc, "repro"], work, env)
     stages = _run([dvc, "stage", "list", "--name-only"], work, env).split()
-    assert len(stages) == 31 and all(f"Running stage '{s}'" in log for s in stages), log[-2000:]
+    per_task = 3 + 2 * len(TINY["base"]["methods"]) + len(TINY["base"]["closed_loop"]) + 2
+    expected = len(TINY["base"]["tasks"]) * per_task + len(yaml.safe_load(
+        (work / "params.yaml").read_text())["methods"]) + 1  # method_code of every variant, report
+    assert len(stages) == expected and all(f"Running stage '{s}'" in log for s in stages), log[-2000:]
 
     for task in TINY["base"]["tasks"]:
-        for method in ("kodex", "korol", "mean-plan", "nearest-demo"):
+        for method in TINY["base"]["methods"]:
             res = json.loads((work / "metrics" / task / f"{method}.json").read_text())
             assert res["distributions"] == ["paper", "env"]
             assert res["paper"]["cases"] == 2 and res["env"]["expert_success_rate"] is not None
             # insertion's paper cases are the env's (the paper gives no ranges): run once
             assert ("same_cases_as" in res["env"]) == (task == "insertion")
-        probe = json.loads((work / "metrics" / task / "korol_probe.json").read_text())
-        assert {"trained", "untrained"} <= probe.keys()
-        assert (work / "plots/cam" / task / "strip.png").stat().st_size > 1000
+        probe = json.loads((work / "metrics" / task / "probe.json").read_text())["variants"]
+        assert sorted(probe) == ["bc-image", "korol"]  # the variants with an image encoder
+        assert all({"trained", "untrained"} <= v.keys() for v in probe.values())
+        for variant in probe:
+            assert (work / "plots/cam" / task / variant / "strip.png").stat().st_size > 1000
     table = (work / "reports/results.md").read_text()
     assert "### door" in table and "### insertion" in table and "nearest-demo" in table
+    assert "| bc-image | closed loop (1) |" in table
     assert (work / "plots/report/success.png").stat().st_size > 5000
 
     again = _run([dvc, "repro"], work, env)
@@ -83,4 +96,5 @@ def test_dvc_repro_runs_every_stage_then_does_nothing(repo: Path, tmp_path: Path
         experiment = client.get_experiment_by_name(task)
         runs = client.search_runs([experiment.experiment_id])
         names = {r.info.run_name for r in runs}
-        assert {"evaluate-kodex", "evaluate-korol", "train-korol", "export-cam"} <= names, names
+        assert {"evaluate-kodex", "evaluate-korol", "train-korol", "train-bc-image", "evaluate-bc-image-replan1",
+                "export-cam-korol", "export-cam-bc-image"} <= names, names

@@ -15,9 +15,8 @@ from korol.evaluation.evaluate import CaseResult, _plan_errors, summarise
 from korol.evaluation.probe import linear_probe
 from korol.evaluation.report import BEGIN, END, collect, markdown, replace_block
 from korol.tasks import get_task
-from korol.tracking import NullTracker
-from korol.training.methods import get_method
-from korol.training.references import fit_length
+from korol.methods import Observation, fit_variant, load_agent
+from korol.methods._replay import fit_length
 from stages.cli import app
 from tests.synthetic import make_blob_store
 
@@ -71,16 +70,6 @@ def test_unknown_distribution_is_a_clear_error() -> None:
 # --- trivial references ----------------------------------------------------------------------
 
 
-class _Case:
-    """The part of an env a reference planner reads: the ground-truth initial object state."""
-
-    def __init__(self, object_state: np.ndarray) -> None:
-        self._o = object_state
-
-    def object_state(self) -> np.ndarray:
-        return self._o
-
-
 def test_fit_length_truncates_and_holds_the_last_row() -> None:
     x = np.arange(6.0).reshape(3, 2)
     assert np.array_equal(fit_length(x, 1), x[:2])
@@ -96,20 +85,20 @@ def test_mean_plan_and_nearest_demo_plan_from_the_training_demos(tmp_path: Path,
     xs = [store.episode(e, "robot_state") for e in train]
 
     spec = get_task("door")
-    mean_method = get_method("mean-plan")
-    metrics = mean_method.fit(store, params, tmp_path / "mean.pt", NullTracker())
-    planner = mean_method.load(tmp_path / "mean.pt", spec)
-    assert np.allclose(planner.plan(_Case(np.zeros(2)), 10), np.mean(xs, axis=0), atol=1e-6)
+    metrics = fit_variant(params, "mean-plan", store, tmp_path / "mean.pt")
+    planner = load_agent(tmp_path / "mean.pt", "mean-plan", spec)
+    assert planner.needs == frozenset()  # it observes nothing
+    assert np.allclose(planner.act([Observation()], 10), np.mean(xs, axis=0), atol=1e-6)
     assert metrics["val_plan_rms"] > 0
 
-    nearest = get_method("nearest-demo")
-    nearest.fit(store, params, tmp_path / "nearest.pt", NullTracker())
-    planner = nearest.load(tmp_path / "nearest.pt", spec)
+    fit_variant(params, "nearest-demo", store, tmp_path / "nearest.pt")
+    planner = load_agent(tmp_path / "nearest.pt", "nearest-demo", spec)
+    assert planner.needs == frozenset({"object_state"})
     for k, e in enumerate(train):  # each demo's own initial object state picks that demo
         g = store.episode(e, "object_state")[0].astype(np.float64)
-        assert np.allclose(planner.plan(_Case(g + 1e-4), 10), xs[k], atol=1e-6)
+        assert np.allclose(planner.act([Observation(object_state=g + 1e-4)], 10), xs[k], atol=1e-6)
     with pytest.raises(KorolError, match="'nearest-demo' model of task 'door', not 'mean-plan'"):
-        mean_method.load(tmp_path / "nearest.pt", spec)
+        load_agent(tmp_path / "nearest.pt", "mean-plan", spec)
 
 
 # --- finer metrics ---------------------------------------------------------------------------
@@ -147,7 +136,8 @@ def test_linear_probe_known_answers() -> None:
 
 
 def _metrics(path: Path, task: str, method: str, rates: dict[str, float], replan: int = 0) -> None:
-    data = {"task": task, "method": method, "distributions": list(rates)}
+    data = {"task": task, "method": method, "distributions": list(rates),
+            "reference": method in ("mean-plan", "nearest-demo")}
     for d, rate in rates.items():
         data[d] = {"cases": 10, "successes": int(10 * rate), "success_rate": rate,
                    "ci95_low": max(rate - 0.2, 0), "ci95_high": min(rate + 0.2, 1),
@@ -162,14 +152,14 @@ def _write_suite(metrics: Path, task: str = "door") -> None:
     _metrics(metrics / task / "kodex.json", task, "kodex", {"paper": 0.7, "env": 1.0})
     _metrics(metrics / task / "kodex_closed_loop.json", task, "kodex", {"paper": 0.5, "env": 0.8}, 10)
     _metrics(metrics / task / "mean-plan.json", task, "mean-plan", {"paper": 0.3, "env": 0.9})
-    (metrics / task / "korol_probe.json").write_text(json.dumps(
-        {"trained": {"mean_r2": 0.61}, "untrained": {"mean_r2": 0.25}}))
+    (metrics / task / "probe.json").write_text(json.dumps({"variants": {
+        "korol": {"trained": {"mean_r2": 0.61}, "untrained": {"mean_r2": 0.25}}}}))
     _metrics(metrics / task / "korol.json", task, "korol", {"paper": 0.4, "env": 1.0})
 
 
 def test_report_rows_and_table(tmp_path: Path) -> None:
     _write_suite(tmp_path)
-    rows, missing = collect(tmp_path, ["door"], ["kodex", "korol"], ["mean-plan", "nearest-demo"])
+    rows, missing = collect(tmp_path, ["door"], ["kodex", "korol", "mean-plan", "nearest-demo"], ["kodex"])
     assert missing == [tmp_path / "door" / "nearest-demo.json"]
     assert [(r.method, r.mode) for r in rows] == [
         ("kodex", "open loop"), ("kodex", "closed loop (10)"), ("korol", "open loop"),
@@ -190,7 +180,8 @@ def test_report_cli_writes_tables_chart_and_readme_block(tmp_path: Path, repo: P
     args = ["report", "--metrics", str(metrics), "--out", str(tmp_path / "reports"),
             "--chart", str(tmp_path / "success.png"), "--curves", str(tmp_path / "curves"),
             "--loss-chart", str(tmp_path / "loss.png"), "--params", str(repo / "params.yaml"),
-            "--set", "base.tasks=[door]"]
+            "--set", "base.tasks=[door]", "--set", "base.methods=[kodex,korol,mean-plan,nearest-demo]",
+            "--set", "base.closed_loop=[kodex]"]
     result = CliRunner().invoke(app, [*args, "--readme", str(readme)])
     assert result.exit_code == 0, result.output
     text = (tmp_path / "reports" / "results.md").read_text()

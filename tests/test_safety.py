@@ -31,7 +31,7 @@ from korol.evaluation.evaluate import EvalConfig, evaluate
 from korol.experts.generate import DemoConfig, generate_demos
 from korol.tracking import NullTracker
 from korol.training.korol import train_korol
-from korol.training.methods import get_method, load_checkpoint
+from korol.methods import fit_variant, load_agent, make_run, read_model, resolve_variant
 from stages.cli import app
 from tests.synthetic import make_blob_store
 
@@ -75,8 +75,8 @@ def blob(tmp_path_factory):
 
 def _params(*extra: str):
     return load_params(REPO / "params.yaml", [
-        "train.horizon=6", "train.batch_size=4", "train.iterations_per_epoch=2", "train.refit_every=1",
-        "train.epochs=2", *extra])
+        "methods.korol.horizon=6", "methods.korol.batch_size=4", "methods.korol.iterations_per_epoch=2", "methods.korol.refit_every=1",
+        "methods.korol.epochs=2", *extra])
 
 
 # --- outputs: a stage replaces only what it made ---------------------------------------------------
@@ -186,7 +186,7 @@ def test_resume_is_refused_after_the_store_or_the_code_changed(tmp_path: Path, c
     store = open_store(tmp_path / "a" / "blob.zarr")
     params = _params()
     ckpt = tmp_path / "ckpt"
-    assert train_korol(store, params, tmp_path / "k.pt", NullTracker(), checkpoint_dir=ckpt, stop_after=1) == {}
+    assert train_korol(store, make_run(params, "korol", tmp_path / "k.pt")[1], checkpoint_dir=ckpt, stop_after=1) == {}
     latest = ckpt / "latest.pt"
 
     # the same episodes, rebuilt with another depth clip: the old latest.pt must not be resumed
@@ -195,7 +195,7 @@ def test_resume_is_refused_after_the_store_or_the_code_changed(tmp_path: Path, c
     rebuilt = open_store(tmp_path / "b.zarr")
     assert rebuilt.attrs["sources"] == store.attrs["sources"] and rebuilt.fingerprint != store.fingerprint
     capsys.readouterr()
-    metrics = train_korol(rebuilt, params, tmp_path / "k.pt", NullTracker(), checkpoint_dir=ckpt, stop_after=1)
+    metrics = train_korol(rebuilt, make_run(params, "korol", tmp_path / "k.pt")[1], checkpoint_dir=ckpt, stop_after=1)
     assert metrics == {}
     assert "not resumed, the store's content changed since it was written" in capsys.readouterr().out
     saved = read_checkpoint(latest, "resume checkpoint", "")
@@ -204,18 +204,18 @@ def test_resume_is_refused_after_the_store_or_the_code_changed(tmp_path: Path, c
     # the training code changed since latest.pt was written
     saved["fingerprint"]["code"]["korol.koopman"] = "0" * 64
     save_checkpoint(latest, saved)
-    train_korol(rebuilt, params, tmp_path / "k.pt", NullTracker(), checkpoint_dir=ckpt)
+    train_korol(rebuilt, make_run(params, "korol", tmp_path / "k.pt")[1], checkpoint_dir=ckpt)
     assert "not resumed, the training code changed" in capsys.readouterr().out
     assert len(read_checkpoint(latest, "", "")["state"]["history"]) == 3  # epochs 0, 1, 2 of one run
 
     # the same run again resumes (nothing left to train), a corrupt latest.pt says what to delete
-    train_korol(rebuilt, params, tmp_path / "k.pt", NullTracker(), checkpoint_dir=ckpt)
+    train_korol(rebuilt, make_run(params, "korol", tmp_path / "k.pt")[1], checkpoint_dir=ckpt)
     assert "resuming KOROL training" in capsys.readouterr().out
     data = bytearray(latest.read_bytes())
     data[len(data) // 2: len(data) // 2 + 64] = bytes(64)
     latest.write_bytes(bytes(data))
     with pytest.raises(KorolError, match=f"delete {latest} to train from the start"):
-        train_korol(rebuilt, params, tmp_path / "k.pt", NullTracker(), checkpoint_dir=ckpt)
+        train_korol(rebuilt, make_run(params, "korol", tmp_path / "k.pt")[1], checkpoint_dir=ckpt)
 
 
 # --- integrity: checkpoints and store metadata ----------------------------------------------------
@@ -236,15 +236,15 @@ def test_a_checkpoint_with_flipped_bytes_is_refused(tmp_path: Path, blob) -> Non
     from korol.tasks import get_task
 
     out = tmp_path / "kodex.pt"
-    get_method("kodex").fit(blob, _params(), out, NullTracker())
-    assert get_method("kodex").load(out, get_task("door")) is not None
+    fit_variant(_params(), "kodex", blob, out)
+    assert load_agent(out, "kodex", get_task("door")) is not None
     _flip_in_largest_member(out)
     torch.load(out, weights_only=True)  # torch itself reads it without complaint
     with pytest.raises(KorolError, match="kodex.pt: model checkpoint is corrupt .*run korol-stage train"):
-        load_checkpoint(out, "kodex", get_task("door"))
+        read_model(out, "kodex", "door")
     torch.save({"method": "kodex", "task": "door"}, tmp_path / "plain.pt")
     with pytest.raises(KorolError, match="without a checksum"):
-        load_checkpoint(tmp_path / "plain.pt", "kodex", get_task("door"))
+        read_model(tmp_path / "plain.pt", "kodex", "door")
 
 
 @pytest.mark.parametrize(("what", "message"), [
@@ -302,14 +302,16 @@ def test_nan_in_an_episode_is_refused_at_write_and_at_build(tmp_path: Path) -> N
 
 
 @pytest.mark.parametrize(("override", "message"), [
-    ("train.lr=.inf", "train.lr: Input should be a finite number"),
+    ("methods.korol.lr=.inf", "methods.korol.lr: Input should be a finite number"),
     ("build_dataset.depth_clip=.inf", "build_dataset.depth_clip: Input should be a finite number"),
-    ("train.ridge=.nan", "train.ridge: Input should be a finite number"),
-    ("train.epochs=true", "train.epochs: expected a number or a name, not a boolean"),
+    ("methods.korol.ridge=.nan", "methods.korol.ridge: Input should be a finite number"),
+    ("methods.korol.epochs=true", "methods.korol.epochs: expected a number or a name, not a boolean"),
+    ("build_dataset.chunk_frames=true", "build_dataset.chunk_frames: expected a number or a name, not a boolean"),
 ])
 def test_infinite_and_boolean_params_are_refused(override: str, message: str) -> None:
     with pytest.raises(KorolError, match=message):
-        load_params(REPO / "params.yaml", [override])
+        p = load_params(REPO / "params.yaml", [override])
+        resolve_variant(p, "korol")
 
 
 @pytest.mark.parametrize("flags", [["--cases", "0"], ["--workers", "0"], ["--workers", "-1"]])
@@ -380,7 +382,7 @@ def test_killing_the_parent_ends_its_workers(tmp_path: Path) -> None:
 # --- seeds -----------------------------------------------------------------------------------------------
 def test_evaluation_refuses_the_models_demo_seeds_whatever_the_flags(tmp_path: Path, blob) -> None:
     out = tmp_path / "mean.pt"
-    get_method("mean-plan").fit(blob, _params(), out, NullTracker())
+    fit_variant(_params(), "mean-plan", blob, out)
     assert sorted(read_checkpoint(out, "", "")["demo_seeds"]) == list(range(8))
     cfg = EvalConfig(task="door", method="mean-plan", model=str(out), controller=None,
                      controller_state="predicted", image_size=16)

@@ -36,15 +36,16 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic_core import PydanticCustomError
 
 from korol.config import ConfigError
 from korol.errors import KorolError
 
 __all__ = [
     "Agent", "EncoderSettings", "FitRun", "ImageInput", "Method", "OBSERVATIONS", "Observation",
-    "Settings", "Variant", "get_method", "list_methods", "load_agent", "read_model", "register",
-    "resolve_variant",
+    "Settings", "Variant", "fit_variant", "get_method", "list_methods", "load_agent", "make_run",
+    "read_model", "register", "resolve_variant",
 ]
 
 # What an agent may ask the runner for: the measured robot state, the ground-truth object state
@@ -94,9 +95,18 @@ class Agent:
 
 
 class Settings(BaseModel):
-    """Base of every method's typed settings: unknown keys and inf/NaN refused, frozen."""
+    """Base of every method's typed settings: unknown keys, inf/NaN and booleans for numbers
+    refused, frozen."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_bool_for_numbers(cls, value: Any, info: Any) -> Any:
+        # pydantic's lax mode reads ``epochs: true`` as 1
+        if isinstance(value, bool) and cls.model_fields[info.field_name].annotation is not bool:
+            raise PydanticCustomError("bool_not_allowed", "expected a number or a name, not a boolean")
+        return value
 
 
 class EncoderSettings(Settings):
@@ -268,3 +278,25 @@ def load_agent(path: str | Path, variant: str, spec: Any) -> Agent:
     if module:
         importlib.import_module(str(module))
     return get_method(str(payload["method"])).load(payload, spec)
+
+
+def make_run(params: Any, name: str, out: str | Path, tracker: Any = None,
+             curves: str | Path | None = None) -> tuple[Variant, FitRun]:
+    """Return variant ``name`` of ``params`` and the ``FitRun`` that trains it into ``out``
+    (seed and device from ``base``; no tracking unless a tracker is given)."""
+    from korol.tracking import NullTracker
+
+    variant = resolve_variant(params, name)
+    run = FitRun(variant=name, settings=variant.settings, seed=params.base.seed, device=params.base.device,
+                 out=Path(out), tracker=tracker if tracker is not None else NullTracker(),
+                 curves=Path(curves) if curves is not None else None,
+                 module=params.methods[name].get("module"))
+    return variant, run
+
+
+def fit_variant(params: Any, name: str, store: Any, out: str | Path, tracker: Any = None,
+                curves: str | Path | None = None) -> dict[str, float]:
+    """Train variant ``name`` of ``params`` on ``store`` into the checkpoint ``out``; return its
+    metrics (what ``korol-stage train`` does, without the metrics file)."""
+    variant, run = make_run(params, name, out, tracker, curves)
+    return variant.method.fit(store, run)
