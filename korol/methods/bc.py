@@ -7,7 +7,7 @@ them (``../shared/notes/baselines.md``, "BC"):
   (``EncoderSettings``) and trained jointly, and the loss is on the robot part only;
 * Adam, lr multiplied by ``lr_decay`` every ``lr_decay_every`` epochs; an epoch is one random
   transition per training demo (the reference's ``Dataset.__len__`` is the number of demos), in
-  batches of ``batch_size``;
+  ceil(demos / ``batch_size``) batches of near-equal size;
 * execution (the reference's): read o_0 (or encode the first frame), roll the MLP out open loop
   on its own predictions, hand the predicted robot states to the task's actuation. With the image
   variant the fed-back o part is never trained, which is why the paper's BC (image) is 0%
@@ -183,8 +183,10 @@ class BcMethod(Method):
             t = rng.integers(0, ends[order] - starts[order] - 1)  # one transition (t, t+1) per demo
             frames = starts[order] + t
             losses = []
-            for i in range(0, len(frames), cfg.batch_size):
-                loss = step_loss(frames[i:i + cfg.batch_size], True)
+            # ceil(E / batch_size) batches of near-equal size (8 x 5 at 40 demos): no batch of one
+            # for BatchNorm when E is one more than a multiple of the batch size
+            for batch in np.array_split(frames, -(-len(frames) // cfg.batch_size)):
+                loss = step_loss(batch, True)
                 optimiser.zero_grad()
                 loss.backward()
                 optimiser.step()
