@@ -180,6 +180,8 @@ class BcMethod(Method):
         for epoch in range(1, cfg.epochs + 1):
             mlp.train()
             order = rng.permutation(train)
+            if len(order) == 1:  # BatchNorm cannot train on a batch of one: two draws
+                order = np.repeat(order, 2)
             t = rng.integers(0, ends[order] - starts[order] - 1)  # one transition (t, t+1) per demo
             frames = starts[order] + t
             losses = []
