@@ -177,3 +177,32 @@ def test_bc_learns_the_blob_dynamics_and_declares_what_it_observes(tmp_path: Pat
     assert image.act([Observation(robot_state=x[0], rgbd=frame, goal=np.zeros(0))], 5).shape == (6, 2)
     with pytest.raises(KorolError, match="'bc-image' model of task 'door', not 'bc-gt'"):
         load_agent(tmp_path / "image.pt", "bc-gt", spec)
+
+
+class _Ramp(Agent):
+    """Re-plans from the measured state every step, asking for +0.1 of gripper opening."""
+
+    needs = frozenset({"robot_state"})
+
+    def act(self, observations, steps_left):
+        now = observations[-1].robot_state
+        return np.stack([now, now + np.eye(len(now))[6] * 0.1])
+
+
+@pytest.mark.sim
+def test_a_commanded_gripper_continues_from_its_last_target_when_re_planning() -> None:
+    """Kinova's gripper opening is commanded, not servoed: a re-plan adds its change to the last
+    target, so a ramp asked for 0.1 a step crosses the 0.9 that opens the gripper."""
+    spec = get_task("insertion")
+    assert spec.commanded_dims == (6,) and get_task("door").commanded_dims == ()
+    env = spec.make_env(image_size=16, distribution="env")
+    try:
+        sent = []
+        step = env.step
+        env.step = lambda a: (sent.append(np.array(a)), step(a))[1]  # record the targets sent
+        env.reset(0)
+        start = env.robot_state()[6]
+        run_episode(env, 0, _Ramp(), 6, 0)
+        np.testing.assert_allclose([a[6] for a in sent], start + 0.1 * np.arange(1, 7))
+    finally:
+        env.close()

@@ -97,6 +97,14 @@ def run_episode(env: TaskEnv, seed: int, agent: Agent, horizon: int, replan_ever
     ``replan_every = 0`` with a planner is the paper's open loop: one plan, executed whole.
     An agent with ``history > 1`` is observed after every step; ``on_act`` wraps each call
     (for timing).
+
+    The task's ``commanded_dims`` (the Kinova gripper) continue from the last target at each
+    call after the first: the new chunk's change from its row 0 is added to the last target, not
+    to the measured value. A gripper holding an object reads an opening of about 0.5 whatever it
+    is commanded, and opens only when a target exceeds 0.9; a plan restarted from that reading
+    ramps up from 0.5 again at every re-plan and never releases (KODex re-planning every 10 steps:
+    0% on toy-relocation and insertion, measured on 10 cases each; with the carry-on 10/10 and 9/10).
+    A re-plan that continues the previous plan is unchanged by it.
     """
     from collections import deque
 
@@ -108,11 +116,14 @@ def run_episode(env: TaskEnv, seed: int, agent: Agent, horizon: int, replan_ever
     seen: deque[Observation] = deque(maxlen=max(1, agent.history))
     seen.append(observe(env, agent))
     history: list[Measures] = []
-    first, calls, t = None, 0, 0
+    carried = list(env.spec.commanded_dims) if env.spec.actuation == "pose_tracking" else []
+    first, calls, t, last_target = None, 0, 0, None
     while t < horizon:
         act = (lambda: agent.act(list(seen), horizon - t)) if on_act is None else (
             lambda: on_act(lambda: agent.act(list(seen), horizon - t)))
         chunk = _checked_chunk(env.spec, act(), horizon - t, t)
+        if carried and last_target is not None:
+            chunk[:, carried] += last_target[carried] - chunk[0, carried]
         calls += 1
         first = chunk if first is None else first
         steps = len(chunk) - 1 if not replan_every else min(len(chunk) - 1, replan_every)
@@ -121,6 +132,7 @@ def run_episode(env: TaskEnv, seed: int, agent: Agent, horizon: int, replan_ever
             history.append(env.step(np.asarray(action, dtype=np.float64)))
             if agent.history > 1 or (k == steps - 1 and t + steps < horizon):
                 seen.append(observe(env, agent))
+        last_target = chunk[steps]
         t += steps
     return Episode(history, first, calls)
 

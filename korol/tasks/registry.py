@@ -57,6 +57,11 @@ class TaskSpec:
     paper_cases_differ: bool = False
     robot_state_names: tuple[str, ...] = ()
     object_state_names: tuple[str, ...] = ()
+    # robot-state dimensions that pose tracking commands but does not servo to the target (the
+    # Kinova gripper: a target below 0.9 closes it, and its measured opening stops at the width of
+    # a held object). On re-planning, the runner carries them on from the last target
+    # (``korol.evaluation.execute.run_episode``).
+    commanded_dims: tuple[int, ...] = ()
 
     def make_env(self, image_size: int = 64, **overrides: Any) -> TaskEnv:
         """Return a new env adapter for this task (imports the simulator now)."""

@@ -30,6 +30,7 @@ def _register() -> None:
     common = dict(
         suite="kinova", robot_state_dim=7, goal_dim=0, action_dim=7, camera=CAMERA,
         actuation="pose_tracking", expert="scripted", robot_state_names=ROBOT_STATE_NAMES,
+        commanded_dims=(6,),  # the gripper: open/close is commanded; a held object stops its opening
     )
     register_task(TaskSpec(
         name="toy-relocation", object_state_dim=10, horizon=80,
