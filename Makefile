@@ -59,12 +59,14 @@ repro: setup
 	$(VENV)/bin/dvc repro
 
 # The paper profile (GPU machine): 256x256 RGB-D, 200 demos, 300 epochs of about one pass over
-# the training windows, refit every 50, 200 cases; 5 training seeds, each a queued experiment.
+# the training windows, refit every 50, 200 cases, BC (image) at the reference's 1001 epochs (the
+# encoder settings are shared through the params anchor); 5 training seeds, each a queued experiment.
 PAPER_PARAMS := -S generate_demos.num_demos=200 -S generate_demos.max_attempts=400 \
   -S generate_demos.image_size=256 -S generate_demos.workers=8 -S methods.korol.epochs=300 \
   -S methods.korol.iterations_per_epoch=600 -S methods.korol.refit_every=50 -S methods.korol.lr=1e-4 \
   -S methods.korol.ridge=0 -S methods.korol.first_frame_fraction=0 -S methods.korol.loss_weights=none \
   -S methods.korol.select=last -S methods.korol.encoder.channels=rgbd+dct -S base.device=auto \
+  -S methods.bc-image.epochs=1001 \
   -S evaluate.cases=200 -S evaluate.first_seed=100000 -S evaluate.workers=8
 repro-paper: setup
 	for seed in 0 1 2 3 4; do \

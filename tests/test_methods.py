@@ -90,7 +90,12 @@ def test_a_method_from_a_module_of_ones_own_trains_and_evaluates(insertion_store
                                  "--out", str(tmp_path / "toy.pt")])
     assert result.exit_code == 0, result.output
     assert json.loads((tmp_path / "toy_train.json").read_text())["runs"] == "toy"
+    result = runner.invoke(app, ["train-controller", *common[:2], "--params", str(tmp_path / "params.yaml"),
+                                 "--dataset", str(insertion_store), "--out", str(tmp_path / "c.pt"),
+                                 "--metrics", str(tmp_path / "c.json")])  # pose tracking: a marker
+    assert result.exit_code == 0, result.output
     result = runner.invoke(app, ["evaluate", *common, "--model", str(tmp_path / "toy.pt"), "--cases", "2",
+                                 "--controller", str(tmp_path / "c.pt"),
                                  "--workers", "2", "--out", str(tmp_path / "toy.json"),
                                  "--set", "evaluate.distributions=[env]", "--set", "evaluate.videos=0"])
     assert result.exit_code == 0, result.output
