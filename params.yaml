@@ -54,7 +54,7 @@ methods:
   # The default KOROL departs from the reference where that was measured to matter on this
   # budget (README, "KOROL training"); the paper profile (Makefile) sets the reference's values
   # back: lr 1e-4, ridge 0, first_frame_fraction 0, loss_weights none, channels rgbd+dct.
-  korol:
+  korol: &korol
     method: korol
     encoder: &encoder      # shared by the image methods (korol/methods/__init__.py EncoderSettings)
       feature_size: 8
@@ -71,6 +71,12 @@ methods:
     ridge: 1.0e-3          # K = A pinv(G + ridge I), for KOROL and KODex alike; the reference: 0
     loss_weights: std      # none: the reference's L1 | std: each robot-state dim over its std (insertion 34% -> 58%)
     select: last           # last: the last epoch; best: the epoch with the lowest val_plan_rms
+  # the paper's ablation "no refit of K" (M = infinity): KOROL's settings, K fitted once before
+  # training. Not in base.methods (a run costs what korol's does): korol-stage train --task door
+  # --method korol-no-refit, or add it there.
+  korol-no-refit:
+    <<: *korol
+    refit_every: 0
   # Behavior Cloning as the KOROL reference runs it (../shared/notes/baselines.md, "BC")
   bc-gt:
     method: bc
