@@ -63,7 +63,7 @@ def encoder_variants(p: Params, task: str, models: Path, only: list[str] | None)
     """Return ``[(variant, agent, payload)]`` for the variants (``only``, else base.methods) whose
     checkpoint in ``models`` has a learned image encoder, as its agent declares
     (``Agent.feature_encoder``); a named variant without one is an error."""
-    from korol.methods import load_agent, read_model
+    from korol.methods import agent_from_payload, read_model
     from korol.tasks import get_task
 
     spec = get_task(task)
@@ -72,9 +72,10 @@ def encoder_variants(p: Params, task: str, models: Path, only: list[str] | None)
         path = models / f"{name}.pt"
         if not path.is_file():
             raise KorolError(f"{path}: model checkpoint not found (run korol-stage train --task {task} --method {name})")
-        agent = load_agent(path, name, spec)
+        payload = read_model(path, name, task)
+        agent = agent_from_payload(payload, spec)
         if agent.feature_encoder() is not None:
-            found.append((name, agent, read_model(path, name, task)))
+            found.append((name, agent, payload))
         elif only:
             raise KorolError(f"{name}: its model has no learned image encoder (nothing to probe or draw)")
     return found

@@ -119,9 +119,10 @@ def run_episode(env: TaskEnv, seed: int, agent: Agent, horizon: int, replan_ever
     carried = list(env.spec.commanded_dims) if env.spec.actuation == "pose_tracking" else []
     first, calls, t, last_target = None, 0, 0, None
     while t < horizon:
-        act = (lambda: agent.act(list(seen), horizon - t)) if on_act is None else (
-            lambda: on_act(lambda: agent.act(list(seen), horizon - t)))
-        chunk = _checked_chunk(env.spec, act(), horizon - t, t)
+        def act() -> np.ndarray:
+            return agent.act(list(seen), horizon - t)
+
+        chunk = _checked_chunk(env.spec, act() if on_act is None else on_act(act), horizon - t, t)
         if carried and last_target is not None:
             chunk[:, carried] += last_target[carried] - chunk[0, carried]
         calls += 1

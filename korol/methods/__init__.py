@@ -273,7 +273,12 @@ def read_model(path: str | Path, variant: str, task: str) -> dict[str, Any]:
 
 def load_agent(path: str | Path, variant: str, spec: Any) -> Agent:
     """Return the agent of a variant's checkpoint, loaded by the method it records."""
-    payload = read_model(path, variant, spec.name)
+    return agent_from_payload(read_model(path, variant, spec.name), spec)
+
+
+def agent_from_payload(payload: Mapping[str, Any], spec: Any) -> Agent:
+    """Return the agent of a checkpoint payload already read (``read_model``), loaded by the
+    method it records (importing its ``module`` first)."""
     module = payload.get("module")
     if module:
         importlib.import_module(str(module))

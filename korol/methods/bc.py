@@ -35,7 +35,7 @@ from korol.checkpoint import save_checkpoint
 from korol.data.dct import model_input
 from korol.data.store import Store
 from korol.methods import Agent, EncoderSettings, FitRun, ImageInput, Method, Observation, Settings, register
-from korol.methods.korol import image_agent_parts
+from korol.methods.korol import encode_observation, image_agent_parts
 from korol.models.encoder import ObjectEncoder
 
 __all__ = ["BcAgent", "BcMethod", "BcSettings", "StateMLP"]
@@ -102,20 +102,23 @@ class BcAgent(Agent):
     def _object(self, obs: Observation) -> torch.Tensor:
         if self.encoder is None:
             return torch.from_numpy(np.asarray(obs.object_state, np.float32))
-        image = torch.from_numpy(model_input(obs.rgbd, with_dct=self.with_dct))[None]
-        goal = (torch.from_numpy(obs.goal.astype(np.float32))[None]
-                if obs.goal is not None and obs.goal.size else None)
-        return self.encoder(image, goal)[0]
+        return encode_observation(self.encoder, obs, self.with_dct)
 
     @torch.no_grad()
     def act(self, observations: Sequence[Observation], steps_left: int) -> np.ndarray:
         now = observations[-1]
         s = torch.cat([torch.from_numpy(np.asarray(now.robot_state, np.float32)), self._object(now)])[None]
+        return self.rollout(s, steps_left)
+
+    @torch.no_grad()
+    def rollout(self, s: torch.Tensor, steps: int) -> np.ndarray:
+        """Return the robot part (steps + 1, n) of the MLP rolled out on its own predictions
+        from the state s (1, n + m)."""
         states = [s]
-        for _ in range(steps_left):
+        for _ in range(steps):
             s = self.mlp(s)
             states.append(s)
-        return torch.cat(states)[:, : self.n].double().numpy()
+        return torch.cat(states)[:, : self.n].double().cpu().numpy()
 
     def feature_encoder(self) -> tuple[ObjectEncoder, bool] | None:
         return (self.encoder, self.with_dct) if self.encoder is not None else None
@@ -227,11 +230,6 @@ def _val_plan_rms(agent: BcAgent, store: Store, robot: np.ndarray, states) -> fl
     errors = []
     for e in store.val_episodes:
         start, end = int(store.episode_starts[e]), int(store.episode_ends[e])
-        s = states(np.array([start]), False)
-        rolled = [s]
-        for _ in range(end - start - 1):
-            s = agent.mlp.eval()(s)
-            rolled.append(s)
-        planned = torch.cat(rolled)[:, : agent.n].double().cpu().numpy()
+        planned = agent.rollout(states(np.array([start]), False), end - start - 1)
         errors.append(float(np.sqrt(np.mean((planned - robot[start:end]) ** 2))))
     return float(np.mean(errors))

@@ -20,7 +20,7 @@ from korol.koopman import lifted_dim, plan
 from korol.methods import Agent, EncoderSettings, FitRun, ImageInput, Method, Observation, Settings, register
 from korol.models.encoder import ObjectEncoder
 
-__all__ = ["KorolAgent", "KorolMethod", "KorolSettings", "image_agent_parts"]
+__all__ = ["KorolAgent", "KorolMethod", "KorolSettings", "encode_observation", "image_agent_parts"]
 
 
 class KorolSettings(Settings):
@@ -49,6 +49,15 @@ def image_agent_parts(payload: Mapping[str, Any]) -> tuple[ObjectEncoder, ImageI
     return encoder.eval(), image, payload["channels"] == "rgbd+dct"
 
 
+@torch.no_grad()
+def encode_observation(encoder: ObjectEncoder, obs: Observation, with_dct: bool) -> torch.Tensor:
+    """Return the feature (m,) of an observation's frame and goal, as training encodes stored ones."""
+    image = torch.from_numpy(model_input(obs.rgbd, with_dct=with_dct))[None]
+    goal = obs.goal
+    goal_t = torch.from_numpy(goal.astype(np.float32))[None] if goal is not None and goal.size else None
+    return encoder(image, goal_t)[0]
+
+
 class KorolAgent(Agent):
     """Plans from the current frame: o_0 = f_theta(y_0), K rolls the lifted state out."""
 
@@ -58,13 +67,9 @@ class KorolAgent(Agent):
         self.encoder, self.image, self.with_dct = encoder.eval(), image, with_dct
         self.K = np.asarray(K, np.float64)
 
-    @torch.no_grad()
     def feature(self, obs: Observation) -> np.ndarray:
         """Return the object feature (m,) of an observation's frame (and goal)."""
-        image = model_input(obs.rgbd, with_dct=self.with_dct)
-        goal = obs.goal
-        goal_t = torch.from_numpy(goal.astype(np.float32))[None] if goal is not None and goal.size else None
-        return self.encoder(torch.from_numpy(image)[None], goal_t)[0].double().numpy()
+        return encode_observation(self.encoder, obs, self.with_dct).double().numpy()
 
     def act(self, observations: Sequence[Observation], steps_left: int) -> np.ndarray:
         now = observations[-1]
