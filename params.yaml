@@ -63,13 +63,22 @@ methods:
     horizon: 40
     batch_size: 8
     epochs: 60
+    sampling: windows      # an epoch: iterations_per_epoch batches over all windows | demos: the reference's
     iterations_per_epoch: 20
+    passes: 1              # sampling demos only: passes over the demos per epoch, one window each
     refit_every: 20        # M of Algorithm 1; 0: fit K once before training only
+    refit_offset: 0        # refit after c epochs when (c - offset) % M == 0; the reference: 1
     first_frame_fraction: 0.5   # windows per batch starting at t0 = 0, where execution plans from
     lr: 1.0e-3             # the paper's 1e-4 barely moves f_theta in 600 steps
+    lr_schedule: linear    # linear: to lr * lr_final_fraction | step: lr * lr_decay ** (epoch // lr_decay_every)
     lr_final_fraction: 0.1
+    lr_decay: 0.9          # step only
+    lr_decay_every: 10     # step only
+    optimiser_per_epoch: false   # re-create Adam every epoch, as the reference does
     ridge: 1.0e-3          # K = A pinv(G + ridge I), for KOROL and KODex alike; the reference: 0
+    loss: sum              # sum over steps and dims, mean over windows | reference: its 0.05 * sum of L1 means
     loss_weights: std      # none: the reference's L1 | std: each robot-state dim over its std (insertion 34% -> 58%)
+    feature_loss_every: 0  # k > 0: also match K's object part to f_theta's feature every k steps (reference door: 10)
     select: last           # last: the last epoch; best: the epoch with the lowest val_plan_rms
   # the paper's ablation "no refit of K" (M = infinity): KOROL's settings, K fitted once before
   # training. Not in base.methods (a run costs what korol's does): korol-stage train --task door
@@ -77,6 +86,36 @@ methods:
   korol-no-refit:
     <<: *korol
     refit_every: 0
+  # KOROL as the reference code trains it (hychen-naza/KOROL Korol/<Task>_optimal_feature_training.py;
+  # korol/training/schedule.py): an epoch is one window per demo (25 steps of 8 at 200 demos),
+  # lr 1e-4 x0.9 every 10 epochs with Adam re-created every epoch, K fitted before training and
+  # refitted after epochs 51, 101, ... by A pinv(G), the L1 loss summed, the last epoch kept.
+  # Not in base.methods of the default profile (profiles/paper-10.yaml runs it).
+  korol-reference:
+    <<: *korol
+    encoder:
+      <<: *encoder
+      channels: rgbd       # tool, relocation, pen; door: rgbd+dct (per_task)
+    epochs: 201
+    sampling: demos
+    passes: 1
+    refit_every: 50
+    refit_offset: 1
+    first_frame_fraction: 0
+    lr: 1.0e-4
+    lr_schedule: step
+    lr_decay: 0.9
+    lr_decay_every: 10
+    optimiser_per_epoch: true
+    ridge: 0
+    loss: reference
+    loss_weights: none
+    select: last
+    per_task:              # where the reference's scripts differ by task
+      door: {feature_loss_every: 10, encoder: {channels: rgbd+dct}}   # 5 frames per window, each encoded alone
+      tool: {epochs: 251}
+      relocation: {epochs: 501}
+      reorientation: {epochs: 16, passes: 10, lr_decay_every: 1, refit_every: 5}
   # Behavior Cloning as the KOROL reference runs it (../shared/notes/baselines.md, "BC")
   bc-gt:
     method: bc

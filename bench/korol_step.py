@@ -46,7 +46,7 @@ def main() -> None:
     train_frames = int(sum(trainer.store.episode_ends[e] - trainer.store.episode_starts[e]
                            for e in trainer.store.train_episodes))
     b = cfg.batch_size
-    pick = trainer.train_windows[np.arange(b) % len(trainer.train_windows)]
+    pick = trainer.schedule.windows[np.arange(b) % len(trainer.schedule.windows)]
     t0 = trainer.frames.starts[pick[:, 0]] + pick[:, 1]
     images = trainer.frames.images(t0)
     goal = torch.from_numpy(trainer.frames.goal[t0]) if trainer.frames.goal.shape[1] else None
@@ -57,13 +57,13 @@ def main() -> None:
         trainer.encoder(images, goal).sum().backward()
 
     def full_step():
-        loss = trainer.window_loss(trainer.train_windows[trainer.rng.integers(0, len(trainer.train_windows), b)])
+        loss = trainer.window_loss(trainer.schedule.windows[trainer.rng.integers(0, len(trainer.schedule.windows), b)])
         trainer.optimiser.zero_grad()
         loss.backward()
         trainer.optimiser.step()
 
     def data_only():
-        w = trainer.train_windows[trainer.rng.integers(0, len(trainer.train_windows), b)]
+        w = trainer.schedule.windows[trainer.rng.integers(0, len(trainer.schedule.windows), b)]
         starts = trainer.frames.starts[w[:, 0]] + w[:, 1]
         trainer.frames.images(starts)
         torch.from_numpy(trainer.frames.robot[starts[:, None] + np.arange(trainer.horizon + 1)])

@@ -42,7 +42,7 @@ def evaluate(
     p = read_params(params, set_)
     cfg = p.evaluate
     spec = get_task(task)
-    variant = resolve_variant(p, method)
+    variant = resolve_variant(p, method, task)
     replan_every = cfg.replan_every
     if closed_loop:
         replan_every = variant.closed_loop_replan_every or cfg.closed_loop_replan_every

@@ -33,7 +33,7 @@ def train(
 
     p = read_params(params, set_)
     get_task(task)
-    variant = resolve_variant(p, method)  # checked before any work
+    variant = resolve_variant(p, method, task)  # checked before any work
     if out is not None:  # derived outputs follow --out, so an ablation never overwrites the pipeline's
         metrics = metrics or out.with_name(f"{out.stem}_train.json")
         plots = plots or out.with_name(f"{out.stem}_curves")
@@ -47,7 +47,7 @@ def train(
         settings = variant.settings.model_dump(mode="json")
         tracker.log_params({"settings": settings, "base.seed": p.base.seed, "task": task,
                             "variant": method, "method": name})
-        _, run = make_run(p, method, out, tracker, curves=plots / f"{method}.csv")  # resolves it again (cheap)
+        _, run = make_run(p, method, out, tracker, curves=plots / f"{method}.csv", task=task)  # again (cheap)
         summary = variant.method.fit(store, run)
         tracker.log_metrics(summary)
     write_json(metrics, {"task": task, "method": method, "runs": name, **summary})

@@ -175,7 +175,7 @@ def test_the_rollout_loss_is_the_weighted_l1(blob_store, tmp_path: Path, kind: s
 
     trainer = KorolTrainer(blob_store, resolve_variant(_params(tmp_path, f"methods.korol.loss_weights={kind}"), "korol").settings, seed=0)
     trainer.refit_operator()
-    windows = trainer.train_windows[:4]
+    windows = trainer.schedule.windows[:4]
     with torch.no_grad():
         got = trainer.window_loss(windows).item()
         t0 = trainer.frames.starts[windows[:, 0]] + windows[:, 1]

@@ -202,7 +202,16 @@ def get_method(name: str) -> Method:
 
 
 # Keys of a ``methods:`` entry that belong to the runner, not to the method's settings.
-ENTRY_KEYS = ("method", "module", "closed_loop_replan_every")
+ENTRY_KEYS = ("method", "module", "closed_loop_replan_every", "per_task")
+
+
+def _merged(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+    """Return ``base`` with ``over`` merged in, key by key into nested mappings."""
+    out = dict(base)
+    for key, value in over.items():
+        out[key] = _merged(out[key], value) if isinstance(value, Mapping) and isinstance(out.get(key), Mapping) \
+            else value
+    return out
 
 
 @dataclass(frozen=True)
@@ -215,10 +224,14 @@ class Variant:
     closed_loop_replan_every: int | None = None
 
 
-def resolve_variant(params: Any, name: str, source: str | None = None) -> Variant:
+def resolve_variant(params: Any, name: str, task: str | None = None, source: str | None = None) -> Variant:
     """Return variant ``name`` of the params' ``methods:`` map, its settings validated by its
     method's ``Settings``; every error is one line naming ``methods.<name>.<key>`` and the params
-    file (``source``, default: the one ``params`` was read from)."""
+    file (``source``, default: the one ``params`` was read from).
+
+    An entry's ``per_task`` map holds settings that differ by task (the reference's schedule
+    trains door 201 epochs and relocation 501): with ``task`` given, that task's entry is merged
+    over the variant's settings. Every task's merged settings are validated either way."""
     source = source or getattr(params, "source", "params.yaml")
     entries = params.methods
     if name not in entries:
@@ -239,8 +252,27 @@ def resolve_variant(params: Any, name: str, source: str | None = None) -> Varian
         raise ConfigError(f"{source}: methods.{name}.closed_loop_replan_every: expected an integer >= 1 "
                          f"or null (got {every!r})")
     raw = {k: v for k, v in entry.items() if k not in ENTRY_KEYS}
+    per_task = entry.get("per_task") or {}
+    if not isinstance(per_task, Mapping) or not all(isinstance(v, Mapping) for v in per_task.values()):
+        raise ConfigError(f"{source}: methods.{name}.per_task: expected a map of task -> settings")
+    from korol.tasks import list_tasks
+
+    for other in per_task:
+        if other not in list_tasks():
+            raise ConfigError(f"{source}: methods.{name}.per_task.{other}: unknown task "
+                              f"(known: {', '.join(list_tasks())})")
+    settings = _validated(method, raw, f"methods.{name}", source)
+    for other, over in per_task.items():
+        task_settings = _validated(method, _merged(raw, over), f"methods.{name}.per_task.{other}", source)
+        if other == task:
+            settings = task_settings
+    return Variant(name, method, settings, every)
+
+
+def _validated(method: Method, raw: Mapping[str, Any], where: str, source: str) -> Any:
+    """Return ``method.Settings`` of ``raw``, or raise the first error as one line at ``where``."""
     try:
-        settings = method.Settings.model_validate(raw)
+        return method.Settings.model_validate(raw)
     except ValidationError as exc:
         err = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")[0]  # a typo first
         key = ".".join(str(k) for k in err["loc"])
@@ -250,9 +282,8 @@ def resolve_variant(params: Any, name: str, source: str | None = None) -> Varian
         what = (f"unknown key{hint}" if err["type"] == "extra_forbidden" else
                 "missing key" if err["type"] == "missing" else f"{err['msg']} (got {err.get('input')!r})")
         more = f" (and {len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
-        raise ConfigError(f"{source}: methods.{name}.{key}: {what}{more}; the {method.name} method's "
+        raise ConfigError(f"{source}: {where}.{key}: {what}{more}; the {method.name} method's "
                          f"settings are {known}") from None
-    return Variant(name, method, settings, every)
 
 
 def read_model(path: str | Path, variant: str, task: str) -> dict[str, Any]:
@@ -286,12 +317,13 @@ def agent_from_payload(payload: Mapping[str, Any], spec: Any) -> Agent:
 
 
 def make_run(params: Any, name: str, out: str | Path, tracker: Any = None,
-             curves: str | Path | None = None) -> tuple[Variant, FitRun]:
-    """Return variant ``name`` of ``params`` and the ``FitRun`` that trains it into ``out``
-    (seed and device from ``base``; no tracking unless a tracker is given)."""
+             curves: str | Path | None = None, task: str | None = None) -> tuple[Variant, FitRun]:
+    """Return variant ``name`` of ``params`` (with ``task``'s ``per_task`` settings) and the
+    ``FitRun`` that trains it into ``out`` (seed and device from ``base``; no tracking unless a
+    tracker is given)."""
     from korol.tracking import NullTracker
 
-    variant = resolve_variant(params, name)
+    variant = resolve_variant(params, name, task)
     run = FitRun(variant=name, settings=variant.settings, seed=params.base.seed, device=params.base.device,
                  out=Path(out), tracker=tracker if tracker is not None else NullTracker(),
                  curves=Path(curves) if curves is not None else None,
@@ -301,7 +333,8 @@ def make_run(params: Any, name: str, out: str | Path, tracker: Any = None,
 
 def fit_variant(params: Any, name: str, store: Any, out: str | Path, tracker: Any = None,
                 curves: str | Path | None = None) -> dict[str, float]:
-    """Train variant ``name`` of ``params`` on ``store`` into the checkpoint ``out``; return its
-    metrics (what ``korol-stage train`` does, without the metrics file)."""
-    variant, run = make_run(params, name, out, tracker, curves)
+    """Train variant ``name`` of ``params`` on ``store`` (its task's ``per_task`` settings) into
+    the checkpoint ``out``; return its metrics (what ``korol-stage train`` does, without the
+    metrics file)."""
+    variant, run = make_run(params, name, out, tracker, curves, task=store.task)
     return variant.method.fit(store, run)

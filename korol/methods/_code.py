@@ -80,6 +80,8 @@ def variant_code(params: Any, name: str) -> dict[str, Any]:
     from korol.methods import resolve_variant
 
     variant = resolve_variant(params, name)
+    per_task = {t: resolve_variant(params, name, t).settings.model_dump(mode="json")
+                for t in params.methods[name].get("per_task") or {}}
     module = type(variant.method).__module__
     extra = params.methods[name].get("module")
     roots = ("korol",) + ((str(extra).split(".")[0],) if extra else ())
@@ -87,4 +89,5 @@ def variant_code(params: Any, name: str) -> dict[str, Any]:
     digests = {m: hashlib.sha256(_source(m).read_bytes()).hexdigest() for m in sorted(set(modules))}
     return {"variant": name, "method": variant.method.name, "module": module,
             "settings": variant.settings.model_dump(mode="json"),
-            "closed_loop_replan_every": variant.closed_loop_replan_every, "code": digests}
+            "closed_loop_replan_every": variant.closed_loop_replan_every, "code": digests,
+            **({"per_task": per_task} if per_task else {})}

@@ -1,17 +1,25 @@
 """KOROL training, Algorithm 1 of the paper: the object-feature extractor f_theta learned through
 the rollout of a Koopman operator K that is refitted on its features every M epochs.
 
-* Before training and every ``refit_every`` (M) epochs: encode every training frame (eval mode,
-  no grad), fit K by least squares on ``lift(robot_state, feature)`` (``refit_operator``; lines
-  2-3 and 16-20 of Algorithm 1). ``refit_every = 0`` fits K once only (the M = infinity ablation).
-* Each iteration: sample windows (episode, t0) of ``horizon`` N steps; o_0 = f_theta(y_t0),
-  z_0 = lift(x_t0, o_0), z_{t+1} = K z_t; loss = L1 of the unlifted robot states against the
-  demo's, summed over the horizon and the state (eq. 5 with the reference's L1), averaged over the
-  batch; gradients flow through the powers of K into f_theta (``train_epoch``).
+* Before training and after the epochs ``korol.training.schedule`` names (every ``refit_every``
+  = M epochs): encode every training frame (eval mode, no grad), fit K by least squares on
+  ``lift(robot_state, feature)`` (``refit_operator``; lines 2-3 and 16-20 of Algorithm 1).
+  ``refit_every = 0`` fits K once only (the M = infinity ablation).
+* Each optimiser step: a batch of windows (episode, t0) of ``horizon`` N steps, drawn as the
+  schedule's ``sampling`` says; o_0 = f_theta(y_t0), z_0 = lift(x_t0, o_0), z_{t+1} = K z_t;
+  gradients flow through the powers of K into f_theta (``train_epoch``). The loss (eq. 5 with
+  the reference's L1): ``loss = sum``, the L1 of the unlifted robot states against the demo's
+  summed over the horizon and the state, averaged over the batch; ``reference``, the reference
+  code's 0.05 x the sum over windows and steps of the L1 averaged over the state, plus, with
+  ``feature_loss_every`` k > 0 (its door script), the L1 between K's object part at steps k, 2k,
+  ... and f_theta of those frames (``reference_window_loss``). Under Adam the two scalings differ
+  only in how a smaller last batch weighs.
 * ``loss_weights = std`` divides each state dimension's error by its std over the training frames
   (``loss_weights``); ``none`` is the reference's plain sum. On insertion the plain sum is mostly
   the gripper's yaw (std 0.44 rad) while success hangs on its position (0.04-0.09 m).
-* Adam (betas 0.9, 0.999), learning rate decayed linearly to ``lr * lr_final_fraction``.
+* Adam (betas 0.9, 0.999) at the schedule's learning rate of each epoch (linear decay to
+  ``lr * lr_final_fraction``, or the reference's steps), re-created every epoch with
+  ``optimiser_per_epoch``.
 * ``first_frame_fraction`` of each batch's windows start at an episode's first frame (t0 = 0),
   the rest uniformly over all windows, as the reference samples them all (fraction 0). Execution
   plans only from the first frame, while a window from later in the episode can mostly be
@@ -22,7 +30,7 @@ the rollout of a Koopman operator K that is refitted on its features every M epo
   ``select = best`` saves the (f_theta, K) pair of the epoch with the lowest one (epoch 0, the
   untrained encoder, included); ``last`` saves the last epoch's.
 
-Every epoch writes ``latest.pt`` (encoder, K, optimiser, scheduler, epoch, RNG states, resolved
+Every epoch writes ``latest.pt`` (encoder, K, optimiser, epoch, RNG states, resolved
 params, history, with a checksum); a rerun resumes from it only when the store's content
 fingerprint, the train params, seed and device and the training code (``TRAINING_CODE``) all
 match, and then ends with the same weights as an uninterrupted run; otherwise it says which of
@@ -45,8 +53,9 @@ from korol.data.dct import model_input
 from korol.data.sampler import window_index
 from korol.data.store import Store
 from korol.errors import KorolError
-from korol.koopman import FitInfo, fit_operator, lift, plan, spectral_radius
+from korol.koopman import FitInfo, fit_operator, lift, object_slice, plan, rollout, spectral_radius, unlift
 from korol.models.encoder import ObjectEncoder
+from korol.training.schedule import Schedule
 
 if TYPE_CHECKING:
     from korol.methods import EncoderSettings, FitRun
@@ -122,22 +131,20 @@ class KorolTrainer:
         weights = loss_weights(s.stats("robot_state")["std"], self.cfg.loss_weights)
         self.loss_weights = torch.from_numpy(weights).to(self.device)
         self.encoder = build_encoder(self.cfg.encoder, s).to(self.device)
-        self.optimiser = torch.optim.Adam(self.encoder.parameters(), lr=self.cfg.lr, betas=(0.9, 0.999))
-        final = self.cfg.lr_final_fraction
-        epochs = self.cfg.epochs
-        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
-            self.optimiser, lambda e: 1.0 - (1.0 - final) * min(e, epochs) / max(epochs, 1))
+        self.optimiser = self.new_optimiser()
         lengths = s.episode_ends - s.episode_starts
         # N of eq. 5, shortened to the shortest episode if need be (one N for train and val)
         self.horizon = int(min(self.cfg.horizon, lengths.min() - 1))
-        self.train_windows = window_index(s.episode_ends, s.train_episodes, self.horizon)
-        self.first_windows = self.train_windows[self.train_windows[:, 1] == 0]
+        self.schedule = Schedule(self.cfg, s.episode_ends, s.train_episodes, self.horizon)
         self.val_windows = window_index(s.episode_ends, s.val_episodes, self.horizon)
         self.K = torch.zeros(0)
         self.fit_info: FitInfo | None = None
         self.epoch = 0
         self.history: list[dict[str, float]] = []
         self.best: dict[str, Any] = {}  # epoch, val_plan_rms, encoder, K of the lowest val_plan_rms
+
+    def new_optimiser(self) -> torch.optim.Adam:
+        return torch.optim.Adam(self.encoder.parameters(), lr=self.cfg.lr, betas=(0.9, 0.999))
 
     def record(self, row: dict[str, float]) -> None:
         """Append an epoch's row to the history and, with ``select = best``, consider it."""
@@ -178,7 +185,12 @@ class KorolTrainer:
 
     # --- Algorithm 1, lines 5-15 ---------------------------------------------------------------
     def window_loss(self, windows: np.ndarray) -> torch.Tensor:
-        """Return the mean over windows of the L1 rollout error summed over horizon and state."""
+        """Return the rollout loss of a batch of windows (rows episode, t0): with ``loss = sum``
+        the L1 error summed over horizon and state, averaged over the windows; with
+        ``reference`` the reference's 0.05 * sum over windows and steps of the L1 averaged over
+        the state, plus its object-feature term when ``feature_loss_every`` is set."""
+        if self.cfg.loss == "reference" or self.cfg.feature_loss_every:
+            return self.reference_window_loss(windows)
         horizon = self.horizon
         t0 = self.frames.starts[windows[:, 0]] + windows[:, 1]
         steps = t0[:, None] + np.arange(horizon + 1)[None]  # (B, N+1) frame indices
@@ -188,22 +200,52 @@ class KorolTrainer:
         planned = plan(self.K, x[:, 0], feature, horizon)  # (B, N+1, n), differentiable in feature
         return ((planned[:, 1:] - x[:, 1:]).abs() * self.loss_weights).sum(dim=(1, 2)).mean()
 
-    def train_epoch(self) -> float:
-        """Run ``iterations_per_epoch`` optimiser steps; return the mean training loss."""
+    def reference_window_loss(self, windows: np.ndarray) -> torch.Tensor:
+        """The reference's loss (door's ``Door_optimal_feature_training.py``): per window, the
+        frames t0, t0 + k, t0 + 2k, ... (k = ``feature_loss_every``; t0 alone when 0) are encoded
+        together, in train mode one window per forward pass, so BatchNorm's statistics are those
+        of one window's frames; the rollout from (x_t0, o_t0) is compared at every step with the
+        demo's robot state (L1 averaged over the state) and, at steps k, 2k, ..., its object part
+        with the encoder's feature of that frame (L1 averaged over the feature, gradients into
+        both sides). The sum over steps and windows is scaled by 0.05."""
+        horizon, every = self.horizon, self.cfg.feature_loss_every
+        t0 = self.frames.starts[windows[:, 0]] + windows[:, 1]
+        steps = t0[:, None] + np.arange(horizon + 1)[None]
+        x = torch.from_numpy(self.frames.robot[steps]).to(self.device)  # (B, N+1, n)
+        offsets = np.arange(0, horizon + 1, every) if every else np.zeros(1, np.int64)
+        frames = t0[:, None] + offsets[None]  # (B, F) frames encoded per window
+        if self.encoder.training and every:
+            feats = torch.stack([self._encode_frames(f) for f in frames])
+        else:
+            feats = self._encode_frames(frames.reshape(-1)).view(len(t0), len(offsets), -1)  # (B, F, m)
+        z = rollout(self.K, lift(x[:, 0], feats[:, 0]), horizon)  # (B, N+1, p)
+        n, m = x.shape[-1], feats.shape[-1]
+        robot = ((unlift(z[:, 1:], n) - x[:, 1:]).abs() * self.loss_weights).mean(dim=-1).sum()
+        objects = (z[:, offsets[1:], object_slice(n, m)] - feats[:, 1:]).abs().mean(dim=-1).sum()
+        return 0.05 * (robot + objects)
+
+    def _encode_frames(self, frames: np.ndarray) -> torch.Tensor:
+        goal = torch.from_numpy(self.frames.goal[frames]).to(self.device) if self.frames.goal.shape[1] else None
+        return self.encoder(self.frames.images(frames).to(self.device), goal)
+
+    def train_epoch(self) -> tuple[float, int]:
+        """Run one epoch of the schedule's optimiser steps at its learning rate; return the mean
+        training loss and the number of images encoded."""
         self.encoder.train()
-        losses = []
-        n_first = int(round(self.cfg.first_frame_fraction * self.cfg.batch_size))
-        for _ in range(self.cfg.iterations_per_epoch):
-            windows = self.train_windows[self.rng.integers(0, len(self.train_windows), self.cfg.batch_size)]
-            if n_first:
-                windows[:n_first] = self.first_windows[self.rng.integers(0, len(self.first_windows), n_first)]
+        if self.cfg.optimiser_per_epoch:
+            self.optimiser = self.new_optimiser()
+        for group in self.optimiser.param_groups:
+            group["lr"] = self.schedule.lr(self.epoch)
+        losses, images = [], 0
+        per_window = len(range(0, self.horizon + 1, self.cfg.feature_loss_every)) if self.cfg.feature_loss_every else 1
+        for windows in self.schedule.epoch_batches(self.rng):
             loss = self.window_loss(windows)
             self.optimiser.zero_grad()
             loss.backward()
             self.optimiser.step()
             losses.append(loss.item())
-        self.scheduler.step()
-        return float(np.mean(losses))
+            images += len(windows) * per_window
+        return float(np.mean(losses)), images
 
     @torch.no_grad()
     def validate(self, max_windows: int = 256) -> float:
@@ -231,7 +273,7 @@ class KorolTrainer:
         return {
             "encoder": self.encoder.state_dict(), "encoder_config": self.encoder.config,
             "K": self.K.detach().cpu().double(), "optimiser": self.optimiser.state_dict(),
-            "scheduler": self.scheduler.state_dict(), "epoch": self.epoch,
+            "epoch": self.epoch,
             "numpy_rng": _rng_state(self.rng), "torch_rng": torch.get_rng_state(),
             "history": self.history, "best": self.best,
         }
@@ -240,7 +282,6 @@ class KorolTrainer:
         self.encoder.load_state_dict(state["encoder"])
         self.K = state["K"].float().to(self.device)
         self.optimiser.load_state_dict(state["optimiser"])
-        self.scheduler.load_state_dict(state["scheduler"])
         self.epoch = int(state["epoch"])
         self.rng = _rng_from_state(state["numpy_rng"])
         torch.set_rng_state(state["torch_rng"])
@@ -278,7 +319,7 @@ def _rng_from_state(d: dict[str, Any]) -> np.random.Generator:
 
 
 # The modules whose code determines a training result: a change to any of them starts afresh.
-TRAINING_CODE = ("korol.training.korol", "korol.koopman", "korol.models.encoder", "korol.data.dct",
+TRAINING_CODE = ("korol.training.korol", "korol.training.schedule", "korol.koopman", "korol.models.encoder", "korol.data.dct",
                  "korol.data.sampler")
 
 
@@ -331,18 +372,18 @@ def train_korol(store: Store, run: FitRun, checkpoint_dir: Path | None = None,
     if trainer.epoch == 0:
         info = trainer.refit_operator()
         trainer.record(_row(0, float("nan"), trainer.validate(), trainer.plan_rms(store.val_episodes),
-                            True, info, float("nan"), trainer.scheduler.get_last_lr()[0]))
+                            True, info, float("nan"), trainer.schedule.lr(0)))
     row = trainer.history[-1]
     tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=int(row["epoch"]))
     while trainer.epoch < cfg.epochs:
         if stop_after is not None and trainer.epoch >= stop_after:
             return {}
         start = time.perf_counter()
-        lr = trainer.scheduler.get_last_lr()[0]
-        train_loss = trainer.train_epoch()
-        images_per_s = cfg.batch_size * cfg.iterations_per_epoch / (time.perf_counter() - start)
+        lr = trainer.schedule.lr(trainer.epoch)
+        train_loss, images = trainer.train_epoch()
+        images_per_s = images / (time.perf_counter() - start)
         trainer.epoch += 1
-        refit = cfg.refit_every > 0 and trainer.epoch % cfg.refit_every == 0
+        refit = trainer.schedule.refit_after(trainer.epoch)
         info = trainer.refit_operator() if refit else trainer.fit_info
         row = _row(trainer.epoch, train_loss, trainer.validate(), trainer.plan_rms(store.val_episodes),
                    refit, info, images_per_s, lr)
