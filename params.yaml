@@ -60,6 +60,9 @@ methods:
       feature_size: 8
       backbone: resnet18
       channels: rgbd       # rgbd | rgbd+dct (the paper's; here no better: door 76 -> 88%, insertion 58 -> 62% without)
+      stages: 4            # 3: stop at the 256-channel stage, as the reference's CAM network does
+      head: mlp            # mlp: pooled -> 128 -> ReLU -> feature | linear: one layer (an exact CAM)
+      norm: batch          # batch: BatchNorm, as the reference | group: GroupNorm, the same in train and eval
     horizon: 40
     batch_size: 8
     epochs: 60

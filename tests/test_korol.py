@@ -190,3 +190,27 @@ def test_the_rollout_loss_is_the_weighted_l1(blob_store, tmp_path: Path, kind: s
         robot = np.concatenate([blob_store.episode(e, "robot_state") for e in blob_store.train_episodes])
         np.testing.assert_allclose(trainer.loss_weights.numpy(), loss_weights(robot.std(axis=0), "std"), rtol=1e-4)
         assert not np.allclose(trainer.loss_weights.numpy(), 1.0)
+
+
+@pytest.mark.parametrize(("size", "stages", "shape"), [(64, 4, (512, 1, 1)), (64, 3, (256, 4, 4)), (128, 3, (256, 8, 8))])
+def test_the_reference_backbone_shrinks_each_later_stage_4x(size: int, stages: int, shape: tuple) -> None:
+    """KOROL's own network: stride-1 stem and pool (H - 2), then each stride-2 stage /4 per side."""
+    enc = ObjectEncoder(4, 8, size, 0, "reference", stages=stages, head="linear").eval()
+    image = torch.rand(2, 4, size, size)
+    assert enc.feature_map(image).shape == (2, *shape)
+    assert enc(image).shape == (2, 8) and len(enc.head) == 1  # one linear layer: the CAM is exact
+    stem_out = enc.stem(image)
+    assert stem_out.shape[-1] == size - 2
+    block = enc.stages[1][0]  # the first downsampling block: both convs stride 2
+    assert block.conv1.stride == block.conv2.stride == (2, 2)
+
+
+def test_group_norm_computes_the_same_function_in_train_and_eval_mode() -> None:
+    image = torch.rand(3, 4, 32, 32)
+    for norm, same in (("group", True), ("batch", False)):
+        torch.manual_seed(0)
+        enc = ObjectEncoder(4, 8, 32, 0, "resnet18", norm=norm)
+        with torch.no_grad():
+            train_out = enc.train()(image)
+            eval_out = enc.eval()(image)
+        assert torch.allclose(train_out, eval_out, atol=1e-5) == same, norm

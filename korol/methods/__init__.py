@@ -33,7 +33,7 @@ import pkgutil
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
@@ -114,8 +114,11 @@ class EncoderSettings(Settings):
     typed once here, written once in params.yaml (a YAML anchor) and reused by each variant."""
 
     feature_size: int = Field(gt=0)
-    backbone: str = Field(pattern="^resnet(18|34|50)$")
+    backbone: Literal["resnet18", "resnet34", "resnet50", "reference"]  # reference: the KOROL code's own
     channels: str = Field(pattern="^(rgbd|rgbd\\+dct)$")  # rgbd+dct: the paper's 8 channels
+    stages: Literal[3, 4]  # 3: stop at the 256-channel stage (the reference's CAM network)
+    head: Literal["mlp", "linear"]  # pooled -> 128 -> ReLU -> m | one linear layer (exact CAM)
+    norm: Literal["batch", "group"]  # BatchNorm (the reference) | GroupNorm, the same in train and eval
 
 
 @dataclass

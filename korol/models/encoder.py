@@ -5,6 +5,20 @@ embedding of the 3-D goal (2 frequencies: sin and cos of x * 2^k, k = 0, 1, plus
 dims, as PyTorch3D's ``HarmonicEmbedding``) joins the pooled feature before the head. No
 pretrained weights are fetched. Input standardisation (per channel for RGB-D, per coefficient for
 the DCT, from the store's training stats) is kept as buffers, so it travels with the weights.
+
+Backbones: torchvision's ResNet-18/34/50 (a stride-2 7x7 stem and a stride-2 max pool: a 64 px
+frame ends as a 2x2 map), or ``reference``, the network of the KOROL reference code
+(hychen-naza/KOROL ``Korol/utils/resnet*.py``, written here from its description): a stride-1
+3x3 stem conv and a stride-1 3x3 max pool without padding (H - 2), then four stages of two
+residual blocks (64, 128, 256, 512 channels) in which both 3x3 convs of a downsampling block have
+stride 2, so each later stage shrinks the map 4x per side, and the downsampling shortcut is two
+1x1 stride-2 convs (with bias, no norm). ``stages = 3`` stops after the 256-channel stage, as the
+reference's CAM network (``resnet_vis.py``) does: 8x8 at 128 px, 16x16 at 256 px. ``head =
+linear`` is that network's single linear layer after pooling (the CAM of Zhou et al. is then
+exact); ``mlp`` is the 128-unit ReLU MLP of the training networks. ``norm = group`` puts
+GroupNorm (8 groups) where BatchNorm is, so that training and evaluation compute the same
+function (BatchNorm normalises by each batch's statistics in train mode and by its running
+averages in eval mode).
 """
 
 from __future__ import annotations
@@ -17,7 +31,54 @@ from korol.errors import KorolError
 
 __all__ = ["HarmonicEmbedding", "ObjectEncoder"]
 
-BACKBONES = {"resnet18": 512, "resnet34": 512, "resnet50": 2048}
+BACKBONES = {"resnet18": 512, "resnet34": 512, "resnet50": 2048, "reference": 512}
+GROUPS = 8  # GroupNorm's groups with norm = group
+
+
+def _norm(kind: str):
+    return nn.BatchNorm2d if kind == "batch" else (lambda channels: nn.GroupNorm(GROUPS, channels))
+
+
+class ReferenceBlock(nn.Module):
+    """The reference's residual block: with ``stride`` 2 both 3x3 convs take the stride."""
+
+    def __init__(self, cin: int, cout: int, stride: int, norm) -> None:
+        super().__init__()
+        self.conv1 = nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False)
+        self.bn1 = norm(cout)
+        self.conv2 = nn.Conv2d(cout, cout, 3, stride=stride, padding=1, bias=False)
+        self.bn2 = norm(cout)
+        if stride != 1:
+            self.shortcut = nn.Sequential(nn.Conv2d(cin, cout, 1, stride=stride), nn.Conv2d(cout, cout, 1, stride=stride))
+        else:
+            self.shortcut = nn.Identity() if cin == cout else nn.Conv2d(cin, cout, 1)
+        self.relu = nn.ReLU()
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        out = self.bn2(self.conv2(self.relu(self.bn1(self.conv1(x)))))
+        return self.relu(out + self.shortcut(x))
+
+
+def _reference_trunk(in_channels: int, norm) -> tuple[nn.Module, list[nn.Module]]:
+    stem = nn.Sequential(nn.Conv2d(in_channels, 64, 3, stride=1, padding=1, bias=False), norm(64), nn.ReLU(),
+                         nn.MaxPool2d(kernel_size=3, stride=1))
+    stages, cin = [], 64
+    for cout, stride in ((64, 1), (128, 2), (256, 2), (512, 2)):
+        stages.append(nn.Sequential(ReferenceBlock(cin, cout, stride, norm), ReferenceBlock(cout, cout, 1, norm)))
+        cin = cout
+    return stem, stages
+
+
+def _torchvision_trunk(backbone: str, in_channels: int, norm_kind: str) -> tuple[nn.Module, list[nn.Module]]:
+    kwargs = {} if norm_kind == "batch" else {"norm_layer": _norm(norm_kind)}
+    net = getattr(torchvision.models, backbone)(weights=None, **kwargs)
+    net.conv1 = nn.Conv2d(in_channels, 64, kernel_size=7, stride=2, padding=3, bias=False)
+    return nn.Sequential(net.conv1, net.bn1, net.relu, net.maxpool), [net.layer1, net.layer2, net.layer3, net.layer4]
+
+
+def _stage_channels(backbone: str, stages: int) -> int:
+    expansion = 4 if backbone == "resnet50" else 1
+    return 64 * 2 ** (stages - 1) * expansion
 
 
 class HarmonicEmbedding(nn.Module):
@@ -38,7 +99,7 @@ class HarmonicEmbedding(nn.Module):
 class ObjectEncoder(nn.Module):
     """f_theta: image (B, C, H, W) [+ goal (B, g)] -> object feature (B, m).
 
-    ``feature_map`` gives the last convolutional stage (B, 512, h, w) for class activation maps.
+    ``feature_map`` gives the last convolutional stage (B, C, h, w) for class activation maps.
     """
 
     def __init__(
@@ -49,24 +110,36 @@ class ObjectEncoder(nn.Module):
         goal_dim: int = 0,
         backbone: str = "resnet18",
         head_hidden: int = 128,
+        stages: int = 4,
+        head: str = "mlp",
+        norm: str = "batch",
     ) -> None:
         super().__init__()
         if backbone not in BACKBONES:
             raise KorolError(f"unknown backbone {backbone!r}; known: {', '.join(BACKBONES)}")
         if in_channels not in (4, 8):
             raise KorolError(f"the encoder takes 4 (RGB-D) or 8 (RGB-D + DCT) channels, got {in_channels}")
+        if stages not in (3, 4) or head not in ("mlp", "linear") or norm not in ("batch", "group"):
+            raise KorolError(f"encoder: stages 3 or 4, head mlp or linear, norm batch or group "
+                             f"(got {stages}, {head}, {norm})")
         self.config = {"in_channels": in_channels, "feature_size": feature_size, "image_size": image_size,
-                       "goal_dim": goal_dim, "backbone": backbone, "head_hidden": head_hidden}
-        net = getattr(torchvision.models, backbone)(weights=None)
-        net.conv1 = nn.Conv2d(in_channels, 64, kernel_size=7, stride=2, padding=3, bias=False)
-        self.stem = nn.Sequential(net.conv1, net.bn1, net.relu, net.maxpool)
-        self.stages = nn.Sequential(net.layer1, net.layer2, net.layer3, net.layer4)
+                       "goal_dim": goal_dim, "backbone": backbone, "head_hidden": head_hidden,
+                       "stages": stages, "head": head, "norm": norm}
+        if backbone == "reference":
+            self.stem, trunk = _reference_trunk(in_channels, _norm(norm))
+        else:
+            self.stem, trunk = _torchvision_trunk(backbone, in_channels, norm)
+        self.stages = nn.Sequential(*trunk[:stages])
         self.harmonic = HarmonicEmbedding(2) if goal_dim else None
         goal_embed = self.harmonic.output_dim(goal_dim) if self.harmonic is not None else 0
-        self.head = nn.Sequential(
-            nn.Linear(BACKBONES[backbone] + goal_embed, head_hidden), nn.ReLU(),
-            nn.Linear(head_hidden, feature_size),
-        )
+        pooled = _stage_channels(backbone, stages)
+        if head == "linear":
+            self.head = nn.Sequential(nn.Linear(pooled + goal_embed, feature_size))
+        else:
+            self.head = nn.Sequential(
+                nn.Linear(pooled + goal_embed, head_hidden), nn.ReLU(),
+                nn.Linear(head_hidden, feature_size),
+            )
         self.register_buffer("input_mean", torch.zeros(in_channels, image_size, image_size))
         self.register_buffer("input_std", torch.ones(in_channels, image_size, image_size))
 
