@@ -13,12 +13,14 @@ export PYOPENGL_PLATFORM ?= egl
 export KOROL_DAPG_DIR ?= $(firstword $(wildcard $(CURDIR)/../shared/experts/dapg /work/shared/experts/dapg))
 DEBIAN_PACKAGES := libegl1 libgl1 libgl1-mesa-dri libglib2.0-0
 
-.PHONY: help setup sysdeps test test-all repro repro-paper bench bench-koopman bench-demos bench-dataset bench-korol bench-checkpoint clean-venv
+.PHONY: help setup sysdeps test test-all repro repro-profile repro-paper repro-paper-10 bench bench-koopman bench-demos bench-dataset bench-korol bench-checkpoint clean-venv
 
 help:
 	@echo "make test           run the default test suite (sets everything up first)"
 	@echo "make repro          run the whole pipeline: dvc repro"
-	@echo "make repro-paper    queue the paper profile, 5 seeds, as dvc experiments (GPU machine)"
+	@echo "make repro-paper    queue the paper profile (profiles/paper.yaml), 5 seeds, as dvc experiments (GPU machine)"
+	@echo "make repro-paper-10 queue Table 1's 10-demo column (profiles/paper-10.yaml), 5 seeds, on this CPU"
+	@echo "make repro-profile PROFILE=name   queue any profile of profiles/"
 	@echo "make test-all       tests including the slow ones"
 	@echo "make bench          every benchmark below (after make repro: they read its data)"
 	@echo "make bench-koopman  time the Koopman fit at p = 633"
@@ -58,22 +60,20 @@ test-all: setup
 repro: setup
 	$(VENV)/bin/dvc repro
 
-# The paper profile (GPU machine): 256x256 RGB-D, 200 demos, 300 epochs of about one pass over
-# the training windows, refit every 50, 200 cases, BC (image) at the reference's 1001 epochs (the
-# encoder settings are shared through the params anchor); 5 training seeds, each a queued experiment.
-PAPER_PARAMS := -S generate_demos.num_demos=200 -S generate_demos.max_attempts=400 \
-  -S generate_demos.image_size=256 -S generate_demos.workers=8 -S methods.korol.epochs=300 \
-  -S methods.korol.iterations_per_epoch=600 -S methods.korol.refit_every=50 -S methods.korol.lr=1e-4 \
-  -S methods.korol.ridge=0 -S methods.korol.first_frame_fraction=0 -S methods.korol.loss_weights=none \
-  -S methods.korol.select=last -S methods.korol.encoder.channels=rgbd+dct -S base.device=auto \
-  -S methods.bc-image.epochs=1001 \
-  -S evaluate.cases=200 -S evaluate.first_seed=100000 -S evaluate.workers=8
-repro-paper: setup
-	for seed in 0 1 2 3 4; do \
-	  $(VENV)/bin/dvc exp run --queue -n paper-seed$$seed $(PAPER_PARAMS) -S base.seed=$$seed || exit 1; \
-	done
+# Profiles (profiles/<name>.yaml): params overrides and training seeds, one queued DVC experiment
+# per seed (korol-stage profile prints the commands). paper: the paper's scale, for a GPU machine;
+# paper-10: Table 1's 10-demo column on this CPU.
+PROFILE ?= paper-10
+repro-profile: setup
+	$(VENV)/bin/korol-stage profile profiles/$(PROFILE).yaml --run
 	$(VENV)/bin/dvc queue start --jobs 1
 	@echo "queued; follow with: dvc queue status, then dvc exp show"
+
+repro-paper:
+	$(MAKE) repro-profile PROFILE=paper
+
+repro-paper-10:
+	$(MAKE) repro-profile PROFILE=paper-10
 
 bench: bench-koopman bench-dataset bench-korol bench-demos bench-checkpoint
 

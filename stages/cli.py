@@ -10,6 +10,7 @@ from stages.export_cam import export_cam
 from stages.generate_demos import generate_demos
 from stages.method_code import method_code
 from stages.probe import probe
+from stages.profile import profile
 from stages.report import report
 from stages.train import train
 from stages.train_controller import train_controller
@@ -31,6 +32,7 @@ for name, command in [
     ("probe", probe),
     ("export-cam", export_cam),
     ("report", report),
+    ("profile", profile),
 ]:
     app.command(name)(command)
 

@@ -1,0 +1,99 @@
+"""Profiles: a named set of params overrides and the training seeds it runs, kept as a file in
+``profiles/`` (``paper.yaml``: the paper's scale on a GPU machine; ``paper-10.yaml``: Table 1's
+10-demo column on a CPU). A profile file has three keys::
+
+    description: one line
+    seeds: [0, 1, 2, 3, 4]
+    params:            # a partial params.yaml tree, merged over params.yaml
+      base: {tasks: [door, tool]}
+      methods: {korol-reference: {epochs: 201}}
+
+It runs as one DVC experiment per seed (``dvc exp run -n <profile>-seed<k> -S key=value ...``,
+queued or in the workspace); ``korol-stage profile`` prints or runs those commands. Every
+override is checked against params.yaml's schema, and every variant in ``base.methods`` or named
+by an override against its method's settings on every task, before anything runs.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from korol.config import ConfigError, load_params
+
+__all__ = ["Profile", "flatten", "load_profile"]
+
+
+@dataclass(frozen=True)
+class Profile:
+    name: str
+    description: str
+    seeds: tuple[int, ...]
+    overrides: tuple[str, ...]  # section.key=value, as --set and dvc exp run -S take them
+
+    def experiment_name(self, seed: int) -> str:
+        return f"{self.name}-seed{seed}"
+
+    def commands(self, queue: bool) -> list[list[str]]:
+        """The ``dvc exp run`` command line of each seed."""
+        flags = [arg for o in self.overrides for arg in ("-S", o)]
+        return [["dvc", "exp", "run", *(["--queue"] if queue else []), "-n", self.experiment_name(seed), *flags,
+                 "-S", f"base.seed={seed}"] for seed in self.seeds]
+
+
+def _value(value: Any) -> str:
+    """A YAML flow scalar or list (no spaces) that korol's ``--set`` and DVC's ``-S`` read back as is."""
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(_value(v) for v in value) + "]"
+    return yaml.safe_dump(value, default_flow_style=True, width=10**6).removesuffix("...\n").strip()
+
+
+def flatten(tree: Mapping[str, Any], prefix: str = "") -> list[str]:
+    """Return the ``dotted.key=value`` overrides of a nested mapping, one per leaf (a list is a leaf)."""
+    out = []
+    for key, value in tree.items():
+        dotted = f"{prefix}{key}"
+        if isinstance(value, Mapping) and value:
+            out += flatten(value, dotted + ".")
+        else:
+            out.append(f"{dotted}={_value(value)}")
+    return out
+
+
+def load_profile(path: str | Path, params_path: str | Path = "params.yaml") -> Profile:
+    """Return the profile of a file, checked against ``params_path``; errors are one line."""
+    from korol.methods import resolve_variant
+
+    path = Path(path)
+    if not path.is_file():
+        known = ", ".join(sorted(p.stem for p in path.parent.glob("*.yaml"))) or "none"
+        raise ConfigError(f"{path}: no such profile (profiles there: {known})")
+    try:
+        raw = yaml.safe_load(path.read_text())
+    except yaml.YAMLError:
+        raise ConfigError(f"{path}: not valid YAML") from None
+    if not isinstance(raw, dict) or set(raw) - {"description", "seeds", "params"} or "params" not in raw:
+        raise ConfigError(f"{path}: a profile has the keys description, seeds and params")
+    seeds = raw.get("seeds", [0])
+    if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and not isinstance(s, bool)
+                                                          and s >= 0 for s in seeds):
+        raise ConfigError(f"{path}: seeds: expected a list of integers >= 0, got {seeds!r}")
+    if not isinstance(raw["params"], dict):
+        raise ConfigError(f"{path}: params: expected a mapping of params.yaml sections")
+    overrides = tuple(flatten(raw["params"]))
+    try:
+        params = load_params(params_path, overrides)
+    except ConfigError as exc:
+        raise ConfigError(f"{path}: {exc}") from None
+    touched = {o.split(".")[1].split("=")[0] for o in overrides if o.startswith("methods.")}
+    for variant in sorted(set(params.base.methods) | touched):
+        for task in params.base.tasks:
+            try:
+                resolve_variant(params, variant, task)
+            except ConfigError as exc:
+                raise ConfigError(f"{path}: {exc}") from None
+    return Profile(path.stem, str(raw.get("description", "")), tuple(seeds), overrides)

@@ -1,0 +1,14 @@
+description: >-
+  Table 1's 10-demo column on a CPU: the four ADROIT tasks, KOROL on the reference code's schedule
+  (methods.korol-reference) at 64x64, KODex and the trivial references on the same 200 unseen
+  cases of each case distribution, 5 training seeds.
+seeds: [0, 1, 2, 3, 4]
+params:
+  base:
+    tasks: [door, tool, relocation, reorientation]
+    methods: [kodex, korol-reference, mean-plan, nearest-demo]
+    closed_loop: []
+  generate_demos:
+    num_demos: 12          # build_dataset.val_fraction 0.2 keeps 2 for validation: 10 training demos
+  evaluate:
+    cases: 200

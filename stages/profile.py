@@ -1,0 +1,42 @@
+"""``korol-stage profile``: a profile of profiles/ as DVC experiments, one per training seed."""
+
+from __future__ import annotations
+
+import shlex
+import subprocess
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from stages.common import ParamsOpt, handle_errors
+
+
+@handle_errors
+def profile(
+    path: Annotated[Path, typer.Argument(help="Profile file, e.g. profiles/paper-10.yaml.")],
+    run: Annotated[bool, typer.Option("--run", help="Run the commands (default: print them).")] = False,
+    queue: Annotated[bool, typer.Option(help="Queue the experiments (dvc queue start runs them, each in "
+                                              "its own copy) instead of running them in the workspace.")] = True,
+    params: ParamsOpt = Path("params.yaml"),
+) -> None:
+    """Check a profile against params.yaml and print (or --run) its `dvc exp run` command per seed."""
+    from korol.errors import KorolError
+    from korol.profiles import load_profile
+
+    prof = load_profile(path, params)
+    commands = prof.commands(queue=queue)
+    if not run:
+        typer.echo(f"# {prof.name}: {prof.description}")
+        for command in commands:
+            typer.echo(shlex.join(command))
+        if queue:
+            typer.echo("dvc queue start --jobs 1   # then: dvc queue status; dvc exp show")
+        return
+    for command in commands:
+        typer.echo(f"$ {shlex.join(command)}")
+        if subprocess.run(command).returncode != 0:
+            raise KorolError(f"{prof.experiment_name(0).rsplit('-', 1)[0]}: `{shlex.join(command[:6])} ...` failed; "
+                             "see DVC's message above")
+    typer.echo(f"{len(commands)} experiments {'queued (start them with dvc queue start)' if queue else 'run'}: "
+               + ", ".join(prof.experiment_name(s) for s in prof.seeds))

@@ -1,0 +1,70 @@
+"""Profiles (korol.profiles): the files in profiles/ are valid, DVC's ``-S`` reads their
+overrides as korol's ``--set`` does, and bad profiles get one-line errors."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from korol.config import ConfigError, load_params
+from korol.methods import resolve_variant
+from korol.profiles import flatten, load_profile
+
+REPO = Path(__file__).resolve().parents[1]
+PROFILES = sorted((REPO / "profiles").glob("*.yaml"))
+
+
+def test_the_profiles_are_there() -> None:
+    assert {p.stem for p in PROFILES} >= {"paper", "paper-10"}
+
+
+@pytest.mark.parametrize("path", PROFILES, ids=lambda p: p.stem)
+def test_dvc_exp_run_set_param_gives_the_params_korol_reads(path: Path, tmp_path: Path) -> None:
+    """What ``dvc exp run -S ...`` writes into params.yaml (DVC's own Hydra override code) is
+    what ``load_params(params.yaml, overrides)`` gives, for every seed's command line."""
+    from dvc.utils.hydra import apply_overrides
+
+    profile = load_profile(path, REPO / "params.yaml")
+    for command in profile.commands(queue=True)[:2]:
+        flags = [command[i + 1] for i, arg in enumerate(command) if arg == "-S"]
+        copy = tmp_path / "params.yaml"
+        shutil.copy(REPO / "params.yaml", copy)
+        apply_overrides(copy, flags)
+        by_dvc, by_korol = load_params(copy), load_params(REPO / "params.yaml", flags)
+        assert by_dvc.model_dump() == by_korol.model_dump()
+        for variant in by_korol.base.methods:  # the YAML anchors' sharing survives DVC's rewrite
+            for task in by_korol.base.tasks:
+                ours, theirs = resolve_variant(by_dvc, variant, task), resolve_variant(by_korol, variant, task)
+                assert ours.settings == theirs.settings
+
+
+def test_paper_10_is_table_1s_ten_demo_column() -> None:
+    profile = load_profile(REPO / "profiles" / "paper-10.yaml", REPO / "params.yaml")
+    p = load_params(REPO / "params.yaml", profile.overrides)
+    assert profile.seeds == (0, 1, 2, 3, 4)
+    assert p.base.tasks == ("door", "tool", "relocation", "reorientation")
+    assert set(p.base.methods) >= {"kodex", "korol-reference", "mean-plan", "nearest-demo"}
+    n = p.generate_demos.num_demos
+    assert n - round(p.build_dataset.val_fraction * n) == 10  # training demos
+    assert p.evaluate.cases == 200 and p.generate_demos.image_size == 64
+
+
+def test_flatten_writes_one_override_per_leaf() -> None:
+    tree = {"base": {"tasks": ["door", "tool"], "seed": 3}, "methods": {"korol": {"encoder": {"channels": "rgbd+dct"}}}}
+    assert flatten(tree) == ["base.tasks=[door,tool]", "base.seed=3", "methods.korol.encoder.channels=rgbd+dct"]
+
+
+@pytest.mark.parametrize(("text", "message"), [
+    ("params: {base: {taskz: [door]}}", "base.taskz"),
+    ("params: {methods: {korol-reference: {epoks: 3}}}\n", "methods.korol-reference.epoks: unknown key"),
+    ("seeds: [0, -1]\nparams: {}", "seeds"),
+    ("seeds: [0]\n", "the keys description, seeds and params"),
+])
+def test_a_bad_profile_is_one_line(tmp_path: Path, text: str, message: str) -> None:
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=message.replace(".", r"\.")) as info:
+        load_profile(path, REPO / "params.yaml")
+    assert "\n" not in str(info.value) and str(path) in str(info.value)
