@@ -18,15 +18,21 @@ def report(
     curves: Annotated[Path, typer.Option(help="Folder of the training curves (<task>/korol.csv).")] = Path("plots/train"),
     loss_chart: Annotated[Path, typer.Option(help="KOROL loss-curve PNG.")] = Path("plots/report/loss.png"),
     readme: Annotated[Path | None, typer.Option(help="Also rewrite the report block of this Markdown file (e.g. README.md).")] = None,
+    profile: Annotated[Path | None, typer.Option(
+        help="Aggregate this profile's DVC experiments over its seeds instead (reports/<profile>.md, .csv).")] = None,
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
 ) -> None:
-    """Tabulate every task x method x case distribution of params.yaml from the metrics files."""
+    """Tabulate every task x method x case distribution of params.yaml from the metrics files
+    (with --profile: the mean and spread over the profile's seeds, beside the paper's Table 1)."""
     from korol.errors import KorolError
     from korol.evaluation.report import (bar_chart, collect, loss_curves, markdown, replace_block,
                                          write_csv)
     from korol.tasks import get_task
 
+    if profile is not None:
+        _profile_report(profile, params, out)
+        return
     p = read_params(params, set_)
     tasks = list(p.base.tasks)
     rules = {t: get_task(t).margin_rule for t in tasks}
@@ -46,3 +52,25 @@ def report(
         readme.write_text(replace_block(readme.read_text(), text))
     typer.echo(f"report of {len(tasks)} tasks, {len(rows)} rows -> {out / 'results.md'}, "
                f"{out / 'results.csv'}, {chart}" + (f", {loss_chart}" if korol_curves else "") + (f"; rewrote the block in {readme}" if readme else ""))
+
+
+def _profile_report(path: Path, params: Path, out: Path) -> None:
+    import tempfile
+
+    from korol.config import load_params
+    from korol.evaluation import seeds
+    from korol.profiles import load_profile
+
+    prof = load_profile(path, params)
+    p = load_params(params, prof.overrides)
+    demos = p.generate_demos.num_demos - round(p.build_dataset.val_fraction * p.generate_demos.num_demos)
+    with tempfile.TemporaryDirectory() as tmp:
+        runs = seeds.experiment_metrics(Path("."), {s: prof.experiment_name(s) for s in prof.seeds}, Path(tmp))
+        rows = seeds.aggregate(runs, p.base.tasks, p.base.methods, p.base.closed_loop)
+    text = (f"### Profile {prof.name}: {demos} training demos, {len(prof.seeds)} seeds\n\n{prof.description}\n\n"
+            + seeds.markdown(rows, demos))
+    out.mkdir(parents=True, exist_ok=True)
+    (out / f"{prof.name}.md").write_text(text)
+    seeds.write_csv(rows, out / f"{prof.name}.csv")
+    typer.echo(f"{prof.name}: {len(rows)} rows over seeds {', '.join(map(str, prof.seeds))} -> "
+               f"{out / (prof.name + '.md')}, {out / (prof.name + '.csv')}")

@@ -1,0 +1,159 @@
+"""Results across training seeds, as the paper reports them (Table 1: success over 200 unseen
+cases, the mean of 5 seeds): per task, method and case distribution, the mean, standard deviation
+and range of the success rates of a profile's runs, beside the paper's value.
+
+A profile's runs are its DVC experiments (``<profile>-seed<k>``, ``korol.profiles``); their
+metrics files are read from the experiments' commits (``git archive`` of ``metrics/``), or from
+any folders given as ``{seed: metrics folder}``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import statistics
+import subprocess
+import tarfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from korol.errors import KorolError
+from korol.evaluation.report import collect
+
+__all__ = ["PAPER_TABLE_1", "SeedRow", "aggregate", "experiment_metrics", "markdown", "write_csv"]
+
+# The paper's Table 1 (success %, 200 unseen cases, mean of 5 seeds), (10 demos, 200 demos),
+# by the variant that runs each row here (../shared/notes/baselines.md has the whole table).
+PAPER_TABLE_1: dict[str, dict[str, tuple[float, float]]] = {
+    "bc-gt": {"door": (0, 96.1), "tool": (0, 49.5), "relocation": (0, 48.1), "reorientation": (19.4, 67.8)},
+    "ndp-gt": {"door": (5.2, 99.9), "tool": (30.2, 96.9), "relocation": (1.9, 99.8), "reorientation": (21.6, 64.6)},
+    "dp-gt": {"door": (97.5, 100), "tool": (99.4, 100), "relocation": (59.6, 99.2), "reorientation": (83.8, 93.3)},
+    "kodex": {"door": (99.6, 100), "tool": (100, 100), "relocation": (77.0, 95.6), "reorientation": (7.6, 83.6)},
+    "bc-image": {"door": (0, 0), "tool": (0, 0), "relocation": (0, 0), "reorientation": (0, 0)},
+    "ndp-image": {"door": (0, 99.3), "tool": (0, 96.2), "relocation": (0, 92.7), "reorientation": (25.3, 67.7)},
+    "dp-image": {"door": (93.2, 99.9), "tool": (97.8, 99.7), "relocation": (86.4, 100), "reorientation": (31.5, 33.0)},
+    "korol": {"door": (98.6, 99.9), "tool": (94.3, 100), "relocation": (99.8, 100), "reorientation": (55.6, 86.4)},
+}
+PAPER_TABLE_1["korol-reference"] = PAPER_TABLE_1["korol"]
+
+
+@dataclass
+class SeedRow:
+    """One variant on one task and case distribution, over seeds."""
+
+    task: str
+    method: str
+    mode: str
+    distribution: str
+    rates: dict[int, float]  # seed -> success rate
+    cases: int | None
+
+    @property
+    def mean(self) -> float:
+        return statistics.fmean(self.rates.values())
+
+    @property
+    def std(self) -> float:
+        return statistics.stdev(self.rates.values()) if len(self.rates) > 1 else 0.0
+
+
+def aggregate(runs: Mapping[int, Path], tasks: Sequence[str], methods: Sequence[str],
+              closed_loop: Sequence[str] = ()) -> list[SeedRow]:
+    """Return one row per (task, method, mode, distribution) over the seeds of ``runs``; a
+    missing metrics file is an error naming it."""
+    table: dict[tuple[str, str, str, str], SeedRow] = {}
+    for seed, folder in sorted(runs.items()):
+        rows, missing = collect(Path(folder), tasks, methods, closed_loop)
+        if missing:
+            raise KorolError(f"seed {seed}: missing metrics files (did its experiment finish?): "
+                             + ", ".join(str(m) for m in missing[:3]) + (" ..." if len(missing) > 3 else ""))
+        for r in rows:
+            for dist, s in r.by_distribution.items():
+                key = (r.task, r.method, r.mode, dist)
+                row = table.setdefault(key, SeedRow(r.task, r.method, r.mode, dist, {}, s.get("cases")))
+                row.rates[seed] = float(s["success_rate"])
+    return list(table.values())
+
+
+def _pct(v: float) -> str:
+    return f"{100 * v:.1f}"
+
+
+def markdown(rows: Sequence[SeedRow], demos: int | None = None) -> str:
+    """One table per case distribution: methods x tasks, ``mean ± std`` success (%) over the
+    seeds, [min-max], and the paper's Table 1 value at ``demos`` (10 or 200) where it has one."""
+    column = {10: 0, 200: 1}.get(demos) if demos is not None else None
+    out = io.StringIO()
+    tasks = list(dict.fromkeys(r.task for r in rows))
+    for dist in dict.fromkeys(r.distribution for r in rows):
+        sub = [r for r in rows if r.distribution == dist]
+        seeds = sorted({s for r in sub for s in r.rates})
+        cases = sorted({r.cases for r in sub if r.cases is not None})
+        out.write(f"#### case distribution {dist}: success % over seeds {', '.join(map(str, seeds))}"
+                  f" ({', '.join(map(str, cases))} cases each)\n\n")
+        header = ["method", "mode"] + [t for t in tasks]
+        out.write("| " + " | ".join(header) + " |\n|" + " --- |" * len(header) + "\n")
+        for method, mode in dict.fromkeys((r.method, r.mode) for r in sub):
+            cells = [method, mode]
+            for task in tasks:
+                row = next((r for r in sub if (r.method, r.mode, r.task) == (method, mode, task)), None)
+                if row is None:
+                    cells.append("-")
+                    continue
+                lo, hi = min(row.rates.values()), max(row.rates.values())
+                cell = f"{_pct(row.mean)} ± {_pct(row.std)} [{_pct(lo)}-{_pct(hi)}]"
+                paper = PAPER_TABLE_1.get(method, {}).get(task)
+                if paper is not None and column is not None and mode == "open loop":
+                    cell += f" (paper {paper[column]:g})"
+                cells.append(cell)
+            out.write("| " + " | ".join(cells) + " |\n")
+        out.write("\n")
+    return out.getvalue()
+
+
+def write_csv(rows: Sequence[SeedRow], path: Path) -> None:
+    """Long form: one line per task, method, mode, distribution and seed."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["task", "method", "mode", "distribution", "seed", "cases", "success_rate"])
+        for r in rows:
+            for seed, rate in sorted(r.rates.items()):
+                writer.writerow([r.task, r.method, r.mode, r.distribution, seed, r.cases, rate])
+
+
+def _git(repo: Path, *args: str) -> str:
+    done = subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True)
+    if done.returncode != 0:
+        raise KorolError(f"git {' '.join(args[:2])} in {repo}: {done.stderr.strip().splitlines()[-1:]}")
+    return done.stdout
+
+
+def experiment_metrics(repo: Path, names: Mapping[int, str], into: Path,
+                       metrics: str = "metrics") -> dict[int, Path]:
+    """Extract ``metrics/`` of each seed's DVC experiment (the newest of that name) into
+    ``into/<name>/`` and return ``{seed: folder}``; an experiment not found is an error."""
+    refs: dict[str, tuple[int, str]] = {}
+    listing = _git(repo, "for-each-ref", "refs/exps", "--format=%(refname) %(objectname) %(committerdate:unix)")
+    for line in listing.splitlines():
+        ref, sha, when = line.split()
+        name = ref.rsplit("/", 1)[-1]
+        if name not in refs or int(when) > refs[name][0]:
+            refs[name] = (int(when), sha)
+    absent = [n for n in names.values() if n not in refs]
+    if absent:
+        raise KorolError(f"no DVC experiment named {', '.join(absent)} in {repo} (dvc exp list shows "
+                         "what there is; korol-stage profile makes them)")
+    out = {}
+    for seed, name in names.items():
+        folder = into / name
+        folder.mkdir(parents=True, exist_ok=True)
+        archive = subprocess.run(["git", "-C", str(repo), "archive", "--format=tar", refs[name][1], metrics],
+                                 capture_output=True)
+        if archive.returncode != 0:
+            raise KorolError(f"experiment {name} has no {metrics}/ in its commit")
+        with tarfile.open(fileobj=io.BytesIO(archive.stdout)) as tar:
+            tar.extractall(folder, filter="data")
+        out[seed] = folder / metrics
+    return out
