@@ -82,6 +82,7 @@ methods:
     loss: sum              # sum over steps and dims, mean over windows | reference: its 0.05 * sum of L1 means
     loss_weights: std      # none: the reference's L1 | std: each robot-state dim over its std (insertion 34% -> 58%)
     feature_loss_every: 0  # k > 0: also match K's object part to f_theta's feature every k steps (reference door: 10)
+    validate_every: 1      # epochs between validations (held-out loss and plan error; the last epoch always)
     select: last           # last: the last epoch; best: the epoch with the lowest val_plan_rms
   # the paper's ablation "no refit of K" (M = infinity): KOROL's settings, K fitted once before
   # training. Not in base.methods (a run costs what korol's does): korol-stage train --task door
@@ -113,6 +114,7 @@ methods:
     ridge: 0
     loss: reference
     loss_weights: none
+    validate_every: 10     # the reference validates never; here its curves every 10 epochs
     select: last
     per_task:              # where the reference's scripts differ by task
       door: {feature_loss_every: 10, encoder: {channels: rgbd+dct}}   # 5 frames per window, each encoded alone

@@ -16,14 +16,14 @@ by an override against its method's settings on every task, before anything runs
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from korol.config import ConfigError, load_params
+from korol.config import ConfigError, apply_overrides, load_params, parse_params
 
 __all__ = ["Profile", "flatten", "load_profile"]
 
@@ -64,8 +64,11 @@ def flatten(tree: Mapping[str, Any], prefix: str = "") -> list[str]:
     return out
 
 
-def load_profile(path: str | Path, params_path: str | Path = "params.yaml") -> Profile:
-    """Return the profile of a file, checked against ``params_path``; errors are one line."""
+def load_profile(path: str | Path, params_path: str | Path = "params.yaml", extra: Sequence[str] = (),
+                 seeds: Sequence[int] | None = None) -> Profile:
+    """Return the profile of a file, checked against ``params_path``; errors are one line.
+    ``extra`` overrides go after the file's (a smaller try: ``base.tasks=[door]``), and ``seeds``
+    keeps only those of the file's seeds."""
     from korol.methods import resolve_variant
 
     path = Path(path)
@@ -78,22 +81,25 @@ def load_profile(path: str | Path, params_path: str | Path = "params.yaml") -> P
         raise ConfigError(f"{path}: not valid YAML") from None
     if not isinstance(raw, dict) or set(raw) - {"description", "seeds", "params"} or "params" not in raw:
         raise ConfigError(f"{path}: a profile has the keys description, seeds and params")
-    seeds = raw.get("seeds", [0])
-    if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and not isinstance(s, bool)
-                                                          and s >= 0 for s in seeds):
-        raise ConfigError(f"{path}: seeds: expected a list of integers >= 0, got {seeds!r}")
+    listed = raw.setdefault("seeds", [0])
+    if not isinstance(listed, list) or not listed or not all(isinstance(s, int) and not isinstance(s, bool)
+                                                            and s >= 0 for s in listed):
+        raise ConfigError(f"{path}: seeds: expected a list of integers >= 0, got {listed!r}")
     if not isinstance(raw["params"], dict):
         raise ConfigError(f"{path}: params: expected a mapping of params.yaml sections")
-    overrides = tuple(flatten(raw["params"]))
-    try:
-        params = load_params(params_path, overrides)
-    except ConfigError as exc:
-        raise ConfigError(f"{path}: {exc}") from None
+    if seeds is not None:
+        unknown = [s for s in seeds if s not in raw["seeds"]]
+        if unknown:
+            raise ConfigError(f"{path}: seed {unknown[0]} is not one of the profile's seeds {raw['seeds']}")
+        seeds = [s for s in raw["seeds"] if s in seeds]
+    else:
+        seeds = raw["seeds"]
+    overrides = tuple(flatten(raw["params"])) + tuple(extra)
+    load_params(params_path)  # params.yaml's own errors name it alone
+    params = parse_params(apply_overrides(yaml.safe_load(Path(params_path).read_text()), overrides),
+                          source=f"{params_path} with profile {path}" + (" and --set" if extra else ""))
     touched = {o.split(".")[1].split("=")[0] for o in overrides if o.startswith("methods.")}
     for variant in sorted(set(params.base.methods) | touched):
         for task in params.base.tasks:
-            try:
-                resolve_variant(params, variant, task)
-            except ConfigError as exc:
-                raise ConfigError(f"{path}: {exc}") from None
+            resolve_variant(params, variant, task)
     return Profile(path.stem, str(raw.get("description", "")), tuple(seeds), overrides)

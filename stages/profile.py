@@ -9,7 +9,7 @@ from typing import Annotated
 
 import typer
 
-from stages.common import ParamsOpt, handle_errors
+from stages.common import ParamsOpt, SetOpt, handle_errors
 
 
 @handle_errors
@@ -18,13 +18,16 @@ def profile(
     run: Annotated[bool, typer.Option("--run", help="Run the commands (default: print them).")] = False,
     queue: Annotated[bool, typer.Option(help="Queue the experiments (dvc queue start runs them, each in "
                                               "its own copy) instead of running them in the workspace.")] = True,
+    seed: Annotated[list[int] | None, typer.Option(help="Only this seed of the profile's (repeatable).")] = None,
     params: ParamsOpt = Path("params.yaml"),
+    set_: SetOpt = None,
 ) -> None:
-    """Check a profile against params.yaml and print (or --run) its `dvc exp run` command per seed."""
+    """Check a profile against params.yaml and print (or --run) its `dvc exp run` command per
+    seed; --set adds overrides after the profile's (e.g. --set base.tasks=[door] for a first try)."""
     from korol.errors import KorolError
     from korol.profiles import load_profile
 
-    prof = load_profile(path, params)
+    prof = load_profile(path, params, extra=set_ or (), seeds=seed)
     commands = prof.commands(queue=queue)
     if not run:
         typer.echo(f"# {prof.name}: {prof.description}")

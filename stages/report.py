@@ -65,10 +65,13 @@ def _profile_report(path: Path, params: Path, out: Path) -> None:
     p = load_params(params, prof.overrides)
     demos = p.generate_demos.num_demos - round(p.build_dataset.val_fraction * p.generate_demos.num_demos)
     with tempfile.TemporaryDirectory() as tmp:
-        runs = seeds.experiment_metrics(Path("."), {s: prof.experiment_name(s) for s in prof.seeds}, Path(tmp))
+        runs = seeds.experiment_metrics(Path("."), {s: prof.experiment_name(s) for s in prof.seeds}, Path(tmp),
+                                        missing_ok=True)
         rows = seeds.aggregate(runs, p.base.tasks, p.base.methods, p.base.closed_loop)
-    text = (f"### Profile {prof.name}: {demos} training demos, {len(prof.seeds)} seeds\n\n{prof.description}\n\n"
-            + seeds.markdown(rows, demos))
+    absent = [s for s in prof.seeds if s not in runs]
+    text = (f"### Profile {prof.name}: {demos} training demos, seeds {', '.join(map(str, runs))}"
+            + (f" (not run yet: {', '.join(map(str, absent))})" if absent else "")
+            + f"\n\n{prof.description}\n\n" + seeds.markdown(rows, demos))
     out.mkdir(parents=True, exist_ok=True)
     (out / f"{prof.name}.md").write_text(text)
     seeds.write_csv(rows, out / f"{prof.name}.csv")

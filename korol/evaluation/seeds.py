@@ -130,10 +130,11 @@ def _git(repo: Path, *args: str) -> str:
     return done.stdout
 
 
-def experiment_metrics(repo: Path, names: Mapping[int, str], into: Path,
-                       metrics: str = "metrics") -> dict[int, Path]:
+def experiment_metrics(repo: Path, names: Mapping[int, str], into: Path, metrics: str = "metrics",
+                       missing_ok: bool = False) -> dict[int, Path]:
     """Extract ``metrics/`` of each seed's DVC experiment (the newest of that name) into
-    ``into/<name>/`` and return ``{seed: folder}``; an experiment not found is an error."""
+    ``into/<name>/`` and return ``{seed: folder}``; an experiment not found is an error (with
+    ``missing_ok``, only when none is found)."""
     refs: dict[str, tuple[int, str]] = {}
     listing = _git(repo, "for-each-ref", "refs/exps", "--format=%(refname) %(objectname) %(committerdate:unix)")
     for line in listing.splitlines():
@@ -142,7 +143,9 @@ def experiment_metrics(repo: Path, names: Mapping[int, str], into: Path,
         if name not in refs or int(when) > refs[name][0]:
             refs[name] = (int(when), sha)
     absent = [n for n in names.values() if n not in refs]
-    if absent:
+    if missing_ok and len(absent) < len(names):
+        names = {seed: n for seed, n in names.items() if n in refs}
+    elif absent:
         raise KorolError(f"no DVC experiment named {', '.join(absent)} in {repo} (dvc exp list shows "
                          "what there is; korol-stage profile makes them)")
     out = {}

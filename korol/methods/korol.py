@@ -47,6 +47,7 @@ class KorolSettings(Settings):
     loss: Literal["sum", "reference"]  # sum over steps and dims, mean over windows | the reference's
     loss_weights: Literal["none", "std"]  # none: the reference's L1; std: each state dim over its std
     feature_loss_every: int = Field(ge=0)  # > 0: also match K's object part to f_theta every k steps
+    validate_every: int = Field(gt=0)  # epochs between validations (and the last epoch)
     select: Literal["last", "best"]  # the saved (f_theta, K): the last epoch's, or the lowest val_plan_rms
 
 

@@ -25,8 +25,9 @@ the rollout of a Koopman operator K that is refitted on its features every M epo
   plans only from the first frame, while a window from later in the episode can mostly be
   predicted from the robot state alone (README, "KOROL training on a CPU budget", has the
   measurements behind this and the default profile's lr and ridge).
-* Every epoch also records ``val_plan_rms``: the RMS robot-state error of the plan rolled out from
-  each held-out episode's first frame over the whole episode, which is what execution does.
+* Every ``validate_every`` epochs (and the last) also records ``val_loss`` and ``val_plan_rms``:
+  the RMS robot-state error of the plan rolled out from each held-out episode's first frame over
+  the whole episode, which is what execution does.
   ``select = best`` saves the (f_theta, K) pair of the epoch with the lowest one (epoch 0, the
   untrained encoder, included); ``last`` saves the last epoch's.
 
@@ -386,8 +387,10 @@ def train_korol(store: Store, run: FitRun, checkpoint_dir: Path | None = None,
         trainer.epoch += 1
         refit = trainer.schedule.refit_after(trainer.epoch)
         info = trainer.refit_operator() if refit else trainer.fit_info
-        row = _row(trainer.epoch, train_loss, trainer.validate(), trainer.plan_rms(store.val_episodes),
-                   refit, info, images_per_s, lr)
+        check = trainer.epoch % cfg.validate_every == 0 or trainer.epoch == cfg.epochs
+        val_loss, val_plan_rms = ((trainer.validate(), trainer.plan_rms(store.val_episodes)) if check
+                                  else (float("nan"), float("nan")))
+        row = _row(trainer.epoch, train_loss, val_loss, val_plan_rms, refit, info, images_per_s, lr)
         trainer.record(row)
         tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=trainer.epoch)
         save_checkpoint(latest, {"fingerprint": fingerprint, "state": trainer.state()})
