@@ -8,8 +8,11 @@
       base: {tasks: [door, tool]}
       methods: {korol-reference: {epochs: 201}}
 
-It runs as one DVC experiment per seed (``dvc exp run -n <profile>-seed<k> -S key=value ...``,
-queued or in the workspace); ``korol-stage profile`` prints or runs those commands. Every
+and optionally ``sweep``, one params key and the values it takes (``sweep:
+{methods.korol-reference.refit_every: [1, 10, 0]}``: the M ablation). It runs as one DVC
+experiment per seed and swept value (``dvc exp run -n <profile>[-<key><value>]-seed<k> -S
+key=value ...``, queued or in the workspace); ``korol-stage profile`` prints or runs those
+commands. Every
 override is checked against params.yaml's schema, and every variant in ``base.methods`` or named
 by an override against its method's settings on every task, before anything runs.
 """
@@ -34,15 +37,27 @@ class Profile:
     description: str
     seeds: tuple[int, ...]
     overrides: tuple[str, ...]  # section.key=value, as --set and dvc exp run -S take them
+    sweep_key: str | None = None
+    sweep_values: tuple[Any, ...] = ()
 
-    def experiment_name(self, seed: int) -> str:
-        return f"{self.name}-seed{seed}"
+    def points(self) -> list[tuple[str, tuple[str, ...]]]:
+        """Each swept value's label (``refit_every=50``; ``""`` without a sweep) and overrides."""
+        if self.sweep_key is None:
+            return [("", ())]
+        leaf = self.sweep_key.rsplit(".", 1)[-1]
+        return [(f"{leaf}={_value(v)}", (f"{self.sweep_key}={_value(v)}",)) for v in self.sweep_values]
+
+    def experiment_name(self, seed: int, point: str = "") -> str:
+        return f"{self.name}-{point.replace('=', '')}-seed{seed}" if point else f"{self.name}-seed{seed}"
 
     def commands(self, queue: bool) -> list[list[str]]:
-        """The ``dvc exp run`` command line of each seed."""
-        flags = [arg for o in self.overrides for arg in ("-S", o)]
-        return [["dvc", "exp", "run", *(["--queue"] if queue else []), "-n", self.experiment_name(seed), *flags,
-                 "-S", f"base.seed={seed}"] for seed in self.seeds]
+        """The ``dvc exp run`` command line of each swept value and seed."""
+        out = []
+        for point, extra in self.points():
+            flags = [arg for o in self.overrides + extra for arg in ("-S", o)]
+            out += [["dvc", "exp", "run", *(["--queue"] if queue else []), "-n", self.experiment_name(seed, point),
+                     *flags, "-S", f"base.seed={seed}"] for seed in self.seeds]
+        return out
 
 
 def _value(value: Any) -> str:
@@ -79,8 +94,11 @@ def load_profile(path: str | Path, params_path: str | Path = "params.yaml", extr
         raw = yaml.safe_load(path.read_text())
     except yaml.YAMLError:
         raise ConfigError(f"{path}: not valid YAML") from None
-    if not isinstance(raw, dict) or set(raw) - {"description", "seeds", "params"} or "params" not in raw:
-        raise ConfigError(f"{path}: a profile has the keys description, seeds and params")
+    if not isinstance(raw, dict) or set(raw) - {"description", "seeds", "params", "sweep"} or "params" not in raw:
+        raise ConfigError(f"{path}: a profile has the keys description, seeds, params and sweep")
+    sweep = raw.get("sweep") or {}
+    if not isinstance(sweep, dict) or len(sweep) > 1 or not all(isinstance(v, list) and v for v in sweep.values()):
+        raise ConfigError(f"{path}: sweep: expected one params key and a list of its values")
     listed = raw.setdefault("seeds", [0])
     if not isinstance(listed, list) or not listed or not all(isinstance(s, int) and not isinstance(s, bool)
                                                             and s >= 0 for s in listed):
@@ -96,10 +114,14 @@ def load_profile(path: str | Path, params_path: str | Path = "params.yaml", extr
         seeds = raw["seeds"]
     overrides = tuple(flatten(raw["params"])) + tuple(extra)
     load_params(params_path)  # params.yaml's own errors name it alone
-    params = parse_params(apply_overrides(yaml.safe_load(Path(params_path).read_text()), overrides),
-                          source=f"{params_path} with profile {path}" + (" and --set" if extra else ""))
-    touched = {o.split(".")[1].split("=")[0] for o in overrides if o.startswith("methods.")}
-    for variant in sorted(set(params.base.methods) | touched):
-        for task in params.base.tasks:
-            resolve_variant(params, variant, task)
-    return Profile(path.stem, str(raw.get("description", "")), tuple(seeds), overrides)
+    key, values = next(iter(sweep.items())) if sweep else (None, ())
+    profile = Profile(path.stem, str(raw.get("description", "")), tuple(seeds), overrides, key, tuple(values))
+    text = yaml.safe_load(Path(params_path).read_text())
+    source = f"{params_path} with profile {path}" + (" and --set" if extra else "")
+    for _, swept in profile.points():
+        params = parse_params(apply_overrides(text, overrides + swept), source=source)
+        touched = {o.split(".")[1].split("=")[0] for o in overrides + swept if o.startswith("methods.")}
+        for variant in sorted(set(params.base.methods) | touched):
+            for task in params.base.tasks:
+                resolve_variant(params, variant, task)
+    return profile

@@ -58,22 +58,42 @@ def _profile_report(path: Path, params: Path, out: Path) -> None:
     import tempfile
 
     from korol.config import load_params
+    from korol.errors import KorolError
     from korol.evaluation import seeds
     from korol.profiles import load_profile
 
     prof = load_profile(path, params)
     p = load_params(params, prof.overrides)
     demos = p.generate_demos.num_demos - round(p.build_dataset.val_fraction * p.generate_demos.num_demos)
+    rows, found = [], set()
     with tempfile.TemporaryDirectory() as tmp:
-        runs = seeds.experiment_metrics(Path("."), {s: prof.experiment_name(s) for s in prof.seeds}, Path(tmp),
-                                        missing_ok=True)
-        rows = seeds.aggregate(runs, p.base.tasks, p.base.methods, p.base.closed_loop)
-    absent = [s for s in prof.seeds if s not in runs]
-    text = (f"### Profile {prof.name}: {demos} training demos, seeds {', '.join(map(str, runs))}"
-            + (f" (not run yet: {', '.join(map(str, absent))})" if absent else "")
-            + f"\n\n{prof.description}\n\n" + seeds.markdown(rows, demos))
+        for point, _ in prof.points():
+            names = {s: prof.experiment_name(s, point) for s in prof.seeds}
+            runs = seeds.experiment_metrics(Path("."), names, Path(tmp), missing_ok=True)
+            found |= {names[s] for s in runs}
+            for row in seeds.aggregate(runs, p.base.tasks, p.base.methods, p.base.closed_loop):
+                row.method = f"{row.method} ({point})" if point and row.mode != "reference" else row.method
+                rows.append(row)
+    if not found:
+        raise KorolError(f"{path}: none of its experiments has run here (dvc exp list; korol-stage profile {path} --run)")
+    absent = [n for point, _ in prof.points() for n in (prof.experiment_name(s, point) for s in prof.seeds)
+              if n not in found]
+    text = (f"### Profile {prof.name}: {demos} training demos, {len(found)} runs"
+            + (f" (not run yet: {', '.join(absent)})" if absent else "")
+            + f"\n\n{prof.description}\n\n" + seeds.markdown(_dedupe(rows), demos))
     out.mkdir(parents=True, exist_ok=True)
     (out / f"{prof.name}.md").write_text(text)
     seeds.write_csv(rows, out / f"{prof.name}.csv")
     typer.echo(f"{prof.name}: {len(rows)} rows over seeds {', '.join(map(str, prof.seeds))} -> "
                f"{out / (prof.name + '.md')}, {out / (prof.name + '.csv')}")
+
+
+def _dedupe(rows):
+    """The references run in every swept experiment alike: keep each one's first row."""
+    seen, out = set(), []
+    for r in rows:
+        key = (r.task, r.method, r.mode, r.distribution)
+        if key not in seen:
+            seen.add(key)
+            out.append(r)
+    return out

@@ -60,7 +60,8 @@ def test_flatten_writes_one_override_per_leaf() -> None:
     ("params: {base: {taskz: [door]}}", "base.taskz"),
     ("params: {methods: {korol-reference: {epoks: 3}}}\n", "methods.korol-reference.epoks: unknown key"),
     ("seeds: [0, -1]\nparams: {}", "seeds"),
-    ("seeds: [0]\n", "the keys description, seeds and params"),
+    ("seeds: [0]\n", "the keys description, seeds, params and sweep"),
+    ("params: {}\nsweep: {a.b: [1], c.d: [2]}", "sweep: expected one params key"),
 ])
 def test_a_bad_profile_is_one_line(tmp_path: Path, text: str, message: str) -> None:
     path = tmp_path / "bad.yaml"
@@ -68,3 +69,16 @@ def test_a_bad_profile_is_one_line(tmp_path: Path, text: str, message: str) -> N
     with pytest.raises(ConfigError, match=message.replace(".", r"\.")) as info:
         load_profile(path, REPO / "params.yaml")
     assert "\n" not in str(info.value) and str(path) in str(info.value)
+
+
+def test_a_sweep_is_one_experiment_per_value_and_seed() -> None:
+    profile = load_profile(REPO / "profiles" / "m-ablation.yaml", REPO / "params.yaml")
+    commands = profile.commands(queue=False)
+    assert len(commands) == 6 * len(profile.seeds)
+    names = [c[c.index("-n") + 1] for c in commands]
+    assert names[0] == "m-ablation-refit_every1-seed0" and len(set(names)) == len(names)
+    for command, m in zip(commands, (1, 10, 20, 50, 100, 0)):
+        flags = [command[i + 1] for i, arg in enumerate(command) if arg == "-S"]
+        p = load_params(REPO / "params.yaml", flags)
+        cfg = resolve_variant(p, "korol-reference", "door").settings
+        assert (cfg.refit_every, cfg.epochs, cfg.refit_offset) == (m, 100, 0)

@@ -73,9 +73,3 @@ def test_metrics_come_out_of_real_dvc_experiments(tmp_path: Path) -> None:
     with pytest.raises(KorolError, match="no DVC experiment named p-seed7"):
         experiment_metrics(tmp_path, {7: "p-seed7"}, tmp_path / "out2")
     assert list(experiment_metrics(tmp_path, {0: "p-seed0", 7: "p-seed7"}, tmp_path / "out3", missing_ok=True)) == [0]
-
-
-def test_missing_ok_keeps_the_experiments_that_exist(tmp_path: Path) -> None:
-    with pytest.raises(KorolError, match="no DVC experiment named a, b"):
-        subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
-        experiment_metrics(tmp_path, {0: "a", 1: "b"}, tmp_path / "out", missing_ok=True)

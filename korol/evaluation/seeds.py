@@ -133,8 +133,8 @@ def _git(repo: Path, *args: str) -> str:
 def experiment_metrics(repo: Path, names: Mapping[int, str], into: Path, metrics: str = "metrics",
                        missing_ok: bool = False) -> dict[int, Path]:
     """Extract ``metrics/`` of each seed's DVC experiment (the newest of that name) into
-    ``into/<name>/`` and return ``{seed: folder}``; an experiment not found is an error (with
-    ``missing_ok``, only when none is found)."""
+    ``into/<name>/`` and return ``{seed: folder}``; an experiment not found is an error, or with
+    ``missing_ok`` left out."""
     refs: dict[str, tuple[int, str]] = {}
     listing = _git(repo, "for-each-ref", "refs/exps", "--format=%(refname) %(objectname) %(committerdate:unix)")
     for line in listing.splitlines():
@@ -143,7 +143,7 @@ def experiment_metrics(repo: Path, names: Mapping[int, str], into: Path, metrics
         if name not in refs or int(when) > refs[name][0]:
             refs[name] = (int(when), sha)
     absent = [n for n in names.values() if n not in refs]
-    if missing_ok and len(absent) < len(names):
+    if missing_ok:
         names = {seed: n for seed, n in names.items() if n in refs}
     elif absent:
         raise KorolError(f"no DVC experiment named {', '.join(absent)} in {repo} (dvc exp list shows "
