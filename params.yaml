@@ -145,6 +145,32 @@ methods:
     epochs: 240            # CPU scale: 1,200 steps = KOROL's 9,600 images (the reference: 1001)
     validate_every: 40
     closed_loop_replan_every: 1   # closed loop re-encodes every step, as an image policy runs
+  # Neural Dynamic Policies as the KOROL reference runs them (korol/methods/ndp.py; not in
+  # base.methods until measured here)
+  ndp-gt: &ndp
+    method: ndp
+    observation: gt
+    encoder: null
+    basis: 30              # Gaussian basis functions per state dimension
+    a_z: 25.0              # b_z = a_z / 4
+    dt: 0.01
+    hidden: [128, 256, 128]
+    output_scale: 1000.0   # the network's output x this, as the reference
+    horizon: null          # trajectory points fitted: null, the whole demo
+    lr: 1.0e-3
+    lr_decay: 0.9
+    lr_decay_every: 50     # epochs (the reference's door; tool 20, relocation and pen 100)
+    batch_size: 8
+    epochs: 1000
+    validate_every: 50
+  ndp-image:
+    <<: *ndp
+    observation: image
+    encoder: *encoder
+    horizon: 70            # the first 70 robot states, from the first frame's feature
+    lr_decay_every: 100
+    epochs: 3001           # the reference's door
+    validate_every: 100
   mean-plan:
     method: mean-plan      # trivial references, evaluated on the same cases
   nearest-demo:

@@ -1,0 +1,252 @@
+"""Neural Dynamic Policies (Bahl et al. 2020), the paper's "NDP w GT" and "NDP (image)" baselines,
+as the KOROL reference runs them (hychen-naza/KOROL ``Korol/baselines/NDP_*`` and
+``utils/dmp_layer.py``; ``../shared/notes/baselines.md``, "NDP"):
+
+* one dynamic movement primitive over the whole horizon per state dimension d of
+  s = [x, o] (robot state and ground-truth object state, or for the image variant the encoder's
+  feature of the first frame):
+
+      x' = -a_x x / tau,   z' = (a_z (b_z (g - y) - z) + f(x)) / tau,   y' = z / tau,
+      f(x) = (w . psi(x)) x (g - y0) / sum(psi(x)),   psi_i(x) = exp(-h_i (x - c_i)^2),
+
+  with N Gaussian bases, centres c = exp(-a_x linspace(0, 1, N)), widths h = N^1.5 / c / a_x,
+  b_z = a_z / 4 (critical damping), a_x = 1, tau = 1, x(0) = 1, y(0) = y0 = s_0, z(0) = 0.01;
+  explicit Euler with step dt in the reference's order (x first, psi at the new x, y advanced
+  with the old z), T points with y0 first (``dmp_rollout``);
+* an MLP (hidden 128, 256, 128, ReLU; the reference's initialisation) maps s_0 to the goal g (d)
+  and the weights w (d x N), its output times ``output_scale`` (1000);
+* trained on whole demo trajectories: the MSE over all T points and all dimensions (``gt``) or
+  over the robot part of the first ``horizon`` points (``image``, the encoder trained jointly);
+  Adam re-created every epoch, lr x ``lr_decay`` every ``lr_decay_every`` epochs, batches of 8
+  demos, an epoch one pass over the training demos;
+* executed open loop: the robot part of the DMP integrated from the first observation for the
+  whole episode, through the task's actuation.
+
+Departure: the reference's GT scripts make an epoch floor(demos / 8) batches of a fixed index
+range, so at 10 demos demos 8 and 9 are never trained on; here an epoch is every training demo
+once, in ceil(demos / 8) batches of near-equal size.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from pydantic import Field, model_validator
+from torch import nn
+
+from korol.atomic import write_csv
+from korol.checkpoint import save_checkpoint
+from korol.data.dct import model_input
+from korol.data.store import Store
+from korol.methods import Agent, EncoderSettings, FitRun, ImageInput, Method, Observation, Settings, register
+from korol.methods.korol import encode_observation, image_agent_parts
+from korol.models.encoder import ObjectEncoder
+
+__all__ = ["DmpNet", "NdpAgent", "NdpMethod", "NdpSettings", "dmp_rollout"]
+
+
+class NdpSettings(Settings):
+    observation: Literal["gt", "image"]  # gt: ground-truth object state; image: first frame's feature
+    encoder: EncoderSettings | None  # the image variant's encoder; null for gt
+    basis: int = Field(gt=0)  # N Gaussian basis functions per dimension
+    a_z: float = Field(gt=0)  # b_z = a_z / 4
+    dt: float = Field(gt=0)  # Euler step
+    hidden: tuple[int, ...] = Field(min_length=1)
+    output_scale: float = Field(gt=0)  # the network's output times this (the reference: 1000)
+    horizon: int | None = Field(gt=1)  # trajectory points fitted; null: the demos' length
+    lr: float = Field(gt=0)
+    lr_decay: float = Field(gt=0, le=1)
+    lr_decay_every: int = Field(gt=0)  # epochs
+    batch_size: int = Field(gt=0)
+    epochs: int = Field(gt=0)
+    validate_every: int = Field(gt=0)
+
+    @model_validator(mode="after")
+    def _encoder_iff_image(self) -> NdpSettings:
+        if (self.observation == "image") != (self.encoder is not None):
+            raise ValueError("encoder: set it for observation image, null for gt")
+        return self
+
+
+def dmp_rollout(y0: torch.Tensor, goal: torch.Tensor, w: torch.Tensor, points: int, a_z: float, dt: float,
+                a_x: float = 1.0, tau: float = 1.0, dy0: float = 0.01) -> torch.Tensor:
+    """Return the DMP trajectories ``(B, points, d)`` from y0 ``(B, d)`` to ``goal`` ``(B, d)``
+    with forcing weights ``w`` ``(B, d, N)``, integrated as the module docstring says (row 0 is y0)."""
+    n_basis = w.shape[-1]
+    c = torch.exp(-a_x * torch.linspace(0, 1, n_basis, dtype=y0.dtype, device=y0.device))
+    h = n_basis ** 1.5 / c / a_x
+    b_z = a_z / 4
+    y, z = y0, torch.full_like(y0, dy0 * tau)
+    x = torch.ones(y0.shape[0], 1, dtype=y0.dtype, device=y0.device)
+    out = [y]
+    for _ in range(points - 1):
+        x = x + (-a_x * x / tau) * dt
+        psi = torch.exp(-h * (x - c) ** 2)  # (B, N)
+        f = (w @ psi[:, :, None])[..., 0] * x * (goal - y0) / psi.sum(dim=1, keepdim=True)
+        dz = (a_z * (b_z * (goal - y) - z) + f) / tau
+        y, z = y + z / tau * dt, z + dz * dt
+        out.append(y)
+    return torch.stack(out, dim=1)
+
+
+class DmpNet(nn.Module):
+    """s_0 (B, d) -> (goal (B, d), w (B, d, N)): the reference's MLP and initialisation."""
+
+    def __init__(self, d: int, hidden: Sequence[int], n_basis: int, output_scale: float) -> None:
+        super().__init__()
+        self.d, self.n_basis, self.output_scale = d, n_basis, output_scale
+        layers: list[nn.Module] = []
+        width = d
+        for size in hidden:
+            linear = nn.Linear(width, size)
+            bound = 1.0 / np.sqrt(size)  # the reference's fanin_init reads weight.size(0), the output width
+            nn.init.uniform_(linear.weight, -bound, bound)
+            nn.init.constant_(linear.bias, 0.1)
+            layers += [linear, nn.ReLU()]
+            width = size
+        last = nn.Linear(width, d * n_basis + 2 * d)  # [g | w (d, N) | d unused], as the reference
+        nn.init.orthogonal_(last.weight)
+        nn.init.zeros_(last.bias)
+        self.net = nn.Sequential(*layers, last)
+
+    def forward(self, s0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        out = self.net(s0) * self.output_scale
+        d, n = self.d, self.n_basis
+        return out[:, :d], out[:, d:d * (n + 1)].reshape(-1, d, n)
+
+
+class NdpAgent(Agent):
+    """Plans the whole episode from the first observation: the DMP's robot part."""
+
+    def __init__(self, net: DmpNet, cfg: NdpSettings, n: int, encoder: ObjectEncoder | None = None,
+                 image: ImageInput | None = None, with_dct: bool = False) -> None:
+        self.net, self.cfg, self.n = net.eval(), cfg, n
+        self.encoder, self.image, self.with_dct = encoder, image, with_dct
+        self.needs = frozenset({"robot_state", "rgbd", "goal"} if encoder is not None
+                               else {"robot_state", "object_state"})
+
+    @torch.no_grad()
+    def plan_from(self, s0: torch.Tensor, points: int) -> np.ndarray:
+        goal, w = self.net(s0)
+        traj = dmp_rollout(s0, goal, w, points, self.cfg.a_z, self.cfg.dt)
+        return traj[0, :, : self.n].double().numpy()
+
+    @torch.no_grad()
+    def act(self, observations: Sequence[Observation], steps_left: int) -> np.ndarray:
+        now = observations[-1]
+        x = torch.from_numpy(np.asarray(now.robot_state, np.float32))
+        o = (encode_observation(self.encoder, now, self.with_dct) if self.encoder is not None
+             else torch.from_numpy(np.asarray(now.object_state, np.float32)))
+        return self.plan_from(torch.cat([x, o])[None], steps_left + 1)
+
+    def feature_encoder(self) -> tuple[ObjectEncoder, bool] | None:
+        return (self.encoder, self.with_dct) if self.encoder is not None else None
+
+
+@register
+class NdpMethod(Method):
+    name = "ndp"
+    Settings = NdpSettings
+
+    def fit(self, store: Store, run: FitRun) -> dict[str, float]:
+        from korol.training.korol import build_encoder, resolve_device
+
+        cfg: NdpSettings = run.settings
+        device = resolve_device(run.device)
+        torch.manual_seed(run.seed)
+        rng = np.random.default_rng(run.seed)
+        robot = store.read("robot_state")
+        n = robot.shape[1]
+        starts, ends = store.episode_starts, store.episode_ends
+        train = np.asarray(store.train_episodes)
+        points = int(cfg.horizon or (ends - starts).min())
+        points = min(points, int((ends - starts).min()))
+        frames = starts[:, None] + np.arange(points)[None]  # (E, T) frame indices of every episode
+        encoder = build_encoder(cfg.encoder, store).to(device) if cfg.encoder is not None else None
+        with_dct = cfg.encoder is not None and cfg.encoder.channels == "rgbd+dct"
+        if encoder is None:
+            states = np.concatenate([robot, store.read("object_state")], axis=1)
+            m = states.shape[1] - n
+        else:
+            rgbd = store.read("rgbd")
+            dct = store.read("dct") if with_dct else None
+            goal = store.read("goal") if store.has("goal") else None
+            states, m = robot, cfg.encoder.feature_size
+        net = DmpNet(n + m, cfg.hidden, cfg.basis, cfg.output_scale).to(device)
+        params = list(net.parameters()) + (list(encoder.parameters()) if encoder is not None else [])
+
+        def initial(episodes: np.ndarray, train_mode: bool) -> torch.Tensor:
+            first = starts[episodes]
+            x = torch.from_numpy(states[first]).to(device)
+            if encoder is None:
+                return x
+            encoder.train(train_mode)
+            images = torch.from_numpy(model_input(rgbd[first], dct[first] if dct is not None else None,
+                                                  with_dct=with_dct)).to(device)
+            g = torch.from_numpy(goal[first]).to(device) if goal is not None else None
+            return torch.cat([x, encoder(images, g)], dim=1)
+
+        def loss_of(episodes: np.ndarray) -> torch.Tensor:
+            s0 = initial(episodes, True)
+            g, w = net(s0)
+            traj = dmp_rollout(s0, g, w, points, cfg.a_z, cfg.dt)
+            target = torch.from_numpy(states[frames[episodes]]).to(device)  # (B, T, n or n + m)
+            dims = n if encoder is not None else n + m
+            return ((traj[..., :dims] - target[..., :dims]) ** 2).mean()
+
+        history: list[dict[str, float]] = []
+        lr = cfg.lr
+        for epoch in range(cfg.epochs):
+            if epoch and epoch % cfg.lr_decay_every == 0:
+                lr *= cfg.lr_decay
+            optimiser = torch.optim.Adam(params, lr=lr)  # re-created every epoch, as the reference
+            net.train()
+            order = rng.permutation(train)
+            if len(order) == 1:  # BatchNorm cannot train on a batch of one: two draws
+                order = np.repeat(order, 2)
+            losses = []
+            for batch in np.array_split(order, -(-len(order) // cfg.batch_size)):
+                loss = loss_of(batch)
+                optimiser.zero_grad()
+                loss.backward()
+                optimiser.step()
+                losses.append(loss.item())
+            if (epoch + 1) % cfg.validate_every == 0 or epoch + 1 == cfg.epochs:
+                agent = NdpAgent(net, cfg, n, encoder, None, with_dct)
+                history.append({"epoch": epoch + 1, "train_loss": float(np.mean(losses)),
+                                "val_plan_rms": _val_plan_rms(agent, store, robot, initial), "lr": lr})
+                run.tracker.log_metrics({k: v for k, v in history[-1].items() if k != "epoch"}, step=epoch + 1)
+                net.train()
+        if run.curves is not None:
+            write_csv(run.curves, history, ["epoch", "train_loss", "val_plan_rms", "lr"])
+        payload = {**run.header(store, self.name), "n": n, "m": m, "net": net.cpu().state_dict(),
+                   "points": points}
+        if encoder is not None:
+            payload.update(encoder=encoder.cpu().state_dict(), encoder_config=encoder.config,
+                           channels=cfg.encoder.channels, depth_clip=store.depth_clip)
+        save_checkpoint(run.out, payload)
+        return {"final_train_loss": history[-1]["train_loss"], "final_val_plan_rms": history[-1]["val_plan_rms"],
+                "epochs": cfg.epochs, "steps": cfg.epochs * -(-len(train) // cfg.batch_size), "points": points}
+
+    def load(self, payload: Mapping[str, Any], spec: Any) -> NdpAgent:
+        cfg = NdpSettings.model_validate(payload["settings"])
+        net = DmpNet(payload["n"] + payload["m"], cfg.hidden, cfg.basis, cfg.output_scale)
+        net.load_state_dict(payload["net"])
+        if "encoder" not in payload:
+            return NdpAgent(net, cfg, payload["n"])
+        encoder, image, with_dct = image_agent_parts(payload)
+        return NdpAgent(net, cfg, payload["n"], encoder, image, with_dct)
+
+
+@torch.no_grad()
+def _val_plan_rms(agent: NdpAgent, store: Store, robot: np.ndarray, initial) -> float:
+    """Mean RMS of the open-loop plan from each held-out episode's first frame against its demo."""
+    errors = []
+    for e in store.val_episodes:
+        start, end = int(store.episode_starts[e]), int(store.episode_ends[e])
+        planned = agent.plan_from(initial(np.array([e]), False), end - start)
+        errors.append(float(np.sqrt(np.mean((planned - robot[start:end]) ** 2))))
+    return float(np.mean(errors))
