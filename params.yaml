@@ -171,6 +171,40 @@ methods:
     lr_decay_every: 100
     epochs: 3001           # the reference's door
     validate_every: 100
+  # Diffusion Policy as the KOROL reference runs it (korol/methods/diffusion.py), at a CPU scale
+  # (not in base.methods until measured here): the reference's U-Net is 256/512/1024 wide (66 M
+  # parameters), its GT budget 1000 epochs at batch 256, its image budget 500 epochs at batch 8
+  dp-gt: &dp
+    method: diffusion-policy
+    observation: gt
+    encoder: null
+    obs_horizon: 2
+    pred_horizon: 16
+    action_horizon: 8
+    down_dims: [64, 128, 256]   # the reference: [256, 512, 1024]
+    kernel: 5
+    groups: 8
+    step_dim: 64           # the reference: 256
+    train_steps: 100
+    inference_steps: 100
+    lr: 1.0e-4
+    weight_decay: 1.0e-6
+    warmup_steps: 500
+    batch_size: 256
+    epochs: 1000
+    ema_warmup: false      # diffusers' default decay, as the reference's call gives
+    validate_every: 100
+  dp-image:
+    <<: *dp
+    observation: image
+    encoder:
+      <<: *encoder
+      channels: rgbd+dct   # the reference's: RGB-D + DCT, GroupNorm, a 512-d feature
+      norm: group
+      feature_size: 512
+    batch_size: 8
+    epochs: 20             # CPU scale (the reference: 500)
+    validate_every: 5
   mean-plan:
     method: mean-plan      # trivial references, evaluated on the same cases
   nearest-demo:

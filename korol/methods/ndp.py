@@ -39,9 +39,9 @@ from torch import nn
 
 from korol.atomic import write_csv
 from korol.checkpoint import save_checkpoint
-from korol.data.dct import model_input
 from korol.data.store import Store
 from korol.methods import Agent, EncoderSettings, FitRun, ImageInput, Method, Observation, Settings, register
+from korol.methods._fit import fit_inputs
 from korol.methods.korol import encode_observation, image_agent_parts
 from korol.models.encoder import ObjectEncoder
 
@@ -152,28 +152,17 @@ class NdpMethod(Method):
     Settings = NdpSettings
 
     def fit(self, store: Store, run: FitRun) -> dict[str, float]:
-        from korol.training.korol import build_encoder, resolve_device
-
         cfg: NdpSettings = run.settings
-        device = resolve_device(run.device)
-        torch.manual_seed(run.seed)
-        rng = np.random.default_rng(run.seed)
-        robot = store.read("robot_state")
-        n = robot.shape[1]
+        data = fit_inputs(store, run, cfg.encoder)
+        device, rng, robot, n, train, encoder = data.device, data.rng, data.robot, data.n, data.train, data.encoder
         starts, ends = store.episode_starts, store.episode_ends
-        train = np.asarray(store.train_episodes)
         points = int(cfg.horizon or (ends - starts).min())
         points = min(points, int((ends - starts).min()))
         frames = starts[:, None] + np.arange(points)[None]  # (E, T) frame indices of every episode
-        encoder = build_encoder(cfg.encoder, store).to(device) if cfg.encoder is not None else None
-        with_dct = cfg.encoder is not None and cfg.encoder.channels == "rgbd+dct"
         if encoder is None:
             states = np.concatenate([robot, store.read("object_state")], axis=1)
             m = states.shape[1] - n
         else:
-            rgbd = store.read("rgbd")
-            dct = store.read("dct") if with_dct else None
-            goal = store.read("goal") if store.has("goal") else None
             states, m = robot, cfg.encoder.feature_size
         net = DmpNet(n + m, cfg.hidden, cfg.basis, cfg.output_scale).to(device)
         params = list(net.parameters()) + (list(encoder.parameters()) if encoder is not None else [])
@@ -181,13 +170,7 @@ class NdpMethod(Method):
         def initial(episodes: np.ndarray, train_mode: bool) -> torch.Tensor:
             first = starts[episodes]
             x = torch.from_numpy(states[first]).to(device)
-            if encoder is None:
-                return x
-            encoder.train(train_mode)
-            images = torch.from_numpy(model_input(rgbd[first], dct[first] if dct is not None else None,
-                                                  with_dct=with_dct)).to(device)
-            g = torch.from_numpy(goal[first]).to(device) if goal is not None else None
-            return torch.cat([x, encoder(images, g)], dim=1)
+            return x if encoder is None else torch.cat([x, data.features(first, train_mode)], dim=1)
 
         def loss_of(episodes: np.ndarray) -> torch.Tensor:
             s0 = initial(episodes, True)
@@ -215,7 +198,7 @@ class NdpMethod(Method):
                 optimiser.step()
                 losses.append(loss.item())
             if (epoch + 1) % cfg.validate_every == 0 or epoch + 1 == cfg.epochs:
-                agent = NdpAgent(net, cfg, n, encoder, None, with_dct)
+                agent = NdpAgent(net, cfg, n, encoder, None, data.with_dct)
                 history.append({"epoch": epoch + 1, "train_loss": float(np.mean(losses)),
                                 "val_plan_rms": _val_plan_rms(agent, store, robot, initial), "lr": lr})
                 run.tracker.log_metrics({k: v for k, v in history[-1].items() if k != "epoch"}, step=epoch + 1)

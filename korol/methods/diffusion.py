@@ -1,0 +1,306 @@
+"""Diffusion Policy (Chi et al. 2023), the paper's "Diffusion Policy w GT" and "(image)"
+baselines, as the KOROL reference runs them (hychen-naza/KOROL ``Korol/baselines/Diffusion_*``;
+``../shared/notes/baselines.md``, "Diffusion Policy"):
+
+* a policy: from the last ``obs_horizon`` (2) observations it samples a chunk of
+  ``pred_horizon`` (16) states by DDPM (``train_steps`` noise levels, squaredcos_cap_v2 betas,
+  epsilon prediction, clipped samples; ``inference_steps`` at sampling) with the 1-D U-Net of
+  ``korol.models.unet1d`` conditioned on the flattened observations; the chunk's row 0 is the
+  current state and rows 1 .. ``action_horizon`` (8) go to the task's actuation, then it observes
+  again and samples the next chunk;
+* states are min-max normalised to [-1, 1] per dimension over the training frames;
+* ``gt``: observations and targets are s = [x, o] (robot and ground-truth object state);
+  ``image``: an observation is [f(y_t), x_t] with f an encoder trained jointly (the reference's
+  has GroupNorm and a 512-d feature), the targets the robot state alone;
+* trained on every window of every training demo (edges padded by repetition: 1 step before,
+  ``action_horizon - 1`` after), AdamW with a cosine schedule after ``warmup_steps``, an
+  exponential moving average of the weights used for sampling (``ema_warmup`` false: diffusers'
+  decay min((1 + s) / (10 + s), 0.9999), which is what the reference's call gives; true: the
+  original's 1 - (1 + s)^-0.75).
+
+Departures: the GT variant observes the measured object state at each chunk (the reference feeds
+back the object part of its own previous chunk); sampling noise is re-seeded at every episode's
+start, so a case's outcome does not depend on which worker ran it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from pydantic import Field, model_validator
+
+from korol.atomic import write_csv
+from korol.checkpoint import save_checkpoint
+from korol.data.store import Store
+from korol.methods import Agent, EncoderSettings, FitRun, ImageInput, Method, Observation, Settings, register
+from korol.methods._fit import fit_inputs
+from korol.methods.korol import encode_observation, image_agent_parts
+from korol.models.encoder import ObjectEncoder
+from korol.models.unet1d import ConditionalUnet1D
+
+__all__ = ["DpAgent", "DpMethod", "DpSettings", "MinMax", "window_targets"]
+
+
+class DpSettings(Settings):
+    observation: Literal["gt", "image"]
+    encoder: EncoderSettings | None  # the image variant's (the reference: GroupNorm, feature 512)
+    obs_horizon: int = Field(gt=0)
+    pred_horizon: int = Field(gt=1)
+    action_horizon: int = Field(gt=0)
+    down_dims: tuple[int, ...] = Field(min_length=1)
+    kernel: int = Field(gt=0)
+    groups: int = Field(gt=0)
+    step_dim: int = Field(gt=2)
+    train_steps: int = Field(gt=1)  # DDPM noise levels
+    inference_steps: int = Field(gt=0)  # denoising steps when sampling
+    lr: float = Field(gt=0)
+    weight_decay: float = Field(ge=0)
+    warmup_steps: int = Field(ge=0)
+    batch_size: int = Field(gt=0)
+    epochs: int = Field(gt=0)  # passes over all training windows
+    ema_warmup: bool
+    validate_every: int = Field(gt=0)
+
+    @model_validator(mode="after")
+    def _consistent(self) -> DpSettings:
+        if (self.observation == "image") != (self.encoder is not None):
+            raise ValueError("encoder: set it for observation image, null for gt")
+        if self.action_horizon >= self.pred_horizon:
+            raise ValueError("action_horizon: must be below pred_horizon (row 0 is the current state)")
+        if self.pred_horizon % 2 ** (len(self.down_dims) - 1):
+            raise ValueError(f"pred_horizon: must be divisible by 2^(levels - 1) = {2 ** (len(self.down_dims) - 1)}")
+        if self.inference_steps > self.train_steps:
+            raise ValueError("inference_steps: at most train_steps")
+        return self
+
+
+class MinMax(torch.nn.Module):
+    """Per-dimension min-max scaling to [-1, 1] (a constant dimension maps to 0)."""
+
+    def __init__(self, low: np.ndarray, high: np.ndarray) -> None:
+        super().__init__()
+        self.register_buffer("low", torch.as_tensor(low, dtype=torch.float32))
+        self.register_buffer("span", torch.as_tensor(np.where(high - low > 1e-8, high - low, 1.0), dtype=torch.float32))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.low) / self.span * 2 - 1
+
+    def inverse(self, y: torch.Tensor) -> torch.Tensor:
+        return (y + 1) / 2 * self.span + self.low
+
+
+def window_targets(length: int, obs_horizon: int, pred_horizon: int, action_horizon: int) -> tuple[np.ndarray, np.ndarray]:
+    """Return the frame offsets within one episode of every training window: observation frames
+    ``(W, obs_horizon)`` and target frames ``(W, pred_horizon)``, W = length - action_horizon + 1
+    current steps t (the reference's padding: obs_horizon - 1 before, action_horizon - 1 after),
+    edges repeated. The targets start at the current state t."""
+    t = np.arange(0, length - action_horizon + 1)
+    obs = np.clip(t[:, None] + np.arange(-obs_horizon + 1, 1)[None], 0, length - 1)
+    target = np.clip(t[:, None] + np.arange(pred_horizon)[None], 0, length - 1)
+    return obs, target
+
+
+def _scheduler(cfg: DpSettings):
+    from diffusers import DDPMScheduler
+
+    return DDPMScheduler(num_train_timesteps=cfg.train_steps, beta_schedule="squaredcos_cap_v2", clip_sample=True,
+                         prediction_type="epsilon")
+
+
+class DpAgent(Agent):
+    """Samples a chunk from the last observations; executes ``action_horizon`` of it."""
+
+    kind = "policy"
+
+    def __init__(self, net: ConditionalUnet1D, cfg: DpSettings, n: int, obs_scale: MinMax, target_scale: MinMax,
+                 encoder: ObjectEncoder | None = None, image: ImageInput | None = None, with_dct: bool = False,
+                 seed: int = 0) -> None:
+        self.net, self.cfg, self.n = net.eval(), cfg, n
+        self.obs_scale, self.target_scale = obs_scale, target_scale
+        self.encoder, self.image, self.with_dct, self.seed = encoder, image, with_dct, seed
+        self.history = cfg.obs_horizon
+        self.needs = frozenset({"robot_state", "rgbd", "goal"} if encoder is not None
+                               else {"robot_state", "object_state"})
+        self.scheduler = _scheduler(cfg)
+        self.scheduler.set_timesteps(cfg.inference_steps)
+        self.generator = torch.Generator().manual_seed(seed)
+
+    def reset(self) -> None:
+        self.generator = torch.Generator().manual_seed(self.seed)
+
+    def _observation(self, obs: Observation) -> torch.Tensor:
+        x = torch.from_numpy(np.asarray(obs.robot_state, np.float32))
+        if self.encoder is None:
+            return self.obs_scale(torch.cat([x, torch.from_numpy(np.asarray(obs.object_state, np.float32))]))
+        return torch.cat([encode_observation(self.encoder, obs, self.with_dct), self.obs_scale(x)])
+
+    @torch.no_grad()
+    def sample(self, cond: torch.Tensor) -> torch.Tensor:
+        """Return one denoised chunk (pred_horizon, D) in state units for the condition (1, c)."""
+        dim = self.target_scale.low.shape[0]
+        a = torch.randn((1, self.cfg.pred_horizon, dim), generator=self.generator)
+        for k in self.scheduler.timesteps:
+            eps = self.net(a, k, cond)
+            a = self.scheduler.step(eps, k, a, generator=self.generator).prev_sample
+        return self.target_scale.inverse(a[0])
+
+    @torch.no_grad()
+    def act(self, observations: Sequence[Observation], steps_left: int) -> np.ndarray:
+        seen = list(observations)[-self.cfg.obs_horizon:]
+        seen = [seen[0]] * (self.cfg.obs_horizon - len(seen)) + seen  # the first one repeated at the start
+        cond = torch.cat([self._observation(o) for o in seen])[None]
+        chunk = self.sample(cond)[:, : self.n]
+        k = min(self.cfg.action_horizon, steps_left)
+        return chunk[: k + 1].double().numpy()
+
+    def feature_encoder(self) -> tuple[ObjectEncoder, bool] | None:
+        return (self.encoder, self.with_dct) if self.encoder is not None else None
+
+
+def _ema(cfg: DpSettings, params):
+    from diffusers.training_utils import EMAModel
+
+    if cfg.ema_warmup:
+        return EMAModel(params, use_ema_warmup=True, power=0.75)
+    return EMAModel(params)  # min((1 + step) / (10 + step), 0.9999)
+
+
+@register
+class DpMethod(Method):
+    name = "diffusion-policy"
+    Settings = DpSettings
+
+    def fit(self, store: Store, run: FitRun) -> dict[str, float]:
+        from diffusers.optimization import get_scheduler
+
+        cfg: DpSettings = run.settings
+        data = fit_inputs(store, run, cfg.encoder)
+        device, rng, robot, n, train, encoder = data.device, data.rng, data.robot, data.n, data.train, data.encoder
+        starts, ends = store.episode_starts, store.episode_ends
+        train_frames = np.concatenate([np.arange(starts[e], ends[e]) for e in train])
+        if encoder is None:
+            states = np.concatenate([robot, store.read("object_state")], axis=1)
+            obs_scale = target_scale = MinMax(states[train_frames].min(0), states[train_frames].max(0))
+            obs_dim = states.shape[1]
+        else:
+            states = robot
+            obs_scale = target_scale = MinMax(robot[train_frames].min(0), robot[train_frames].max(0))
+            obs_dim = n + cfg.encoder.feature_size
+        dim = states.shape[1]
+        net = ConditionalUnet1D(dim, obs_dim * cfg.obs_horizon, cfg.down_dims, cfg.kernel, cfg.groups,
+                                cfg.step_dim).to(device)
+        def windows(episodes) -> tuple[np.ndarray, np.ndarray]:  # store frame indices of every window
+            pairs = [window_targets(int(ends[e] - starts[e]), cfg.obs_horizon, cfg.pred_horizon, cfg.action_horizon)
+                     for e in episodes]
+            return (np.concatenate([o + starts[e] for (o, _), e in zip(pairs, episodes)]),
+                    np.concatenate([t + starts[e] for (_, t), e in zip(pairs, episodes)]))
+
+        obs_frames, target_frames = windows(train)
+        val_windows = windows(np.asarray(store.val_episodes))
+        modules = [net] + ([encoder] if encoder is not None else [])
+        params = [p for m in modules for p in m.parameters()]
+        optimiser = torch.optim.AdamW(params, lr=cfg.lr, weight_decay=cfg.weight_decay)
+        batches = -(-len(obs_frames) // cfg.batch_size)
+        lr_schedule = get_scheduler("cosine", optimizer=optimiser, num_warmup_steps=cfg.warmup_steps,
+                                    num_training_steps=batches * cfg.epochs)
+        ema = _ema(cfg, params)
+        noise_scheduler = _scheduler(cfg)
+        scale_obs, scale_target = obs_scale.to(device), target_scale.to(device)
+
+        def condition(frames: np.ndarray, train_mode: bool) -> torch.Tensor:  # (B, obs_horizon) -> (B, c)
+            if encoder is None:
+                return scale_obs(torch.from_numpy(states[frames]).to(device)).flatten(1)
+            flat = frames.reshape(-1)
+            feats = data.features(flat, train_mode)
+            x = scale_obs(torch.from_numpy(robot[flat]).to(device))
+            return torch.cat([feats, x], dim=1).view(len(frames), -1)
+
+        def loss_of(obs_f: np.ndarray, target_f: np.ndarray, train_mode: bool,
+                    generator: torch.Generator | None = None) -> torch.Tensor:
+            cond = condition(obs_f, train_mode)
+            target = scale_target(torch.from_numpy(states[target_f]).to(device))
+            noise = torch.randn(target.shape, generator=generator).to(device)
+            k = torch.randint(0, cfg.train_steps, (len(obs_f),), generator=generator).to(device)
+            noisy = noise_scheduler.add_noise(target, noise, k)
+            return ((net(noisy, k, cond) - noise) ** 2).mean()
+
+        history: list[dict[str, float]] = []
+        step = 0
+        for epoch in range(1, cfg.epochs + 1):
+            net.train()
+            losses = []
+            order = rng.permutation(len(obs_frames))
+            for start in range(0, len(order), cfg.batch_size):
+                rows = order[start:start + cfg.batch_size]
+                if encoder is not None and len(rows) == 1:
+                    continue  # BatchNorm, if any, cannot train on one window
+                loss = loss_of(obs_frames[rows], target_frames[rows], True)
+                optimiser.zero_grad()
+                loss.backward()
+                optimiser.step()
+                lr_schedule.step()
+                ema.step(params)
+                step += 1
+                losses.append(loss.item())
+            if epoch % cfg.validate_every == 0 or epoch == cfg.epochs:
+                history.append({"epoch": epoch, "train_loss": float(np.mean(losses)), "lr": lr_schedule.get_last_lr()[0],
+                                "val_loss": _val_loss(val_windows, cfg.batch_size, loss_of, net, ema, params)})
+                run.tracker.log_metrics({k: v for k, v in history[-1].items() if k != "epoch"}, step=epoch)
+        if run.curves is not None:
+            write_csv(run.curves, history, ["epoch", "train_loss", "val_loss", "lr"])
+        ema.copy_to(params)  # the checkpoint holds the averaged weights, which sampling uses
+        payload = {**run.header(store, self.name), "n": n, "dim": dim, "obs_dim": obs_dim,
+                   "net": net.cpu().state_dict(), "obs_scale": obs_scale.cpu().state_dict(),
+                   "target_scale": target_scale.cpu().state_dict()}
+        if encoder is not None:
+            payload.update(encoder=encoder.cpu().state_dict(), encoder_config=encoder.config,
+                           channels=cfg.encoder.channels, depth_clip=store.depth_clip)
+        save_checkpoint(run.out, payload)
+        return {"final_train_loss": history[-1]["train_loss"], "final_val_loss": history[-1]["val_loss"],
+                "epochs": cfg.epochs, "steps": step, "windows": len(obs_frames),
+                "parameters": sum(p.numel() for p in net.parameters())}
+
+    def load(self, payload: Mapping[str, Any], spec: Any) -> DpAgent:
+        cfg = DpSettings.model_validate(payload["settings"])
+        net = ConditionalUnet1D(payload["dim"], payload["obs_dim"] * cfg.obs_horizon, cfg.down_dims, cfg.kernel,
+                                cfg.groups, cfg.step_dim)
+        net.load_state_dict(payload["net"])
+        obs_scale = _minmax(payload["obs_scale"])
+        target_scale = _minmax(payload["target_scale"])
+        if "encoder" not in payload:
+            return DpAgent(net, cfg, payload["n"], obs_scale, target_scale, seed=int(payload["seed"]))
+        encoder, image, with_dct = image_agent_parts(payload)
+        return DpAgent(net, cfg, payload["n"], obs_scale, target_scale, encoder, image, with_dct,
+                       seed=int(payload["seed"]))
+
+
+def _minmax(state: Mapping[str, torch.Tensor]) -> MinMax:
+    low = state["low"].numpy()
+    scale = MinMax(low, low + state["span"].numpy())
+    scale.load_state_dict(state)
+    return scale
+
+
+@torch.no_grad()
+def _val_loss(val_windows: tuple[np.ndarray, np.ndarray], batch: int, loss_of, net, ema, params,
+              most: int = 256) -> float:
+    """The denoising loss of the EMA weights on (an evenly spaced subset of at most ``most``)
+    windows of the held-out demos, with noise and noise levels drawn from a fixed seed, so that
+    two calls on the same weights agree."""
+    backup = [p.detach().clone() for p in params]
+    ema.copy_to(params)
+    net.eval()
+    obs_f, target_f = val_windows
+    pick = np.linspace(0, len(obs_f) - 1, min(most, len(obs_f))).astype(int)
+    generator = torch.Generator().manual_seed(0)
+    total = 0.0
+    for start in range(0, len(pick), batch):
+        rows = pick[start:start + batch]
+        total += loss_of(obs_f[rows], target_f[rows], False, generator).item() * len(rows)
+    for p, b in zip(params, backup):
+        p.copy_(b)
+    net.train()
+    return total / len(pick)
