@@ -23,7 +23,7 @@ the rollout of a Koopman operator K that is refitted on its features every M epo
 * ``first_frame_fraction`` of each batch's windows start at an episode's first frame (t0 = 0),
   the rest uniformly over all windows, as the reference samples them all (fraction 0). Execution
   plans only from the first frame, while a window from later in the episode can mostly be
-  predicted from the robot state alone (README, "KOROL training on a CPU budget", has the
+  predicted from the robot state alone (docs/training.md, "KOROL training on a CPU budget", has the
   measurements behind this and the default profile's lr and ridge).
 * Every ``validate_every`` epochs (and the last) also records ``val_loss`` and ``val_plan_rms``:
   the RMS robot-state error of the plan rolled out from each held-out episode's first frame over
