@@ -85,6 +85,7 @@ def load_profile(path: str | Path, params_path: str | Path = "params.yaml", extr
     ``extra`` overrides go after the file's (a smaller try: ``base.tasks=[door]``), and ``seeds``
     keeps only those of the file's seeds."""
     from korol.methods import resolve_variant
+    from korol.tasks import list_tasks
 
     path = Path(path)
     if not path.is_file():
@@ -123,5 +124,5 @@ def load_profile(path: str | Path, params_path: str | Path = "params.yaml", extr
         touched = {o.split(".")[1].split("=")[0] for o in overrides + swept if o.startswith("methods.")}
         for variant in sorted(set(params.base.methods) | touched):
             for task in params.base.tasks:
-                resolve_variant(params, variant, task)
+                resolve_variant(params, variant, task, known_tasks=list_tasks())
     return profile

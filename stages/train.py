@@ -28,12 +28,12 @@ def train(
     from korol.atomic import check_writable, write_json
     from korol.data.store import open_store
     from korol.methods import make_run, resolve_variant
-    from korol.tasks import get_task
+    from korol.tasks import get_task, list_tasks
     from korol.tracking import make_tracker
 
     p = read_params(params, set_)
     get_task(task)
-    variant = resolve_variant(p, method, task)  # checked before any work
+    variant = resolve_variant(p, method, task, known_tasks=list_tasks())  # checked before any work
     if out is not None:  # derived outputs follow --out, so an ablation never overwrites the pipeline's
         metrics = metrics or out.with_name(f"{out.stem}_train.json")
         plots = plots or out.with_name(f"{out.stem}_curves")

@@ -106,18 +106,17 @@ def test_missing_file_and_broken_yaml(tmp_path: Path) -> None:
     assert "not valid YAML" in _one_line_error(bad)
 
 
-def test_the_paper_profile_of_the_makefile_is_valid_params(repo: Path) -> None:
-    """``make repro-paper`` passes its ``-S`` overrides to dvc: they must name real keys."""
-    import re
+def test_the_paper_profile_is_the_papers_scale_on_the_reference_schedule(repo: Path) -> None:
+    """``make repro-paper`` runs profiles/paper.yaml (korol.profiles): the paper's images, demos and
+    cases, and KOROL on the reference's schedule, where the CPU profile departs from it."""
+    from korol.profiles import load_profile
 
-    text = (repo / "Makefile").read_text().replace("\\\n", " ")
-    line = next(ln for ln in text.splitlines() if ln.startswith("PAPER_PARAMS"))
-    overrides = re.findall(r"-S (\S+)", line)
-    assert len(overrides) >= 10
-    p = load_params(repo / "params.yaml", [*overrides, "base.seed=4"])
-    assert p.generate_demos.image_size == 256 and p.generate_demos.num_demos == 200
-    k = resolve_variant(p, "korol").settings
-    assert k.epochs == 300 and p.evaluate.cases == 200
-    # the reference's training, where the CPU profile departs from it (params.yaml, methods.korol)
-    assert (k.lr, k.ridge, k.first_frame_fraction) == (1e-4, 0, 0)
+    assert "profiles/$(PROFILE).yaml" in (repo / "Makefile").read_text()
+    profile = load_profile(repo / "profiles" / "paper.yaml", repo / "params.yaml")
+    p = load_params(repo / "params.yaml", [*profile.overrides, "base.seed=4"])
+    train = p.generate_demos.num_demos - round(p.build_dataset.val_fraction * p.generate_demos.num_demos)
+    assert p.generate_demos.image_size == 256 and train == 200 and p.evaluate.cases == 200
+    assert profile.seeds == (0, 1, 2, 3, 4) and "korol-reference" in p.base.methods
+    k = resolve_variant(p, "korol-reference", "door").settings
+    assert (k.lr, k.ridge, k.first_frame_fraction, k.sampling, k.epochs) == (1e-4, 0, 0, "demos", 201)
     assert (k.loss_weights, k.select, k.encoder.channels) == ("none", "last", "rgbd+dct")

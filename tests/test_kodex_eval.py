@@ -141,7 +141,7 @@ def test_evaluate_kodex_end_to_end_and_workers_match_serial(door_models, repo: P
 def test_unknown_method_and_missing_model_are_one_line_errors(repo: Path, tmp_path: Path) -> None:
     runner = CliRunner()
     result = runner.invoke(app, ["evaluate", "--task", "door", "--method", "bc", *_params(repo)])
-    assert result.exit_code == 2 and "no variant 'bc' in methods (known: bc-gt, bc-image, kodex" in result.output
+    assert result.exit_code == 2 and "no variant 'bc' in methods (known: bc-gt, bc-image, dp-gt" in result.output
     result = runner.invoke(app, ["evaluate", "--task", "door", "--method", "kodex", *_params(repo),
                                  "--set", "methods.kodex.method=kodx"])
     assert result.exit_code == 2 and "methods.kodex.method: unknown method 'kodx'; known methods: bc," in result.output

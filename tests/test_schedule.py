@@ -127,3 +127,15 @@ def test_the_trainer_follows_the_schedule(blob_store, tmp_path: Path) -> None:
     assert [float(r["lr"]) for r in rows[1:]] == pytest.approx([1e-4 * 0.5 ** (e // 2) for e in range(5)])
     assert [int(r["epoch"]) for r in rows if float(r["refit"])] == [0, 3, 5]  # before, after e = 2 and 4
     assert metrics["refits"] == 3 and metrics["epochs"] == 5
+
+
+def test_per_task_settings_name_known_tasks_and_valid_keys() -> None:
+    from korol.config import ConfigError
+    from korol.tasks import list_tasks
+
+    params = load_params(REPO / "params.yaml", ["methods.korol-reference.per_task.dor.epochs=3"])
+    with pytest.raises(ConfigError, match=r"methods\.korol-reference\.per_task\.dor: unknown task"):
+        resolve_variant(params, "korol-reference", known_tasks=list_tasks())
+    params = load_params(REPO / "params.yaml", ["methods.korol-reference.per_task.tool.epoks=3"])
+    with pytest.raises(ConfigError, match=r"per_task\.tool\.epoks: unknown key \(did you mean epochs\?\)"):
+        resolve_variant(params, "korol-reference", "door")

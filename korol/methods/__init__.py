@@ -227,14 +227,17 @@ class Variant:
     closed_loop_replan_every: int | None = None
 
 
-def resolve_variant(params: Any, name: str, task: str | None = None, source: str | None = None) -> Variant:
+def resolve_variant(params: Any, name: str, task: str | None = None, source: str | None = None,
+                    known_tasks: Sequence[str] | None = None) -> Variant:
     """Return variant ``name`` of the params' ``methods:`` map, its settings validated by its
     method's ``Settings``; every error is one line naming ``methods.<name>.<key>`` and the params
     file (``source``, default: the one ``params`` was read from).
 
     An entry's ``per_task`` map holds settings that differ by task (the reference's schedule
     trains door 201 epochs and relocation 501): with ``task`` given, that task's entry is merged
-    over the variant's settings. Every task's merged settings are validated either way."""
+    over the variant's settings. Every task's merged settings are validated either way, and with
+    ``known_tasks`` the ``per_task`` names too (the stages pass the registry's; this module does
+    not import the task registry, so that a variant's code closure stays free of it)."""
     source = source or getattr(params, "source", "params.yaml")
     entries = params.methods
     if name not in entries:
@@ -258,12 +261,10 @@ def resolve_variant(params: Any, name: str, task: str | None = None, source: str
     per_task = entry.get("per_task") or {}
     if not isinstance(per_task, Mapping) or not all(isinstance(v, Mapping) for v in per_task.values()):
         raise ConfigError(f"{source}: methods.{name}.per_task: expected a map of task -> settings")
-    from korol.tasks import list_tasks
-
     for other in per_task:
-        if other not in list_tasks():
+        if known_tasks is not None and other not in known_tasks:
             raise ConfigError(f"{source}: methods.{name}.per_task.{other}: unknown task "
-                              f"(known: {', '.join(list_tasks())})")
+                              f"(known: {', '.join(known_tasks)})")
     settings = _validated(method, raw, f"methods.{name}", source)
     for other, over in per_task.items():
         task_settings = _validated(method, _merged(raw, over), f"methods.{name}.per_task.{other}", source)

@@ -79,7 +79,9 @@ def variant_code(params: Any, name: str) -> dict[str, Any]:
     """Return the variant's method, settings and the sha256 of every module its method imports."""
     from korol.methods import resolve_variant
 
-    variant = resolve_variant(params, name)
+    from korol.tasks import list_tasks
+
+    variant = resolve_variant(params, name, known_tasks=list_tasks())
     per_task = {t: resolve_variant(params, name, t).settings.model_dump(mode="json")
                 for t in params.methods[name].get("per_task") or {}}
     module = type(variant.method).__module__
