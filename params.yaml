@@ -60,16 +60,29 @@ methods:
       feature_size: 8
       backbone: resnet18
       channels: rgbd       # rgbd | rgbd+dct (the paper's; here no better: door 76 -> 88%, insertion 58 -> 62% without)
+      stages: 4            # 3: stop at the 256-channel stage, as the reference's CAM network does
+      head: mlp            # mlp: pooled -> 128 -> ReLU -> feature | linear: one layer (an exact CAM)
+      norm: batch          # batch: BatchNorm, as the reference | group: GroupNorm, the same in train and eval
     horizon: 40
     batch_size: 8
     epochs: 60
+    sampling: windows      # an epoch: iterations_per_epoch batches over all windows | demos: the reference's
     iterations_per_epoch: 20
+    passes: 1              # sampling demos only: passes over the demos per epoch, one window each
     refit_every: 20        # M of Algorithm 1; 0: fit K once before training only
+    refit_offset: 0        # refit after c epochs when (c - offset) % M == 0; the reference: 1
     first_frame_fraction: 0.5   # windows per batch starting at t0 = 0, where execution plans from
     lr: 1.0e-3             # the paper's 1e-4 barely moves f_theta in 600 steps
+    lr_schedule: linear    # linear: to lr * lr_final_fraction | step: lr * lr_decay ** (epoch // lr_decay_every)
     lr_final_fraction: 0.1
+    lr_decay: 0.9          # step only
+    lr_decay_every: 10     # step only
+    optimiser_per_epoch: false   # re-create Adam every epoch, as the reference does
     ridge: 1.0e-3          # K = A pinv(G + ridge I), for KOROL and KODex alike; the reference: 0
+    loss: sum              # sum over steps and dims, mean over windows | reference: its 0.05 * sum of L1 means
     loss_weights: std      # none: the reference's L1 | std: each robot-state dim over its std (insertion 34% -> 58%)
+    feature_loss_every: 0  # k > 0: also match K's object part to f_theta's feature every k steps (reference door: 10)
+    validate_every: 1      # epochs between validations (held-out loss and plan error; the last epoch always)
     select: last           # last: the last epoch; best: the epoch with the lowest val_plan_rms
   # the paper's ablation "no refit of K" (M = infinity): KOROL's settings, K fitted once before
   # training. Not in base.methods (a run costs what korol's does): korol-stage train --task door
@@ -77,6 +90,37 @@ methods:
   korol-no-refit:
     <<: *korol
     refit_every: 0
+  # KOROL as the reference code trains it (hychen-naza/KOROL Korol/<Task>_optimal_feature_training.py;
+  # korol/training/schedule.py): an epoch is one window per demo (25 steps of 8 at 200 demos),
+  # lr 1e-4 x0.9 every 10 epochs with Adam re-created every epoch, K fitted before training and
+  # refitted after epochs 51, 101, ... by A pinv(G), the L1 loss summed, the last epoch kept.
+  # Not in base.methods of the default profile (profiles/paper-10.yaml runs it).
+  korol-reference:
+    <<: *korol
+    encoder:
+      <<: *encoder
+      channels: rgbd       # tool, relocation, pen; door: rgbd+dct (per_task)
+    epochs: 201
+    sampling: demos
+    passes: 1
+    refit_every: 50
+    refit_offset: 1
+    first_frame_fraction: 0
+    lr: 1.0e-4
+    lr_schedule: step
+    lr_decay: 0.9
+    lr_decay_every: 10
+    optimiser_per_epoch: true
+    ridge: 0
+    loss: reference
+    loss_weights: none
+    validate_every: 10     # the reference validates never; here its curves every 10 epochs
+    select: last
+    per_task:              # where the reference's scripts differ by task
+      door: {feature_loss_every: 10, encoder: {channels: rgbd+dct}}   # 5 frames per window, each encoded alone
+      tool: {epochs: 251}
+      relocation: {epochs: 501}
+      reorientation: {epochs: 16, passes: 10, lr_decay_every: 1, refit_every: 5}
   # Behavior Cloning as the KOROL reference runs it (../shared/notes/baselines.md, "BC")
   bc-gt:
     method: bc
@@ -101,6 +145,66 @@ methods:
     epochs: 240            # CPU scale: 1,200 steps = KOROL's 9,600 images (the reference: 1001)
     validate_every: 40
     closed_loop_replan_every: 1   # closed loop re-encodes every step, as an image policy runs
+  # Neural Dynamic Policies as the KOROL reference runs them (korol/methods/ndp.py; not in
+  # base.methods until measured here)
+  ndp-gt: &ndp
+    method: ndp
+    observation: gt
+    encoder: null
+    basis: 30              # Gaussian basis functions per state dimension
+    a_z: 25.0              # b_z = a_z / 4
+    dt: 0.01
+    hidden: [128, 256, 128]
+    output_scale: 1000.0   # the network's output x this, as the reference
+    horizon: null          # trajectory points fitted: null, the whole demo
+    lr: 1.0e-3
+    lr_decay: 0.9
+    lr_decay_every: 50     # epochs (the reference's door; tool 20, relocation and pen 100)
+    batch_size: 8
+    epochs: 1000
+    validate_every: 50
+  ndp-image:
+    <<: *ndp
+    observation: image
+    encoder: *encoder
+    horizon: 70            # the first 70 robot states, from the first frame's feature
+    lr_decay_every: 100
+    epochs: 3001           # the reference's door
+    validate_every: 100
+  # Diffusion Policy as the KOROL reference runs it (korol/methods/diffusion.py), at a CPU scale
+  # (not in base.methods until measured here): the reference's U-Net is 256/512/1024 wide (66 M
+  # parameters), its GT budget 1000 epochs at batch 256, its image budget 500 epochs at batch 8
+  dp-gt: &dp
+    method: diffusion-policy
+    observation: gt
+    encoder: null
+    obs_horizon: 2
+    pred_horizon: 16
+    action_horizon: 8
+    down_dims: [64, 128, 256]   # the reference: [256, 512, 1024]
+    kernel: 5
+    groups: 8
+    step_dim: 64           # the reference: 256
+    train_steps: 100
+    inference_steps: 100
+    lr: 1.0e-4
+    weight_decay: 1.0e-6
+    warmup_steps: 500
+    batch_size: 256
+    epochs: 1000
+    ema_warmup: false      # diffusers' default decay, as the reference's call gives
+    validate_every: 100
+  dp-image:
+    <<: *dp
+    observation: image
+    encoder:
+      <<: *encoder
+      channels: rgbd+dct   # the reference's: RGB-D + DCT, GroupNorm, a 512-d feature
+      norm: group
+      feature_size: 512
+    batch_size: 8
+    epochs: 20             # CPU scale (the reference: 500)
+    validate_every: 5
   mean-plan:
     method: mean-plan      # trivial references, evaluated on the same cases
   nearest-demo:
