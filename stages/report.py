@@ -31,7 +31,7 @@ def report(
     from korol.tasks import get_task
 
     if profile is not None:
-        _profile_report(profile, params, out)
+        _profile_report(profile, params, out, set_ or ())
         return
     p = read_params(params, set_)
     tasks = list(p.base.tasks)
@@ -54,7 +54,7 @@ def report(
                f"{out / 'results.csv'}, {chart}" + (f", {loss_chart}" if korol_curves else "") + (f"; rewrote the block in {readme}" if readme else ""))
 
 
-def _profile_report(path: Path, params: Path, out: Path) -> None:
+def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] = ()) -> None:
     import tempfile
 
     from korol.config import load_params
@@ -62,7 +62,7 @@ def _profile_report(path: Path, params: Path, out: Path) -> None:
     from korol.evaluation import seeds
     from korol.profiles import load_profile
 
-    prof = load_profile(path, params)
+    prof = load_profile(path, params, extra=extra)  # --set as the experiments got it (base.tasks=[door])
     p = load_params(params, prof.overrides)
     demos = p.generate_demos.num_demos - round(p.build_dataset.val_fraction * p.generate_demos.num_demos)
     rows, found = [], set()
@@ -84,7 +84,7 @@ def _profile_report(path: Path, params: Path, out: Path) -> None:
     out.mkdir(parents=True, exist_ok=True)
     (out / f"{prof.name}.md").write_text(text)
     seeds.write_csv(rows, out / f"{prof.name}.csv")
-    typer.echo(f"{prof.name}: {len(rows)} rows over seeds {', '.join(map(str, prof.seeds))} -> "
+    typer.echo(f"{prof.name}: {len(rows)} rows from {len(found)} experiments -> "
                f"{out / (prof.name + '.md')}, {out / (prof.name + '.csv')}")
 
 
