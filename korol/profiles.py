@@ -50,14 +50,16 @@ class Profile:
     def experiment_name(self, seed: int, point: str = "") -> str:
         return f"{self.name}-{point.replace('=', '')}-seed{seed}" if point else f"{self.name}-seed{seed}"
 
+    def runs(self) -> list[tuple[str, int, str, tuple[str, ...]]]:
+        """Each experiment, swept value by swept value: (point label, seed, name, overrides)."""
+        return [(point, seed, self.experiment_name(seed, point), self.overrides + swept)
+                for point, swept in self.points() for seed in self.seeds]
+
     def commands(self, queue: bool) -> list[list[str]]:
-        """The ``dvc exp run`` command line of each swept value and seed."""
-        out = []
-        for point, extra in self.points():
-            flags = [arg for o in self.overrides + extra for arg in ("-S", o)]
-            out += [["dvc", "exp", "run", *(["--queue"] if queue else []), "-n", self.experiment_name(seed, point),
-                     *flags, "-S", f"base.seed={seed}"] for seed in self.seeds]
-        return out
+        """The ``dvc exp run`` command line of each experiment of ``runs``."""
+        return [["dvc", "exp", "run", *(["--queue"] if queue else []), "-n", name,
+                 *(arg for o in overrides for arg in ("-S", o)), "-S", f"base.seed={seed}"]
+                for _, seed, name, overrides in self.runs()]
 
 
 def _value(value: Any) -> str:

@@ -39,7 +39,6 @@ def profile(
     for command in commands:
         typer.echo(f"$ {shlex.join(command)}")
         if subprocess.run(command).returncode != 0:
-            raise KorolError(f"{prof.experiment_name(0).rsplit('-', 1)[0]}: `{shlex.join(command[:6])} ...` failed; "
-                             "see DVC's message above")
+            raise KorolError(f"{prof.name}: `{shlex.join(command[:6])} ...` failed; see DVC's message above")
     typer.echo(f"{len(commands)} experiments {'queued (start them with dvc queue start)' if queue else 'run'}: "
-               + ", ".join(prof.experiment_name(s) for s in prof.seeds))
+               + ", ".join(name for _, _, name, _ in prof.runs()))

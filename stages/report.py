@@ -68,7 +68,7 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
     rows, found = [], set()
     with tempfile.TemporaryDirectory() as tmp:
         for point, _ in prof.points():
-            names = {s: prof.experiment_name(s, point) for s in prof.seeds}
+            names = {seed: name for p_, seed, name, _ in prof.runs() if p_ == point}
             runs = seeds.experiment_metrics(Path("."), names, Path(tmp), missing_ok=True)
             found |= {names[s] for s in runs}
             for row in seeds.aggregate(runs, p.base.tasks, p.base.methods, p.base.closed_loop):
@@ -76,8 +76,7 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
                 rows.append(row)
     if not found:
         raise KorolError(f"{path}: none of its experiments has run here (dvc exp list; korol-stage profile {path} --run)")
-    absent = [n for point, _ in prof.points() for n in (prof.experiment_name(s, point) for s in prof.seeds)
-              if n not in found]
+    absent = [name for _, _, name, _ in prof.runs() if name not in found]
     text = (f"### Profile {prof.name}: {demos} training demos, {len(found)} runs"
             + (f" (not run yet: {', '.join(absent)})" if absent else "")
             + f"\n\n{prof.description}\n\n" + seeds.markdown(_dedupe(rows), demos))

@@ -78,7 +78,6 @@ def import_closure(module: str, roots: tuple[str, ...] = ("korol",)) -> list[str
 def variant_code(params: Any, name: str) -> dict[str, Any]:
     """Return the variant's method, settings and the sha256 of every module its method imports."""
     from korol.methods import resolve_variant
-
     from korol.tasks import list_tasks
 
     variant = resolve_variant(params, name, known_tasks=list_tasks())

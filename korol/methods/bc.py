@@ -32,10 +32,10 @@ from torch import nn
 
 from korol.atomic import write_csv
 from korol.checkpoint import save_checkpoint
-from korol.data.dct import model_input
 from korol.data.store import Store
-from korol.methods import Agent, EncoderSettings, FitRun, ImageInput, Method, Observation, Settings, register
-from korol.methods.korol import encode_observation, image_agent_parts
+from korol.methods import EncoderSettings, FitRun, ImageInput, Method, Observation, Settings, register
+from korol.methods._fit import ObjectInputAgent, encoder_payload, fit_inputs
+from korol.methods.korol import image_agent_parts
 from korol.models.encoder import ObjectEncoder
 
 __all__ = ["BcAgent", "BcMethod", "BcSettings", "StateMLP"]
@@ -89,25 +89,18 @@ class StateMLP(nn.Module):
         return ((predicted - target)[:, :dims] ** 2).mean()
 
 
-class BcAgent(Agent):
+class BcAgent(ObjectInputAgent):
     """Rolls the MLP out from the current state (a planner: open loop, or re-planned)."""
 
     def __init__(self, mlp: StateMLP, n: int, encoder: ObjectEncoder | None = None,
                  image: ImageInput | None = None, with_dct: bool = False) -> None:
-        self.mlp, self.n, self.encoder, self.image, self.with_dct = mlp.eval(), n, encoder, image, with_dct
-        self.needs = frozenset({"robot_state", "rgbd", "goal"} if encoder is not None
-                               else {"robot_state", "object_state"})
-
-    @torch.no_grad()
-    def _object(self, obs: Observation) -> torch.Tensor:
-        if self.encoder is None:
-            return torch.from_numpy(np.asarray(obs.object_state, np.float32))
-        return encode_observation(self.encoder, obs, self.with_dct)
+        super().__init__(encoder, image, with_dct)
+        self.mlp, self.n = mlp.eval(), n
 
     @torch.no_grad()
     def act(self, observations: Sequence[Observation], steps_left: int) -> np.ndarray:
         now = observations[-1]
-        s = torch.cat([torch.from_numpy(np.asarray(now.robot_state, np.float32)), self._object(now)])[None]
+        s = torch.cat([torch.from_numpy(np.asarray(now.robot_state, np.float32)), self.object_input(now)])[None]
         return self.rollout(s, steps_left)
 
     @torch.no_grad()
@@ -120,9 +113,6 @@ class BcAgent(Agent):
             states.append(s)
         return torch.cat(states)[:, : self.n].double().cpu().numpy()
 
-    def feature_encoder(self) -> tuple[ObjectEncoder, bool] | None:
-        return (self.encoder, self.with_dct) if self.encoder is not None else None
-
 
 @register
 class BcMethod(Method):
@@ -130,16 +120,9 @@ class BcMethod(Method):
     Settings = BcSettings
 
     def fit(self, store: Store, run: FitRun) -> dict[str, float]:
-        from korol.training.korol import build_encoder, resolve_device
-
         cfg: BcSettings = run.settings
-        device = resolve_device(run.device)
-        torch.manual_seed(run.seed)
-        rng = np.random.default_rng(run.seed)
-        robot = store.read("robot_state")
-        n = robot.shape[1]
-        encoder = build_encoder(cfg.encoder, store).to(device) if cfg.encoder is not None else None
-        with_dct = cfg.encoder is not None and cfg.encoder.channels == "rgbd+dct"
+        data = fit_inputs(store, run, cfg.encoder)
+        device, rng, robot, n, train, encoder = data.device, data.rng, data.robot, data.n, data.train, data.encoder
         if encoder is None:
             obj = store.read("object_state")
             m = obj.shape[1]
@@ -147,9 +130,6 @@ class BcMethod(Method):
             mean = np.concatenate([s["mean"] for s in stats])
             std = np.concatenate([s["std"] for s in stats])
         else:
-            rgbd = store.read("rgbd")
-            dct = store.read("dct") if with_dct else None
-            goal = store.read("goal") if store.has("goal") else None
             m = cfg.encoder.feature_size
             rs = store.stats("robot_state")
             mean = np.concatenate([rs["mean"], np.zeros(m)])
@@ -161,17 +141,12 @@ class BcMethod(Method):
         optimiser = torch.optim.Adam([p for mod in modules for p in mod.parameters()], lr=cfg.lr)
         scheduler = torch.optim.lr_scheduler.StepLR(optimiser, cfg.lr_decay_every, cfg.lr_decay)
         starts, ends = store.episode_starts, store.episode_ends
-        train = np.asarray(store.train_episodes)
 
         def states(frames: np.ndarray, train_mode: bool) -> torch.Tensor:
             x = torch.from_numpy(robot[frames]).to(device)
             if encoder is None:
                 return torch.cat([x, torch.from_numpy(obj[frames]).to(device)], dim=1)
-            encoder.train(train_mode)
-            images = torch.from_numpy(model_input(rgbd[frames], dct[frames] if dct is not None else None,
-                                                  with_dct=with_dct)).to(device)
-            g = torch.from_numpy(goal[frames]).to(device) if goal is not None else None
-            return torch.cat([x, encoder(images, g)], dim=1)
+            return torch.cat([x, data.features(frames, train_mode)], dim=1)
 
         def step_loss(frames: np.ndarray, train_mode: bool) -> torch.Tensor:
             s, s_next = states(frames, train_mode), states(frames + 1, train_mode)
@@ -198,7 +173,7 @@ class BcMethod(Method):
                 losses.append(loss.item())
             scheduler.step()
             if epoch % cfg.validate_every == 0 or epoch == cfg.epochs:
-                agent = BcAgent(mlp, n, encoder, None, with_dct)
+                agent = BcAgent(mlp, n, encoder, None, data.with_dct)
                 history.append({"epoch": epoch, "train_loss": float(np.mean(losses)),
                                 "val_plan_rms": _val_plan_rms(agent, store, robot, states),
                                 "lr": scheduler.get_last_lr()[0]})
@@ -206,10 +181,8 @@ class BcMethod(Method):
         if run.curves is not None:
             write_csv(run.curves, history, ["epoch", "train_loss", "val_plan_rms", "lr"])
         payload = {**run.header(store, self.name), "n": n, "m": m, "mlp": mlp.cpu().state_dict(),
-                   "hidden": list(cfg.hidden)}
-        if encoder is not None:
-            payload.update(encoder=encoder.cpu().state_dict(), encoder_config=encoder.config,
-                           channels=cfg.encoder.channels, depth_clip=store.depth_clip)
+                   "hidden": list(cfg.hidden),
+                   **encoder_payload(encoder, cfg.encoder and cfg.encoder.channels, store.depth_clip)}
         save_checkpoint(run.out, payload)
         return {"final_train_loss": history[-1]["train_loss"], "final_val_plan_rms": history[-1]["val_plan_rms"],
                 "epochs": cfg.epochs, "steps": cfg.epochs * -(-len(train) // cfg.batch_size)}

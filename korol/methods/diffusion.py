@@ -35,9 +35,9 @@ from pydantic import Field, model_validator
 from korol.atomic import write_csv
 from korol.checkpoint import save_checkpoint
 from korol.data.store import Store
-from korol.methods import Agent, EncoderSettings, FitRun, ImageInput, Method, Observation, Settings, register
-from korol.methods._fit import fit_inputs
-from korol.methods.korol import encode_observation, image_agent_parts
+from korol.methods import EncoderSettings, FitRun, ImageInput, Method, Observation, Settings, register
+from korol.methods._fit import ObjectInputAgent, encoder_payload, fit_inputs
+from korol.methods.korol import image_agent_parts
 from korol.models.encoder import ObjectEncoder
 from korol.models.unet1d import ConditionalUnet1D
 
@@ -110,20 +110,18 @@ def _scheduler(cfg: DpSettings):
                          prediction_type="epsilon")
 
 
-class DpAgent(Agent):
-    """Samples a chunk from the last observations; executes ``action_horizon`` of it."""
+class DpAgent(ObjectInputAgent):
+    """Samples a chunk from the last observations; executes ``action_horizon`` of it. ``scale``
+    maps the states (gt: [x, o]; image: x) to [-1, 1], for the observations and the targets."""
 
     kind = "policy"
 
-    def __init__(self, net: ConditionalUnet1D, cfg: DpSettings, n: int, obs_scale: MinMax, target_scale: MinMax,
+    def __init__(self, net: ConditionalUnet1D, cfg: DpSettings, n: int, scale: MinMax,
                  encoder: ObjectEncoder | None = None, image: ImageInput | None = None, with_dct: bool = False,
                  seed: int = 0) -> None:
-        self.net, self.cfg, self.n = net.eval(), cfg, n
-        self.obs_scale, self.target_scale = obs_scale, target_scale
-        self.encoder, self.image, self.with_dct, self.seed = encoder, image, with_dct, seed
+        super().__init__(encoder, image, with_dct)
+        self.net, self.cfg, self.n, self.scale, self.seed = net.eval(), cfg, n, scale, seed
         self.history = cfg.obs_horizon
-        self.needs = frozenset({"robot_state", "rgbd", "goal"} if encoder is not None
-                               else {"robot_state", "object_state"})
         self.scheduler = _scheduler(cfg)
         self.scheduler.set_timesteps(cfg.inference_steps)
         self.generator = torch.Generator().manual_seed(seed)
@@ -134,18 +132,18 @@ class DpAgent(Agent):
     def _observation(self, obs: Observation) -> torch.Tensor:
         x = torch.from_numpy(np.asarray(obs.robot_state, np.float32))
         if self.encoder is None:
-            return self.obs_scale(torch.cat([x, torch.from_numpy(np.asarray(obs.object_state, np.float32))]))
-        return torch.cat([encode_observation(self.encoder, obs, self.with_dct), self.obs_scale(x)])
+            return self.scale(torch.cat([x, self.object_input(obs)]))
+        return torch.cat([self.object_input(obs), self.scale(x)])
 
     @torch.no_grad()
     def sample(self, cond: torch.Tensor) -> torch.Tensor:
         """Return one denoised chunk (pred_horizon, D) in state units for the condition (1, c)."""
-        dim = self.target_scale.low.shape[0]
+        dim = self.scale.low.shape[0]
         a = torch.randn((1, self.cfg.pred_horizon, dim), generator=self.generator)
         for k in self.scheduler.timesteps:
             eps = self.net(a, k, cond)
             a = self.scheduler.step(eps, k, a, generator=self.generator).prev_sample
-        return self.target_scale.inverse(a[0])
+        return self.scale.inverse(a[0])
 
     @torch.no_grad()
     def act(self, observations: Sequence[Observation], steps_left: int) -> np.ndarray:
@@ -155,9 +153,6 @@ class DpAgent(Agent):
         chunk = self.sample(cond)[:, : self.n]
         k = min(self.cfg.action_horizon, steps_left)
         return chunk[: k + 1].double().numpy()
-
-    def feature_encoder(self) -> tuple[ObjectEncoder, bool] | None:
-        return (self.encoder, self.with_dct) if self.encoder is not None else None
 
 
 def _ema(cfg: DpSettings, params):
@@ -183,13 +178,12 @@ class DpMethod(Method):
         train_frames = np.concatenate([np.arange(starts[e], ends[e]) for e in train])
         if encoder is None:
             states = np.concatenate([robot, store.read("object_state")], axis=1)
-            obs_scale = target_scale = MinMax(states[train_frames].min(0), states[train_frames].max(0))
             obs_dim = states.shape[1]
         else:
             states = robot
-            obs_scale = target_scale = MinMax(robot[train_frames].min(0), robot[train_frames].max(0))
             obs_dim = n + cfg.encoder.feature_size
         dim = states.shape[1]
+        scale = MinMax(states[train_frames].min(0), states[train_frames].max(0)).to(device)
         net = ConditionalUnet1D(dim, obs_dim * cfg.obs_horizon, cfg.down_dims, cfg.kernel, cfg.groups,
                                 cfg.step_dim).to(device)
         def windows(episodes) -> tuple[np.ndarray, np.ndarray]:  # store frame indices of every window
@@ -208,20 +202,19 @@ class DpMethod(Method):
                                     num_training_steps=batches * cfg.epochs)
         ema = _ema(cfg, params)
         noise_scheduler = _scheduler(cfg)
-        scale_obs, scale_target = obs_scale.to(device), target_scale.to(device)
 
         def condition(frames: np.ndarray, train_mode: bool) -> torch.Tensor:  # (B, obs_horizon) -> (B, c)
             if encoder is None:
-                return scale_obs(torch.from_numpy(states[frames]).to(device)).flatten(1)
+                return scale(torch.from_numpy(states[frames]).to(device)).flatten(1)
             flat = frames.reshape(-1)
             feats = data.features(flat, train_mode)
-            x = scale_obs(torch.from_numpy(robot[flat]).to(device))
+            x = scale(torch.from_numpy(robot[flat]).to(device))
             return torch.cat([feats, x], dim=1).view(len(frames), -1)
 
         def loss_of(obs_f: np.ndarray, target_f: np.ndarray, train_mode: bool,
                     generator: torch.Generator | None = None) -> torch.Tensor:
             cond = condition(obs_f, train_mode)
-            target = scale_target(torch.from_numpy(states[target_f]).to(device))
+            target = scale(torch.from_numpy(states[target_f]).to(device))
             noise = torch.randn(target.shape, generator=generator).to(device)
             k = torch.randint(0, cfg.train_steps, (len(obs_f),), generator=generator).to(device)
             noisy = noise_scheduler.add_noise(target, noise, k)
@@ -253,11 +246,8 @@ class DpMethod(Method):
             write_csv(run.curves, history, ["epoch", "train_loss", "val_loss", "lr"])
         ema.copy_to(params)  # the checkpoint holds the averaged weights, which sampling uses
         payload = {**run.header(store, self.name), "n": n, "dim": dim, "obs_dim": obs_dim,
-                   "net": net.cpu().state_dict(), "obs_scale": obs_scale.cpu().state_dict(),
-                   "target_scale": target_scale.cpu().state_dict()}
-        if encoder is not None:
-            payload.update(encoder=encoder.cpu().state_dict(), encoder_config=encoder.config,
-                           channels=cfg.encoder.channels, depth_clip=store.depth_clip)
+                   "net": net.cpu().state_dict(), "scale": scale.cpu().state_dict(),
+                   **encoder_payload(encoder, cfg.encoder and cfg.encoder.channels, store.depth_clip)}
         save_checkpoint(run.out, payload)
         return {"final_train_loss": history[-1]["train_loss"], "final_val_loss": history[-1]["val_loss"],
                 "epochs": cfg.epochs, "steps": step, "windows": len(obs_frames),
@@ -268,20 +258,13 @@ class DpMethod(Method):
         net = ConditionalUnet1D(payload["dim"], payload["obs_dim"] * cfg.obs_horizon, cfg.down_dims, cfg.kernel,
                                 cfg.groups, cfg.step_dim)
         net.load_state_dict(payload["net"])
-        obs_scale = _minmax(payload["obs_scale"])
-        target_scale = _minmax(payload["target_scale"])
+        dim = payload["dim"]
+        scale = MinMax(np.zeros(dim), np.ones(dim))
+        scale.load_state_dict(payload["scale"])
         if "encoder" not in payload:
-            return DpAgent(net, cfg, payload["n"], obs_scale, target_scale, seed=int(payload["seed"]))
+            return DpAgent(net, cfg, payload["n"], scale, seed=int(payload["seed"]))
         encoder, image, with_dct = image_agent_parts(payload)
-        return DpAgent(net, cfg, payload["n"], obs_scale, target_scale, encoder, image, with_dct,
-                       seed=int(payload["seed"]))
-
-
-def _minmax(state: Mapping[str, torch.Tensor]) -> MinMax:
-    low = state["low"].numpy()
-    scale = MinMax(low, low + state["span"].numpy())
-    scale.load_state_dict(state)
-    return scale
+        return DpAgent(net, cfg, payload["n"], scale, encoder, image, with_dct, seed=int(payload["seed"]))
 
 
 @torch.no_grad()

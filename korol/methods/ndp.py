@@ -40,9 +40,9 @@ from torch import nn
 from korol.atomic import write_csv
 from korol.checkpoint import save_checkpoint
 from korol.data.store import Store
-from korol.methods import Agent, EncoderSettings, FitRun, ImageInput, Method, Observation, Settings, register
-from korol.methods._fit import fit_inputs
-from korol.methods.korol import encode_observation, image_agent_parts
+from korol.methods import EncoderSettings, FitRun, ImageInput, Method, Observation, Settings, register
+from korol.methods._fit import ObjectInputAgent, encoder_payload, fit_inputs
+from korol.methods.korol import image_agent_parts
 from korol.models.encoder import ObjectEncoder
 
 __all__ = ["DmpNet", "NdpAgent", "NdpMethod", "NdpSettings", "dmp_rollout"]
@@ -118,15 +118,13 @@ class DmpNet(nn.Module):
         return out[:, :d], out[:, d:d * (n + 1)].reshape(-1, d, n)
 
 
-class NdpAgent(Agent):
+class NdpAgent(ObjectInputAgent):
     """Plans the whole episode from the first observation: the DMP's robot part."""
 
     def __init__(self, net: DmpNet, cfg: NdpSettings, n: int, encoder: ObjectEncoder | None = None,
                  image: ImageInput | None = None, with_dct: bool = False) -> None:
+        super().__init__(encoder, image, with_dct)
         self.net, self.cfg, self.n = net.eval(), cfg, n
-        self.encoder, self.image, self.with_dct = encoder, image, with_dct
-        self.needs = frozenset({"robot_state", "rgbd", "goal"} if encoder is not None
-                               else {"robot_state", "object_state"})
 
     @torch.no_grad()
     def plan_from(self, s0: torch.Tensor, points: int) -> np.ndarray:
@@ -138,12 +136,7 @@ class NdpAgent(Agent):
     def act(self, observations: Sequence[Observation], steps_left: int) -> np.ndarray:
         now = observations[-1]
         x = torch.from_numpy(np.asarray(now.robot_state, np.float32))
-        o = (encode_observation(self.encoder, now, self.with_dct) if self.encoder is not None
-             else torch.from_numpy(np.asarray(now.object_state, np.float32)))
-        return self.plan_from(torch.cat([x, o])[None], steps_left + 1)
-
-    def feature_encoder(self) -> tuple[ObjectEncoder, bool] | None:
-        return (self.encoder, self.with_dct) if self.encoder is not None else None
+        return self.plan_from(torch.cat([x, self.object_input(now)])[None], steps_left + 1)
 
 
 @register
@@ -156,8 +149,8 @@ class NdpMethod(Method):
         data = fit_inputs(store, run, cfg.encoder)
         device, rng, robot, n, train, encoder = data.device, data.rng, data.robot, data.n, data.train, data.encoder
         starts, ends = store.episode_starts, store.episode_ends
-        points = int(cfg.horizon or (ends - starts).min())
-        points = min(points, int((ends - starts).min()))
+        shortest = int((ends - starts).min())
+        points = min(cfg.horizon or shortest, shortest)
         frames = starts[:, None] + np.arange(points)[None]  # (E, T) frame indices of every episode
         if encoder is None:
             states = np.concatenate([robot, store.read("object_state")], axis=1)
@@ -206,10 +199,8 @@ class NdpMethod(Method):
         if run.curves is not None:
             write_csv(run.curves, history, ["epoch", "train_loss", "val_plan_rms", "lr"])
         payload = {**run.header(store, self.name), "n": n, "m": m, "net": net.cpu().state_dict(),
-                   "points": points}
-        if encoder is not None:
-            payload.update(encoder=encoder.cpu().state_dict(), encoder_config=encoder.config,
-                           channels=cfg.encoder.channels, depth_clip=store.depth_clip)
+                   "points": points, **encoder_payload(encoder, cfg.encoder and cfg.encoder.channels,
+                                                       store.depth_clip)}
         save_checkpoint(run.out, payload)
         return {"final_train_loss": history[-1]["train_loss"], "final_val_plan_rms": history[-1]["val_plan_rms"],
                 "epochs": cfg.epochs, "steps": cfg.epochs * -(-len(train) // cfg.batch_size), "points": points}

@@ -169,9 +169,7 @@ class KorolTrainer:
         self.encoder.eval()
         out = []
         for start in range(0, len(frames), self.encode_batch):
-            idx = frames[start:start + self.encode_batch]
-            goal = torch.from_numpy(self.frames.goal[idx]).to(self.device) if self.frames.goal.shape[1] else None
-            out.append(self.encoder(self.frames.images(idx).to(self.device), goal).double().cpu().numpy())
+            out.append(self._encode_frames(frames[start:start + self.encode_batch]).double().cpu().numpy())
         return np.concatenate(out)
 
     def refit_operator(self) -> FitInfo:
@@ -197,8 +195,7 @@ class KorolTrainer:
         t0 = self.frames.starts[windows[:, 0]] + windows[:, 1]
         steps = t0[:, None] + np.arange(horizon + 1)[None]  # (B, N+1) frame indices
         x = torch.from_numpy(self.frames.robot[steps]).to(self.device)  # (B, N+1, n)
-        goal = torch.from_numpy(self.frames.goal[t0]).to(self.device) if self.frames.goal.shape[1] else None
-        feature = self.encoder(self.frames.images(t0).to(self.device), goal)  # (B, m)
+        feature = self._encode_frames(t0)  # (B, m)
         planned = plan(self.K, x[:, 0], feature, horizon)  # (B, N+1, n), differentiable in feature
         return ((planned[:, 1:] - x[:, 1:]).abs() * self.loss_weights).sum(dim=(1, 2)).mean()
 
@@ -214,7 +211,7 @@ class KorolTrainer:
         t0 = self.frames.starts[windows[:, 0]] + windows[:, 1]
         steps = t0[:, None] + np.arange(horizon + 1)[None]
         x = torch.from_numpy(self.frames.robot[steps]).to(self.device)  # (B, N+1, n)
-        offsets = np.arange(0, horizon + 1, every) if every else np.zeros(1, np.int64)
+        offsets = self.window_offsets()
         frames = t0[:, None] + offsets[None]  # (B, F) frames encoded per window
         if self.encoder.training and every:
             feats = torch.stack([self._encode_frames(f) for f in frames])
@@ -226,7 +223,14 @@ class KorolTrainer:
         objects = (z[:, offsets[1:], object_slice(n, m)] - feats[:, 1:]).abs().mean(dim=-1).sum()
         return 0.05 * (robot + objects)
 
+    def window_offsets(self) -> np.ndarray:
+        """The frames of a window that the loss encodes, from t0: every ``feature_loss_every``
+        steps, or t0 alone."""
+        every = self.cfg.feature_loss_every
+        return np.arange(0, self.horizon + 1, every) if every else np.zeros(1, np.int64)
+
     def _encode_frames(self, frames: np.ndarray) -> torch.Tensor:
+        """f_theta of stored frames (with their goals), in the encoder's current mode."""
         goal = torch.from_numpy(self.frames.goal[frames]).to(self.device) if self.frames.goal.shape[1] else None
         return self.encoder(self.frames.images(frames).to(self.device), goal)
 
@@ -239,7 +243,7 @@ class KorolTrainer:
         for group in self.optimiser.param_groups:
             group["lr"] = self.schedule.lr(self.epoch)
         losses, images = [], 0
-        per_window = len(range(0, self.horizon + 1, self.cfg.feature_loss_every)) if self.cfg.feature_loss_every else 1
+        per_window = len(self.window_offsets())
         for windows in self.schedule.epoch_batches(self.rng):
             loss = self.window_loss(windows)
             self.optimiser.zero_grad()
@@ -321,8 +325,8 @@ def _rng_from_state(d: dict[str, Any]) -> np.random.Generator:
 
 
 # The modules whose code determines a training result: a change to any of them starts afresh.
-TRAINING_CODE = ("korol.training.korol", "korol.training.schedule", "korol.koopman", "korol.models.encoder", "korol.data.dct",
-                 "korol.data.sampler")
+TRAINING_CODE = ("korol.training.korol", "korol.training.schedule", "korol.koopman", "korol.models.encoder",
+                 "korol.data.dct", "korol.data.sampler")
 
 
 def _fingerprint(run: FitRun, store: Store, device: torch.device) -> dict[str, Any]:
