@@ -61,9 +61,17 @@ _MODEL_FIELDS = ("body_pos", "body_quat", "site_pos")
 
 
 class AdroitEnv(TaskEnv):
-    """Shared plumbing of the ADROIT adapters; subclasses give the states and the rule."""
+    """Shared plumbing of the ADROIT adapters; subclasses give the states and the rule.
+
+    An initial state in the task's own terms (``init_state``, ``reset_to``) is DAPG's
+    ``init_state_dict``: ``qpos`` and ``qvel`` plus the placement the reset randomises
+    (``placement``: key -> (model field, body or site name)); keys DAPG records but the reset
+    does not need (``derived``) are accepted and ignored.
+    """
 
     env_id: ClassVar[str]
+    placement: ClassVar[dict[str, tuple[str, str]]]
+    derived: ClassVar[dict[str, tuple[int, ...]]] = {}
 
     def __init__(self, spec: TaskSpec, image_size: int = 64, distribution: str = "env") -> None:
         super().__init__(spec, image_size, distribution)
@@ -92,6 +100,31 @@ class AdroitEnv(TaskEnv):
 
             self._draw_paper_case(np.random.default_rng(int(seed)))
             mujoco.mj_forward(self.model, self.data)
+        return self.measures()
+
+    def _placement_row(self, key: str) -> np.ndarray:
+        field, name = self.placement[key]
+        element = self.model.site(name) if field == "site_pos" else self.model.body(name)
+        return getattr(self.model, field)[element.id]
+
+    def init_state_layout(self) -> dict[str, tuple[int, ...]]:
+        return {"qpos": (self.model.nq,), "qvel": (self.model.nv,),
+                **{k: self._placement_row(k).shape for k in self.placement}}
+
+    def init_state(self) -> dict[str, np.ndarray]:
+        return {"qpos": self.data.qpos.copy(), "qvel": self.data.qvel.copy(),
+                **{k: self._placement_row(k).copy() for k in self.placement}}
+
+    def reset_to(self, state: Mapping[str, Any]) -> Measures:
+        import mujoco
+
+        state = self._check_init_state(state, self.derived)
+        self.env.reset(seed=0)  # clears the simulation (mj_resetData) as a seeded reset does
+        for key in self.placement:
+            self._placement_row(key)[:] = state[key]
+        self.data.qpos[:] = state["qpos"]
+        self.data.qvel[:] = state["qvel"]
+        mujoco.mj_forward(self.model, self.data)
         return self.measures()
 
     def _draw_paper_case(self, rng: np.random.Generator) -> None:
@@ -177,6 +210,7 @@ class AdroitEnv(TaskEnv):
 
 class DoorEnv(AdroitEnv):
     env_id = "AdroitHandDoor-v1"
+    placement = {"door_body_pos": ("body_pos", "frame")}
 
     def _setup(self) -> None:
         hinge = self.model.joint("door_hinge")
@@ -205,6 +239,8 @@ class DoorEnv(AdroitEnv):
 
 class ToolEnv(AdroitEnv):
     env_id = "AdroitHandHammer-v1"
+    placement = {"board_pos": ("body_pos", "nail_board")}
+    derived = {"target_pos": (3,)}  # the nail's world position, which follows from the board's
 
     def object_state(self) -> np.ndarray:
         from gymnasium_robotics.utils.rotations import quat2euler
@@ -233,6 +269,8 @@ class RelocationEnv(AdroitEnv):
     ball is (KODex: 7% success on 100 cases with 50 demos, against 100% with the ball fixed)."""
 
     env_id = "AdroitHandRelocate-v1"
+    placement = {"obj_pos": ("body_pos", "Object"), "target_pos": ("site_pos", "target")}
+    derived = {"hand_qpos": (30,), "palm_pos": (3,)}  # qpos[:30] and the palm site's position
 
     def _draw_paper_case(self, rng: np.random.Generator) -> None:
         self.model.body("Object").pos[:2] = 0.0
@@ -265,6 +303,7 @@ PEN_REST_ANG_SPEED = 1.0  # rad/s: a pen held still in the fingers still turns a
 
 class ReorientationEnv(AdroitEnv):
     env_id = "AdroitHandPen-v1"
+    placement = {"desired_orien": ("body_quat", "target")}  # the goal's quaternion (w, x, y, z)
 
     def _direction(self, top: str, bottom: str) -> np.ndarray:
         d = self._site(top) - self._site(bottom)

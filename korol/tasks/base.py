@@ -87,6 +87,55 @@ class TaskEnv(ABC):
     def render(self) -> tuple[np.ndarray, np.ndarray]:
         """Return RGB uint8 (H, W, 3) and depth float32 metres (H, W) from the task's camera."""
 
+    def init_state_layout(self) -> dict[str, tuple[int, ...]]:
+        """Return the keys and shapes of an initial state in the task's own terms (what
+        ``init_state`` gives and ``reset_to`` takes)."""
+        raise NotImplementedError(f"{self.spec.name}: no initial-state terms defined")
+
+    def init_state(self) -> dict[str, np.ndarray]:
+        """Return the current case's initial state in the task's own terms (call it right after
+        ``reset``: for ADROIT qpos, qvel and the object's placement, as DAPG's ``init_state_dict``)."""
+        raise NotImplementedError(f"{self.spec.name}: no initial-state terms defined")
+
+    def reset_to(self, state: Mapping[str, Any]) -> Measures:
+        """Start an episode from an explicit initial state (``init_state_layout`` says the keys
+        and shapes; a wrong size, a missing or unknown key or a non-finite value is a
+        ``KorolError`` naming it); return the measures there."""
+        raise NotImplementedError(f"{self.spec.name}: no initial-state terms defined")
+
+    def _check_init_state(self, state: Mapping[str, Any], optional: Mapping[str, tuple[int, ...]] = {}
+                          ) -> dict[str, np.ndarray]:
+        """Return ``state`` as float64 arrays after checking it against ``init_state_layout``
+        (plus ``optional`` keys, accepted when present); raise a one-line ``KorolError``."""
+        if not isinstance(state, Mapping):
+            raise KorolError(f"{self.spec.name}: an initial state is a mapping of arrays, got "
+                             f"{type(state).__name__}")
+        layout = self.init_state_layout()
+        missing = [k for k in layout if k not in state]
+        if missing:
+            raise KorolError(f"{self.spec.name}: initial state lacks {', '.join(missing)} "
+                             f"(it needs {', '.join(layout)})")
+        unknown = [k for k in state if k not in layout and k not in optional]
+        if unknown:
+            raise KorolError(f"{self.spec.name}: initial state has unknown keys {', '.join(map(str, unknown))} "
+                             f"(it takes {', '.join([*layout, *optional])})")
+        out = {}
+        for key, value in state.items():
+            try:
+                array = np.asarray(value, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise KorolError(f"{self.spec.name}: initial state {key!r} is not numeric") from None
+            shape = {**optional, **layout}[key]
+            if len(shape) == 1 and array.size == shape[0]:
+                array = array.reshape(shape)  # a (k, 1) column, as some recorders write, is fine
+            if array.shape != tuple(shape):
+                raise KorolError(f"{self.spec.name}: initial state {key!r} has shape {array.shape}, "
+                                 f"expected {tuple(shape)}")
+            if not np.all(np.isfinite(array)):
+                raise KorolError(f"{self.spec.name}: initial state {key!r} holds NaN or infinity")
+            out[key] = array
+        return out
+
     @abstractmethod
     def get_state(self) -> dict[str, np.ndarray]:
         """Return everything needed to restore the simulation exactly."""

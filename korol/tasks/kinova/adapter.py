@@ -153,6 +153,32 @@ class KinovaEnv(TaskEnv):
         self._refresh()
         self.env.gripper.current_action = np.array(state["gripper_action"], dtype=float)
 
+    def init_state_layout(self) -> dict[str, tuple[int, ...]]:
+        """qpos and qvel of the whole scene (arm, gripper, free objects), the bodies' placement
+        (``body_pos``, ``body_quat``: where the layout puts the fixed bodies), the gripper's
+        current command (2) and the solver's warm start (optional: zeros when absent)."""
+        m = self._model
+        return {"qpos": (m.nq,), "qvel": (m.nv,), "body_pos": (m.nbody, 3),
+                "body_quat": (m.nbody, 4), "gripper_action": (2,)}
+
+    def init_state(self) -> dict[str, np.ndarray]:
+        return {"qpos": self._data.qpos.copy(), "qvel": self._data.qvel.copy(),
+                **{name: getattr(self._model, name).copy() for name in _MODEL_FIELDS},
+                "gripper_action": np.asarray(self.env.gripper.current_action, float).copy(),
+                "qacc_warmstart": self._data.qacc_warmstart.copy()}
+
+    def reset_to(self, state: Mapping[str, Any]) -> Measures:
+        state = self._check_init_state(state, {"qacc_warmstart": (self._model.nv,)})
+        self.reset(0)  # robosuite's own episode state (controller, gripper, step counter)
+        for name in _MODEL_FIELDS:
+            getattr(self._model, name)[:] = state[name]
+        self._data.qpos[:] = state["qpos"]
+        self._data.qvel[:] = state["qvel"]
+        self._data.qacc_warmstart[:] = state.get("qacc_warmstart", 0.0)
+        self._refresh()
+        self.env.gripper.current_action = state["gripper_action"].copy()
+        return self.env.measures()
+
     def serialize(self) -> dict[str, Any]:
         import mujoco
         import robosuite
