@@ -7,7 +7,9 @@ import typer
 from stages.build_dataset import build_dataset
 from stages.evaluate import evaluate
 from stages.export_cam import export_cam
+from stages.export_demos import export_demos
 from stages.generate_demos import generate_demos
+from stages.import_demos import import_demos
 from stages.method_code import method_code
 from stages.probe import probe
 from stages.profile import profile
@@ -24,6 +26,8 @@ app = typer.Typer(
 )
 for name, command in [
     ("generate-demos", generate_demos),
+    ("import-demos", import_demos),
+    ("export-demos", export_demos),
     ("build-dataset", build_dataset),
     ("train-controller", train_controller),
     ("method-code", method_code),

@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import re
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -27,11 +27,11 @@ from korol.data.episodes import (Episode, depth_to_mm, episode_path, read_episod
                                  write_episode)
 from korol.errors import KorolError
 from korol.experts import Expert, make_expert
-from korol.tasks.base import TaskEnv
+from korol.tasks.base import Measures, TaskEnv
 from korol.tasks.registry import TaskSpec, get_task
 from korol.workers import WorkerPool
 
-__all__ = ["DemoConfig", "DemoReport", "generate_demos", "rollout_expert"]
+__all__ = ["DemoConfig", "DemoReport", "generate_demos", "record_rollout", "rollout_expert"]
 
 MANIFEST = "manifest.json"
 
@@ -71,10 +71,20 @@ class DemoReport:
 
 def rollout_expert(env: TaskEnv, expert: Expert, seed: int, horizon: int) -> tuple[Episode, dict[str, float]]:
     """Return one rendered expert episode from ``seed`` and its timings (sim and render seconds)."""
-    sim_s = render_s = 0.0
     start = time.perf_counter()
-    history = [env.reset(seed)]
+    first = env.reset(seed)
     expert.reset(env, seed)
+    return record_rollout(env, expert.act, seed, horizon, first, time.perf_counter() - start)
+
+
+def record_rollout(env: TaskEnv, act: Callable[[TaskEnv], np.ndarray], seed: int, horizon: int,
+                   first: Measures, sim_s: float = 0.0) -> tuple[Episode, dict[str, float]]:
+    """Step ``env`` from the episode start it is at (``first``: its measures there) for
+    ``horizon`` actions ``act(env)``, rendering every state; return the episode (under ``seed``)
+    and its timings."""
+    render_s = 0.0
+    start = time.perf_counter()
+    history = [first]
     initial_state = env.get_state()
     robot, objects, goals, actions, rgbs, depths = [], [], [], [], [], []
     sim_s += time.perf_counter() - start
@@ -90,7 +100,7 @@ def rollout_expert(env: TaskEnv, expert: Expert, seed: int, horizon: int) -> tup
         if t == horizon:
             break
         start = time.perf_counter()
-        action = np.asarray(expert.act(env), dtype=np.float64)
+        action = np.asarray(act(env), dtype=np.float64)
         history.append(env.step(action))
         actions.append(action)
         sim_s += time.perf_counter() - start

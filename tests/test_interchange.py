@@ -1,0 +1,186 @@
+"""Demonstrations in and out: a DAPG-format pickle made here (episodes longer than the task's
+horizon, one that fails) goes through import, build-dataset, KODex training and evaluation;
+Minari and DAPG exports round-trip; bad sources get one-line errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from korol.data.episodes import read_episode
+from korol.data.interchange import export_demos, import_demos, read_dapg, write_dapg
+from korol.errors import KorolError
+from stages.cli import app
+from tests.conftest import DAPG_DIR, REPO
+
+pytestmark = pytest.mark.sim
+STEPS = 85  # door's horizon is 70: imported episodes are kept whole
+SMALL = ["--params", str(REPO / "params.yaml"), "--set", "generate_demos.image_size=16"]
+
+
+def _invoke(args: list[str]) -> str:
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    return result.output
+
+
+@pytest.fixture(scope="module")
+def dapg_pickle(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Four DAPG-expert door episodes of 85 steps and one of random actions (fails), in the
+    format of DAPG's human demos: init_state_dict, actions, observations."""
+    if DAPG_DIR is None:
+        pytest.skip("DAPG policies not found: set KOROL_DAPG_DIR to ../shared/experts/dapg")
+    from korol.experts import make_expert
+    from korol.tasks import get_task
+
+    spec = get_task("door")
+    expert = make_expert(spec, expert_dir=str(DAPG_DIR))
+    rng = np.random.default_rng(0)
+    demos = []
+    with spec.make_env(image_size=16) as env:
+        for seed in range(5):
+            env.reset(seed)
+            expert.reset(env, seed)
+            demo = {"init_state_dict": env.init_state(), "observations": [], "actions": []}
+            for _ in range(STEPS):
+                demo["observations"].append(env.observation())
+                action = expert.act(env) if seed < 4 else rng.uniform(-1, 1, spec.action_dim)
+                demo["actions"].append(np.asarray(action))
+                env.step(demo["actions"][-1])
+            demos.append({k: np.asarray(v) if k != "init_state_dict" else v for k, v in demo.items()})
+    path = tmp_path_factory.mktemp("dapg") / "door-demos.pickle"
+    write_dapg(path, demos)
+    return path
+
+
+def test_dapg_pickle_imports_and_runs_the_pipeline(dapg_pickle: Path, tmp_path: Path) -> None:
+    demos = tmp_path / "demos"
+    out = _invoke(["import-demos", "--task", "door", "--format", "dapg", "--src", str(dapg_pickle),
+                   "--out", str(demos), *SMALL])
+    assert "4 of 5 episodes imported" in out and "episode 4: 85 steps" in out and "dropped" in out
+    manifest = json.loads((demos / "import.json").read_text())
+    assert manifest["kept"] == [0, 1, 2, 3] and manifest["dropped"] == [4]
+    # the same simulator replays the same actions: no drift at all
+    assert all(d["compared"] == "observation" and d["max_abs"] == 0.0 for d in manifest["drift"].values())
+    episode = read_episode(demos / "episode_000002.npz")
+    assert episode.horizon == STEPS and episode.success and episode.rgb.shape == (STEPS + 1, 16, 16, 3)
+
+    store, models, metrics = tmp_path / "door.zarr", tmp_path / "models", tmp_path / "metrics"
+    _invoke(["build-dataset", "--task", "door", "--demos", str(demos), "--out", str(store), *SMALL,
+             "--set", "build_dataset.val_fraction=0.25", "--no-track"])
+    from korol.data.store import open_store
+
+    assert list(np.diff(open_store(store).episode_ends, prepend=0)) == [STEPS + 1] * 4
+    _invoke(["train-controller", "--task", "door", "--dataset", str(store), "--out", str(models / "controller.pt"),
+             "--metrics", str(metrics / "controller.json"), *SMALL,
+             "--set", "train_controller.epochs=2", "--set", "train_controller.patience=2", "--no-track"])
+    _invoke(["train", "--task", "door", "--method", "kodex", "--dataset", str(store),
+             "--out", str(models / "kodex.pt"), "--metrics", str(metrics / "kodex-train.json"),
+             "--plots", str(tmp_path / "plots"), *SMALL, "--no-track"])
+    _invoke(["evaluate", "--task", "door", "--method", "kodex", "--model", str(models / "kodex.pt"),
+             "--controller", str(models / "controller.pt"), "--out", str(metrics / "kodex.json"),
+             "--videos", str(tmp_path / "videos"), "--cases", "2", "--workers", "1", *SMALL,
+             "--set", "evaluate.videos=0", "--set", "evaluate.distributions=[env]", "--no-track"])
+    result = json.loads((metrics / "kodex.json").read_text())
+    assert result["env"]["cases"] == 2 and 0.0 <= result["env"]["success_rate"] <= 1.0
+
+
+def test_minari_and_dapg_exports_round_trip(dapg_pickle: Path, tmp_path: Path) -> None:
+    import minari
+
+    demos = tmp_path / "demos"
+    import_demos("door", "dapg", dapg_pickle, demos, image_size=32, progress=False)
+    originals = [read_episode(f) for f in sorted(demos.glob("episode_*.npz"))]
+
+    root = tmp_path / "minari"
+    _invoke(["export-demos", "--task", "door", "--src", str(demos), "--out", str(root / "korol-door-v0"),
+             "--images", *SMALL])
+    os.environ["MINARI_DATASETS_PATH"] = str(root)
+    try:
+        dataset = minari.load_dataset("korol-door-v0")  # as another library would load it
+    finally:
+        del os.environ["MINARI_DATASETS_PATH"]
+    assert dataset.total_episodes == 4 and dataset.total_steps == 4 * STEPS
+    for ep, original in zip(dataset.iterate_episodes(), originals):
+        np.testing.assert_array_equal(ep.observations["robot_state"], original.robot_state.astype(np.float32))
+        np.testing.assert_array_equal(ep.actions, original.action.astype(np.float32))
+        assert ep.observations["rgb"].shape == (STEPS + 1, 32, 32, 3)  # JPEG: close, not equal
+        assert np.abs(ep.observations["rgb"].astype(int) - original.rgb).mean() < 10
+    seeds = [m["seed"] for m in dataset.storage.get_episode_metadata(range(4))]
+    assert seeds == [o.seed for o in originals]
+
+    back = import_demos("door", "minari", root / "korol-door-v0", tmp_path / "back", image_size=16,
+                        progress=False)
+    assert back.kept == [0, 1, 2, 3]
+    # float32 actions: the replay drifts a little from the float64 original
+    assert back.max_drift < 1e-3
+    again = read_episode(tmp_path / "back" / "episode_000001.npz")
+    np.testing.assert_allclose(again.robot_state, originals[1].robot_state, atol=1e-3)
+
+
+def test_store_export_recovers_initial_states(tmp_path: Path, dapg_dir: Path) -> None:
+    from korol.experts.generate import DemoConfig, generate_demos
+    from korol.data.store import build_store
+
+    generate_demos("door", tmp_path / "demos", DemoConfig(
+        num_demos=2, first_seed=0, max_attempts=10, image_size=16, distribution="paper",
+        expert_options={"expert_dir": str(dapg_dir)}), progress=False)
+    build_store("door", tmp_path / "demos", tmp_path / "door.zarr", depth_clip=2.0, chunk_frames=64,
+                val_fraction=0.5, seed=0, progress=False)
+    with pytest.raises(KorolError, match="under case distribution 'env'"):
+        export_demos("door", tmp_path / "door.zarr", tmp_path / "x.pickle", "dapg", distribution="env",
+                     progress=False)
+    export_demos("door", tmp_path / "door.zarr", tmp_path / "door.pickle", "dapg", distribution="paper",
+                 progress=False)
+    back = read_dapg(tmp_path / "door.pickle")
+    original = read_episode(sorted((tmp_path / "demos").glob("episode_*.npz"))[0])
+    np.testing.assert_array_equal(back[0].init_state["qpos"], original.initial_state["qpos"])
+    report = import_demos("door", "dapg", tmp_path / "door.pickle", tmp_path / "back", image_size=16,
+                          progress=False)
+    assert report.kept == [0, 1] and report.max_drift == 0.0
+    with pytest.raises(KorolError, match="Minari 0.5.3 writes uint8 frames as JPEG"):  # 16 px
+        export_demos("door", tmp_path / "door.zarr", tmp_path / "m", images=True, distribution="paper")
+    with pytest.raises(KorolError, match="exists; pass a new --out"):
+        export_demos("door", tmp_path / "door.zarr", tmp_path / "door.pickle", "dapg", distribution="paper")
+
+
+class _Evil:
+    def __reduce__(self):
+        return (os.system, ("echo should-not-run",))
+
+
+def test_bad_sources_get_one_line_errors(tmp_path: Path) -> None:
+    evil = tmp_path / "evil.pickle"
+    evil.write_bytes(pickle.dumps([{"init_state_dict": {}, "actions": _Evil()}]))
+    with pytest.raises(KorolError, match=r"refused global (posix|os)\.system"):
+        read_dapg(evil)
+    lacking = tmp_path / "lacking.pickle"
+    write_dapg(lacking, [{"actions": np.zeros((3, 28))}])
+    with pytest.raises(KorolError, match="episode 0 lacks init_state_dict"):
+        read_dapg(lacking)
+    with pytest.raises(KorolError, match="not a Minari dataset"):
+        import_demos("door", "minari", tmp_path, tmp_path / "out", image_size=16)
+    with pytest.raises(KorolError, match="unknown demo format 'd4rl'"):
+        import_demos("door", "d4rl", lacking, tmp_path / "out", image_size=16)
+
+
+def test_import_refuses_a_folder_it_did_not_write(dapg_pickle: Path, tmp_path: Path) -> None:
+    precious = tmp_path / "mine"
+    precious.mkdir()
+    (precious / "notes.txt").write_text("keep me")
+    with pytest.raises(KorolError, match="refus"):
+        import_demos("door", "dapg", dapg_pickle, precious, image_size=16, progress=False)
+    assert (precious / "notes.txt").read_text() == "keep me"
+    bad_state = tmp_path / "bad.pickle"
+    demos = read_dapg(dapg_pickle)
+    write_dapg(bad_state, [{"init_state_dict": {**demos[0].init_state, "qpos": np.zeros(29)},
+                            "actions": demos[0].actions}])
+    with pytest.raises(KorolError, match=r"'qpos' has shape \(29,\), expected \(30,\)"):
+        import_demos("door", "dapg", bad_state, tmp_path / "out", image_size=16, progress=False)
+    assert not (tmp_path / "out").exists()
