@@ -16,6 +16,7 @@ from stages.profile import profile
 from stages.report import report
 from stages.train import train
 from stages.train_controller import train_controller
+from stages.view import view
 
 app = typer.Typer(
     name="korol-stage",
@@ -37,6 +38,7 @@ for name, command in [
     ("export-cam", export_cam),
     ("report", report),
     ("profile", profile),
+    ("view", view),
 ]:
     app.command(name)(command)
 

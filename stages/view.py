@@ -1,0 +1,63 @@
+"""``korol-stage view``: one demo or evaluation episode as a rerun recording."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from stages.common import ParamsOpt, SetOpt, TaskOpt, handle_errors, read_params
+
+
+@handle_errors
+def view(
+    task: TaskOpt,
+    method: Annotated[str | None, typer.Option(help="Variant: run one evaluation case of it (or, with --demos, draw its features and CAMs on the demo).")] = None,
+    demos: Annotated[Path | None, typer.Option(help="Show a demo instead: an episode folder or a Zarr store.")] = None,
+    episode: Annotated[int, typer.Option(help="With --demos: which episode (0 = the first).")] = 0,
+    case: Annotated[int, typer.Option(help="Evaluation case k: seed evaluate.first_seed + k.")] = 0,
+    distribution: Annotated[str | None, typer.Option(help="Case distribution (default: the first of evaluate.distributions).")] = None,
+    closed_loop: Annotated[bool, typer.Option("--closed-loop", help="Re-plan every evaluate.closed_loop_replan_every steps (the variant's own value first).")] = False,
+    model: Annotated[Path | None, typer.Option(help="Checkpoint (default: models/<task>/<method>.pt).")] = None,
+    controller: Annotated[Path | None, typer.Option(help="Controller (default: models/<task>/controller.pt).")] = None,
+    out: Annotated[Path | None, typer.Option(help="Recording (default: plots/view/<task>/<method>-case<k>.rrd or demo-<episode>.rrd).")] = None,
+    params: ParamsOpt = Path("params.yaml"),
+    set_: SetOpt = None,
+) -> None:
+    """Write frames, depth, robot state (planned and executed), object state, learned feature
+    and CAM of one episode on one timeline; open it with `rerun <file>.rrd`."""
+    from korol.errors import KorolError
+    from korol.methods import load_agent, resolve_variant
+    from korol.tasks import get_task
+    from korol.viz.viewer import demo_episode, evaluation_episode, write_recording
+
+    p = read_params(params, set_)
+    spec = get_task(task)
+    if method is None and demos is None:
+        raise KorolError("pass --method (an evaluation case) or --demos (a demo episode), or both")
+    model = model or (Path("models") / task / f"{method}.pt" if method else None)
+    if model is not None and not model.is_file():
+        raise KorolError(f"{model}: model checkpoint not found (run korol-stage train --task {task} --method {method})")
+    if demos is not None:
+        agent = load_agent(model, method, spec) if method else None
+        shown = demo_episode(task, demos, episode, agent)
+        out = out or Path("plots/view") / task / f"demo-{episode}.rrd"
+    else:
+        if case < 0:
+            raise KorolError(f"--case {case}: expected 0 or more")
+        controller = controller or Path("models") / task / "controller.pt"
+        if spec.actuation == "inverse_dynamics" and not controller.is_file():
+            raise KorolError(f"{controller}: controller not found (run korol-stage train-controller --task {task})")
+        cfg = p.evaluate
+        replan = 0
+        if closed_loop:
+            replan = resolve_variant(p, method, task).closed_loop_replan_every or cfg.closed_loop_replan_every
+        shown = evaluation_episode(
+            task, method, model, controller if spec.actuation == "inverse_dynamics" else None,
+            cfg.first_seed + case, distribution=distribution or cfg.distributions[0],
+            controller_state=cfg.controller_state, image_size=p.generate_demos.image_size, replan_every=replan)
+        out = out or Path("plots/view") / task / f"{method}-case{case}.rrd"
+    path = write_recording(shown, out)
+    outcome = "" if shown.success is None else (" succeeded" if shown.success else " failed")
+    typer.echo(f"{shown.title}{outcome}: {len(shown.rgb)} frames -> {path} (open it with: rerun {path})")
