@@ -17,7 +17,9 @@ def report(
     chart: Annotated[Path, typer.Option(help="Success-rate bar chart PNG.")] = Path("plots/report/success.png"),
     curves: Annotated[Path, typer.Option(help="Folder of the training curves (<task>/korol.csv).")] = Path("plots/train"),
     loss_chart: Annotated[Path, typer.Option(help="KOROL loss-curve PNG.")] = Path("plots/report/loss.png"),
-    readme: Annotated[Path | None, typer.Option(help="Also rewrite the report block of this Markdown file (e.g. README.md).")] = None,
+    readme: Annotated[list[Path] | None, typer.Option(
+        help="Also rewrite the generated blocks of this Markdown file: the results (report:begin) and "
+             "what is reproduced (reproduced:begin, from reports/*.csv); repeatable.")] = None,
     profile: Annotated[Path | None, typer.Option(
         help="Aggregate this profile's DVC experiments over its seeds instead (reports/<profile>.md, .csv).")] = None,
     params: ParamsOpt = Path("params.yaml"),
@@ -26,7 +28,7 @@ def report(
     """Tabulate every task x method x case distribution of params.yaml from the metrics files
     (with --profile: the mean and spread over the profile's seeds, beside the paper's Table 1)."""
     from korol.errors import KorolError
-    from korol.evaluation.report import (bar_chart, collect, loss_curves, markdown, replace_block,
+    from korol.evaluation.report import (bar_chart, collect, loss_curves, markdown,
                                          write_csv)
     from korol.tasks import get_task
 
@@ -48,10 +50,28 @@ def report(
     korol_curves = {t: curves / t / "korol.csv" for t in tasks if (curves / t / "korol.csv").is_file()}
     if korol_curves:
         loss_curves(korol_curves, loss_chart)
-    if readme is not None:
-        readme.write_text(replace_block(readme.read_text(), text))
+    for path in readme or ():
+        _rewrite_blocks(path, text, out)
     typer.echo(f"report of {len(tasks)} tasks, {len(rows)} rows -> {out / 'results.md'}, "
-               f"{out / 'results.csv'}, {chart}" + (f", {loss_chart}" if korol_curves else "") + (f"; rewrote the block in {readme}" if readme else ""))
+               f"{out / 'results.csv'}, {chart}" + (f", {loss_chart}" if korol_curves else "")
+               + (f"; rewrote the blocks in {', '.join(map(str, readme))}" if readme else ""))
+
+
+def _rewrite_blocks(path: Path, results: str, reports: Path) -> None:
+    """Rewrite the results and the what-is-reproduced blocks that ``path`` holds (one at least)."""
+    from korol.errors import KorolError
+    from korol.evaluation import report, reproduced
+
+    text = path.read_text()
+    blocks = [(report.BEGIN, report.END, lambda: results),
+              (reproduced.BEGIN, reproduced.END, lambda: reproduced.markdown(reports))]
+    found = [b for b in blocks if report.has_block(text, b[0], b[1])]
+    if not found:
+        raise KorolError(f"{path}: holds neither a '{report.BEGIN}' nor a '{reproduced.BEGIN}' block "
+                         "(add the begin and end markers on lines of their own)")
+    for begin, end, make in found:
+        text = report.replace_block(text, make(), begin, end)
+    path.write_text(text)
 
 
 def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] = ()) -> None:

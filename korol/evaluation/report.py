@@ -19,7 +19,7 @@ from typing import Any
 
 from korol.errors import KorolError
 
-__all__ = ["Row", "bar_chart", "collect", "loss_curves", "markdown", "replace_block", "write_csv"]
+__all__ = ["Row", "bar_chart", "collect", "has_block", "loss_curves", "markdown", "replace_block", "write_csv"]
 
 BEGIN, END = "<!-- report:begin -->", "<!-- report:end -->"
 
@@ -242,9 +242,17 @@ def loss_curves(curves: dict[str, Path], path: Path) -> None:
     plt.close(fig)
 
 
-def replace_block(text: str, block: str) -> str:
-    """Return ``text`` with the part between the report markers replaced by ``block``."""
-    start, end = text.find(BEGIN), text.find(END)
-    if start < 0 or end < start:
-        raise KorolError(f"no '{BEGIN}' ... '{END}' block to replace: add both markers on lines of their own")
-    return text[: start + len(BEGIN)] + "\n" + block.rstrip() + "\n" + text[end:]
+def has_block(text: str, begin: str = BEGIN, end: str = END) -> bool:
+    """Return whether ``text`` holds a ``begin`` ... ``end`` block."""
+    start = text.find(begin)
+    return start >= 0 and text.find(end, start) > start
+
+
+def replace_block(text: str, block: str, begin: str = BEGIN, end: str = END) -> str:
+    """Return ``text`` with the part between the markers (the report's by default) replaced by
+    ``block``."""
+    start = text.find(begin)
+    stop = text.find(end, start) if start >= 0 else -1
+    if start < 0 or stop < 0:
+        raise KorolError(f"no '{begin}' ... '{end}' block to replace: add both markers on lines of their own")
+    return text[: start + len(begin)] + "\n" + block.rstrip() + "\n" + text[stop:]

@@ -1,0 +1,115 @@
+"""Which parts of the paper korol reproduces, and how closely: the README's generated table.
+
+Each row is one result of the paper (``PARTS``) beside what korol measured for it here, read
+from the report CSVs (``reports/results.csv`` of the default profile, ``reports/<profile>.csv``
+of a profile's experiments). A row whose files are absent says so; it never shows a number that
+was not measured. Success rates are the ``paper`` case distribution's (the paper's test ranges),
+in percent; a profile's value is the mean over the seeds that ran, their count beside it.
+"""
+
+from __future__ import annotations
+
+import csv
+import statistics
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+
+from korol.evaluation.seeds import PAPER_TABLE_1
+
+__all__ = ["BEGIN", "END", "PARTS", "Part", "markdown"]
+
+BEGIN, END = "<!-- reproduced:begin -->", "<!-- reproduced:end -->"
+ADROIT = ("door", "tool", "relocation", "reorientation")
+KINOVA = ("toy-relocation", "pickup", "insertion")
+# The paper's Kinova results are real-robot successes out of 20 cases at 50 demos.
+PAPER_KINOVA_50 = {"korol": {"toy-relocation": 20 / 20 * 100, "pickup": 19 / 20 * 100, "insertion": 14 / 20 * 100}}
+
+
+@dataclass(frozen=True)
+class Part:
+    """One result of the paper; ``source`` is ``(csv stem, variant)`` of the measurement, or
+    None where nothing here measures it yet (``note`` says why)."""
+
+    label: str
+    tasks: tuple[str, ...]
+    paper: dict[str, float] | None
+    source: tuple[str, str] | None
+    note: str
+
+
+def _t1(variant: str, column: int) -> dict[str, float]:
+    return {t: v[column] for t, v in PAPER_TABLE_1[variant].items()}
+
+
+PARTS: tuple[Part, ...] = (
+    Part("Table 1, 10 demos: KOROL", ADROIT, _t1("korol", 0), ("paper-10", "korol-reference"),
+         "profile paper-10: the reference schedule at 64 px"),
+    Part("Table 1, 10 demos: KODex", ADROIT, _t1("kodex", 0), ("paper-10", "kodex"), "profile paper-10"),
+    Part("Table 1, 10 demos: BC, NDP, Diffusion Policy (GT and image)", ADROIT, None, None,
+         "not run: NDP and DP are built (ndp-*, dp-* variants), no profile runs them yet"),
+    Part("Table 1, 200 demos: every row", ADROIT, _t1("korol", 1), None,
+         "not run here (profile paper: 256 px, 200 demos, a GPU machine)"),
+    Part("50 demos, default profile: KOROL (paper: 200 demos)", ADROIT, _t1("korol", 1), ("results", "korol"),
+         "make repro; 64 px, the CPU schedule; the paper has no 50-demo column"),
+    Part("50 demos, default profile: KODex (paper: 200 demos)", ADROIT, _t1("kodex", 1), ("results", "kodex"),
+         "make repro"),
+    Part("50 demos, default profile: BC w GT (paper: 200 demos)", ADROIT, _t1("bc-gt", 1), ("results", "bc-gt"),
+         "make repro"),
+    Part("50 demos, default profile: BC image (paper: 200 demos)", ADROIT, _t1("bc-image", 1),
+         ("results", "bc-image"), "make repro"),
+    Part("Kinova, 50 demos: KOROL (paper: real robot, 20 cases)", KINOVA, PAPER_KINOVA_50["korol"],
+         ("results", "korol"), "make repro; simulated tasks of ours, 50 cases"),
+    Part("Multi-task K (4 tasks, ResNet-18/34/50)", ADROIT, None, None, "not built yet"),
+    Part("Ablation of the refit period M (door)", ("door",), None, None, "not run yet"),
+    Part("CAM figure (features on the object)", ADROIT, None, None,
+         "drawn by export-cam (plots/cam); at 64 px the door CAM lights the floor, not the handle"),
+)
+
+
+def _rates(path: Path, variant: str, distribution: str = "paper") -> tuple[dict[str, float], int]:
+    """Return ``{task: mean success %}`` of ``variant`` (open loop) in a report CSV, and the
+    number of seeds it averages (1 for the default profile's CSV)."""
+    by_task: dict[str, list[float]] = defaultdict(list)
+    seeds: set[str] = set()
+    with path.open(newline="") as f:
+        for row in csv.DictReader(f):
+            if row["method"] == variant and row["mode"] == "open loop" and row["distribution"] == distribution:
+                by_task[row["task"]].append(100 * float(row["success_rate"]))
+                seeds.add(row.get("seed", "0"))
+    return {t: statistics.fmean(v) for t, v in by_task.items()}, len(seeds)
+
+
+def _cells(tasks: tuple[str, ...], values: dict[str, float] | None) -> str:
+    if not values:
+        return "-"
+    return " / ".join(f"{values[t]:.1f}" if t in values else "-" for t in tasks)
+
+
+def markdown(reports: Path) -> str:
+    """Return the table of ``PARTS`` with what ``reports`` (the folder of the CSVs) holds."""
+    lines = [
+        "Success %, the paper's case ranges (tasks in the order of the second column). Written by "
+        "`korol-stage report --readme README.md` from `reports/*.csv`.",
+        "",
+        "| part of the paper | tasks | paper | korol, measured here | gap (points) | how |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for part in PARTS:
+        measured, gap, how = "-", "-", part.note
+        path = reports / f"{part.source[0]}.csv" if part.source else None
+        if path is not None and path.is_file():
+            rates, seeds = _rates(path, part.source[1])
+            if rates:
+                measured = _cells(part.tasks, rates)
+                if part.source[0] != "results":
+                    measured += f" ({seeds} seed{'s' if seeds != 1 else ''})"
+                if part.paper:
+                    gap = _cells(part.tasks, {t: rates[t] - part.paper[t] for t in rates if t in part.paper})
+            else:
+                how = f"{how}; not in {path.name} yet"
+        elif path is not None:
+            how = f"{how}; {path.name} not made yet"
+        lines.append(f"| {part.label} | {', '.join(part.tasks)} | {_cells(part.tasks, part.paper)} | "
+                     f"{measured} | {gap} | {how} |")
+    return "\n".join(lines) + "\n"
