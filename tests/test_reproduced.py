@@ -1,0 +1,55 @@
+"""The README's "what is reproduced" table: generated from the report CSVs, never a number that
+was not measured, and the committed README holds what the committed CSVs give."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from korol.evaluation import report, reproduced
+from stages.cli import app
+from tests.conftest import REPO
+
+
+def _row(table: str, label: str) -> list[str]:
+    line = next(line for line in table.splitlines() if line.startswith(f"| {label} |"))
+    return [c.strip() for c in line.strip("|").split("|")]
+
+
+def test_rows_show_measured_values_gaps_and_seed_counts(tmp_path: Path) -> None:
+    (tmp_path / "paper-10.csv").write_text(
+        "task,method,mode,distribution,seed,cases,success_rate\n"
+        "door,korol-reference,open loop,paper,0,200,0.5\n"
+        "door,korol-reference,open loop,paper,1,200,0.7\n"
+        "door,korol-reference,open loop,env,0,200,0.9\n"   # another distribution: not shown
+        "tool,korol-reference,open loop,paper,0,200,0.9\n"
+        "tool,korol-reference,open loop,paper,1,200,0.9\n")
+    table = reproduced.markdown(tmp_path)
+    _, tasks, paper, measured, gap, _ = _row(table, "Table 1, 10 demos: KOROL")
+    assert paper == "98.6 / 94.3 / 99.8 / 55.6"
+    assert measured == "60.0 / 90.0 / - / - (2 seeds)" and gap == "-38.6 / -4.3 / - / -"
+    _, _, _, measured, _, how = _row(table, "Table 1, 10 demos: KODex")
+    assert measured == "-" and "not in paper-10.csv yet" in how
+    _, _, _, measured, _, how = _row(table, "50 demos, default profile: KOROL (paper: 200 demos)")
+    assert measured == "-" and "results.csv not made yet" in how
+
+
+def test_readme_holds_the_table_of_the_committed_reports() -> None:
+    text = (REPO / "README.md").read_text()
+    start = text.index(reproduced.BEGIN) + len(reproduced.BEGIN)
+    assert text[start:text.index(reproduced.END)].strip() == reproduced.markdown(REPO / "reports").strip(), \
+        "README.md is stale: run korol-stage report --readme README.md --readme docs/results.md"
+    results = (REPO / "docs/results.md").read_text()
+    assert report.has_block(results) and (REPO / "reports/results.md").read_text().strip() in results
+
+
+def test_readme_without_blocks_is_a_one_line_error(tmp_path: Path) -> None:
+    page = tmp_path / "page.md"
+    page.write_text("# nothing generated here\n")
+    result = CliRunner().invoke(app, ["report", "--metrics", str(REPO / "metrics"), "--out", str(tmp_path / "r"),
+                                      "--chart", str(tmp_path / "c.png"), "--curves", str(tmp_path / "none"),
+                                      "--params", str(REPO / "params.yaml"), "--readme", str(page)])
+    assert result.exit_code == 2 and "holds neither" in result.output
+    assert page.read_text() == "# nothing generated here\n"
