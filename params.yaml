@@ -39,6 +39,7 @@ evaluate:
   videos: 2
   distributions: [paper, env]   # each gets its own results (metrics/<task>/<method>.json)
   probe_ridge: 1.0e-3    # linear probe: object feature -> ground-truth object state
+  horizon: null          # steps per case; null: the task's own (e.g. longer for imported demos)
 
 export_cam:
   episode: 0

@@ -106,6 +106,7 @@ class EvaluateParams(_Section):
     videos: int = Field(ge=0)
     distributions: tuple[Distribution, ...] = Field(min_length=1)  # each gets its own results
     probe_ridge: float = Field(gt=0)  # the linear probe's ridge, on standardised features
+    horizon: int | None = Field(default=None, gt=0)  # steps per case; null: the task's own
 
 
 class ExportCamParams(_Section):

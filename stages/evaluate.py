@@ -84,7 +84,7 @@ def evaluate(
             eval_cfg = EvalConfig(
                 task=task, method=method, model=str(model), controller=str(controller),
                 controller_state=cfg.controller_state, image_size=p.generate_demos.image_size,
-                replan_every=replan_every, distribution=distribution,
+                horizon=cfg.horizon, replan_every=replan_every, distribution=distribution,
                 # the expert's own run per case gives the plan error (open loop only)
                 expert_reference=not replan_every,
                 expert_options=(("expert_dir", expert_dir),) if expert_dir else (),

@@ -56,7 +56,8 @@ def view(
         shown = evaluation_episode(
             task, method, model, controller if spec.actuation == "inverse_dynamics" else None,
             cfg.first_seed + case, distribution=distribution or cfg.distributions[0],
-            controller_state=cfg.controller_state, image_size=p.generate_demos.image_size, replan_every=replan)
+            controller_state=cfg.controller_state, image_size=p.generate_demos.image_size, replan_every=replan,
+            horizon=cfg.horizon)
         out = out or Path("plots/view") / task / f"{method}-case{case}.rrd"
     path = write_recording(shown, out)
     outcome = "" if shown.success is None else (" succeeded" if shown.success else " failed")

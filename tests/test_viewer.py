@@ -60,6 +60,12 @@ def test_evaluation_recording_holds_every_stream(trained: Path) -> None:
     assert sum(e.startswith("/feature/") for e in rows) == 8  # the feature size
     assert sum(e.startswith("/robot_state/executed/") for e in rows) == 28
 
+    short = trained / "korol-short.rrd"  # evaluate.horizon: the steps per case, for evaluate too
+    said = _invoke(["view", "--task", "door", "--method", "korol", "--model", str(trained / "korol.pt"),
+                    "--controller", str(trained / "controller.pt"), "--out", str(short), *SMALL,
+                    "--set", "evaluate.horizon=20"])
+    assert "21 frames" in said and read_recording(short)["/robot_state/planned/ARTz"] == 21
+
 
 def test_demo_recording_with_and_without_features(trained: Path) -> None:
     plain = trained / "demo.rrd"

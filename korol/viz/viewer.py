@@ -190,7 +190,7 @@ class _Tape:
 
 def evaluation_episode(task: str, variant: str, model: str | Path, controller: str | Path | None,
                        seed: int, *, distribution: str, controller_state: str, image_size: int,
-                       replan_every: int = 0) -> ViewEpisode:
+                       replan_every: int = 0, horizon: int | None = None) -> ViewEpisode:
     """Run one evaluation case of a trained variant, as ``korol-stage evaluate`` does, and
     return what it did: frames, executed and planned states, features and CAMs."""
     from korol.data.store import rgbd_from_render
@@ -207,7 +207,7 @@ def evaluation_episode(task: str, variant: str, model: str | Path, controller: s
         loaded = load_controller(controller, task) if controller else None
         policy = make_policy_controller(env, loaded, controller_state) if loaded is not None else None
         tape = _Tape(env)
-        episode = run_episode(tape, seed, agent, spec.horizon, replan_every, controller=policy)
+        episode = run_episode(tape, seed, agent, horizon or spec.horizon, replan_every, controller=policy)
         success = bool(env.success(episode.history))
     rows = {k: np.asarray(v) for k, v in tape.rows.items()}
     features = cams = None
