@@ -154,6 +154,57 @@ stages:
     outs:
       - plots/rollouts/${item.task}/${item.method}_closed_loop
 
+  train_multi:
+    # one model on the stores of base.multi_tasks together (the paper's K_multi), evaluated per task
+    # by evaluate_multi through each task's controller
+    foreach: ${base.multi_task}
+    do:
+      cmd: >-
+        korol-stage train-multi --method ${item} --datasets data/datasets
+        --out models/multi/${item}.pt --metrics metrics/multi/${item}_train.json --plots plots/train/multi
+      deps:
+        - stages/train_multi.py
+        - build/methods/${item}.json
+        - data/datasets
+      params:
+        - base.seed
+        - base.device
+        - base.multi_tasks
+      metrics:
+        - metrics/multi/${item}_train.json:
+            cache: false
+      outs:
+        - models/multi/${item}.pt
+        - plots/train/multi/${item}.csv:
+            cache: false
+
+  evaluate_multi:
+    matrix:
+      task: ${base.multi_tasks}
+      method: ${base.multi_task}
+    cmd: >-
+      korol-stage evaluate --task ${item.task} --method ${item.method}
+      --model models/multi/${item.method}.pt --controller models/${item.task}/controller.pt
+      --out metrics/${item.task}/${item.method}.json --videos plots/rollouts/${item.task}/${item.method}
+    deps:
+      - stages/evaluate.py
+      - build/methods/${item.method}.json
+      - korol/evaluation/evaluate.py
+      - korol/evaluation/execute.py
+      - korol/training/controller.py
+      - korol/models/controller.py
+      - korol/workers.py
+      - korol/tasks
+      - korol/experts
+      - models/multi/${item.method}.pt
+      - models/${item.task}/controller.pt
+    params: *evaluate_params
+    metrics:
+      - metrics/${item.task}/${item.method}.json:
+          cache: false
+    outs:
+      - plots/rollouts/${item.task}/${item.method}
+
   probe:
     # linear probe: R^2 of the ground-truth object state from the feature of every variant
     # whose model has a learned image encoder (held-out episodes)
@@ -217,6 +268,8 @@ stages:
       - base.tasks
       - base.methods
       - base.closed_loop
+      - base.multi_task
+      - base.multi_tasks
     outs:
       - reports/results.md:
           cache: false

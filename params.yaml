@@ -6,6 +6,10 @@ base:
   # variants of `methods` below that dvc.yaml trains and evaluates on every task (open loop)
   methods: [kodex, korol, bc-gt, bc-image, mean-plan, nearest-demo]
   closed_loop: [kodex, korol, bc-image]   # also evaluated re-planning (evaluate_closed_loop)
+  # multi-task variants (one model on several tasks' stores: train_multi), evaluated on each of
+  # multi_tasks with that task's controller
+  multi_task: [korol-multi, kodex-multi]
+  multi_tasks: &multi_tasks [door, tool, relocation, reorientation]
   device: cpu            # cpu | cuda | auto
 
 generate_demos:
@@ -91,6 +95,33 @@ methods:
   korol-no-refit:
     <<: *korol
     refit_every: 0
+  # The paper's multi-tasking K_multi (korol/methods/korol_multi.py): one encoder and one K on
+  # the four ADROIT tasks' stores together, robot states padded to their 30 joints; trained by
+  # korol-stage train-multi, evaluated per task with the task's controller. KOROL's settings at
+  # four times the iterations, so that each task's demos get the windows a single-task run gets.
+  korol-multi: &korol_multi
+    <<: *korol
+    method: korol-multi
+    tasks: *multi_tasks
+    iterations_per_epoch: 80
+  # the reference's multi-task KODex (korol/methods/kodex_multi.py): one K on the four tasks'
+  # ground-truth object states, each projected by a fixed random linear map to 8 dims
+  kodex-multi:
+    method: kodex-multi
+    ridge: 1.0e-3
+    tasks: *multi_tasks
+    object_size: 8
+    projection_seed: 100
+  korol-multi-34:          # the paper's ResNet-34 and ResNet-50 rows (not in base.multi_task here)
+    <<: *korol_multi
+    encoder:
+      <<: *encoder
+      backbone: resnet34
+  korol-multi-50:
+    <<: *korol_multi
+    encoder:
+      <<: *encoder
+      backbone: resnet50
   # KOROL as the reference code trains it (hychen-naza/KOROL Korol/<Task>_optimal_feature_training.py;
   # korol/training/schedule.py): an epoch is one window per demo (25 steps of 8 at 200 demos),
   # lr 1e-4 x0.9 every 10 epochs with Adam re-created every epoch, K fitted before training and

@@ -61,6 +61,8 @@ class BaseParams(_Section):
     tasks: tuple[str, ...] = Field(min_length=1)
     methods: tuple[str, ...] = Field(min_length=1)  # variants dvc.yaml trains and evaluates per task
     closed_loop: tuple[str, ...]  # of those, the variants also evaluated re-planning (evaluate_closed_loop)
+    multi_task: tuple[str, ...]  # multi-task variants dvc.yaml trains once (train_multi), evaluates per task
+    multi_tasks: tuple[str, ...]  # the tasks they train on and are evaluated on (each variant's own tasks)
     device: Literal["cpu", "cuda", "auto"]
 
 
@@ -140,7 +142,7 @@ class Params(_Section):
         for name, entry in self.methods.items():
             if not isinstance(entry.get("method"), str):
                 raise ValueError(f"methods.{name}.method: missing key (the registered method the variant runs)")
-        for key in ("methods", "closed_loop"):
+        for key in ("methods", "closed_loop", "multi_task"):
             unknown = [v for v in getattr(self.base, key) if v not in self.methods]
             if unknown:
                 raise ValueError(f"base.{key}: {unknown[0]!r} is not a variant of methods "
@@ -148,6 +150,10 @@ class Params(_Section):
         extra = [v for v in self.base.closed_loop if v not in self.base.methods]
         if extra:
             raise ValueError(f"base.closed_loop: {extra[0]!r} is not in base.methods; add it there too")
+        outside = [t for t in self.base.multi_tasks if t not in self.base.tasks]
+        if self.base.multi_task and outside:
+            raise ValueError(f"base.multi_tasks: {outside[0]!r} is not in base.tasks (its store is built "
+                             "there); add it, or set base.multi_task: []")
         return self
 
     @model_validator(mode="after")

@@ -9,6 +9,7 @@ params:
     tasks: [door]
     methods: [korol-reference, mean-plan, nearest-demo]
     closed_loop: []
+    multi_task: []
   generate_demos:
     num_demos: 12
   evaluate:

@@ -9,6 +9,7 @@ params:
     tasks: [door, tool, relocation, reorientation]
     methods: [kodex, korol-reference, bc-gt, bc-image, mean-plan, nearest-demo]
     closed_loop: [kodex, korol-reference, bc-image]
+    multi_task: []
     device: auto
   generate_demos:
     num_demos: 250

@@ -16,6 +16,7 @@ from stages.profile import profile
 from stages.report import report
 from stages.train import train
 from stages.train_controller import train_controller
+from stages.train_multi import train_multi
 from stages.view import view
 
 app = typer.Typer(
@@ -33,6 +34,7 @@ for name, command in [
     ("train-controller", train_controller),
     ("method-code", method_code),
     ("train", train),
+    ("train-multi", train_multi),
     ("evaluate", evaluate),
     ("probe", probe),
     ("export-cam", export_cam),

@@ -38,7 +38,8 @@ def report(
     p = read_params(params, set_)
     tasks = list(p.base.tasks)
     rules = {t: get_task(t).margin_rule for t in tasks}
-    rows, missing = collect(metrics, tasks, p.base.methods, p.base.closed_loop)
+    rows, missing = collect(metrics, tasks, p.base.methods, p.base.closed_loop,
+                            {t: p.base.multi_task for t in p.base.multi_tasks if p.base.multi_task})
     if missing:
         raise KorolError("missing metrics files (run their evaluate stage first): "
                          + ", ".join(str(m) for m in missing))

@@ -87,7 +87,7 @@ def test_variants_name_known_methods_and_entries(params_file) -> None:
 
 
 def test_set_overrides_are_typed_and_checked(repo: Path) -> None:
-    params = load_params(repo / "params.yaml", ["methods.korol.epochs=7", "base.tasks=[tool]"])
+    params = load_params(repo / "params.yaml", ["methods.korol.epochs=7", "base.tasks=[tool]", "base.multi_task=[]"])
     assert resolve_variant(params, "korol").settings.epochs == 7 and params.base.tasks == ("tool",)
     assert "methods.korol.epochz: unknown key" in _variant_error(repo / "params.yaml", ["methods.korol.epochz=7"])
     assert "--set methods.korol.epochs=-1" in _variant_error(repo / "params.yaml", ["methods.korol.epochs=-1"])

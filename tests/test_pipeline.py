@@ -16,7 +16,8 @@ import yaml
 TINY = {
     "base": {"tasks": ["door", "insertion"],
              "methods": ["kodex", "korol", "bc-gt", "bc-image", "mean-plan", "nearest-demo"],
-             "closed_loop": ["kodex", "bc-image"]},
+             "closed_loop": ["kodex", "bc-image"],
+             "multi_task": ["korol-multi", "kodex-multi"], "multi_tasks": ["door", "insertion"]},
     "generate_demos": {"num_demos": 2, "image_size": 16, "workers": 1},
     "build_dataset": {"chunk_frames": 64},
     "train_controller": {"epochs": 2, "patience": 2},
@@ -28,6 +29,10 @@ TINY_METHODS = {
     "korol": {"epochs": 2, "iterations_per_epoch": 1, "refit_every": 1, "batch_size": 2, "horizon": 10},
     "bc-gt": {"epochs": 2, "validate_every": 1},
     "bc-image": {"epochs": 2, "validate_every": 1},
+    # one model on the door's and insertion's stores: plumbing only (the paper's is the ADROIT four)
+    "korol-multi": {"epochs": 1, "iterations_per_epoch": 1, "refit_every": 1, "batch_size": 2, "horizon": 10,
+                    "tasks": ["door", "insertion"]},
+    "kodex-multi": {"tasks": ["door", "insertion"]},
 }
 
 
@@ -63,12 +68,13 @@ def test_dvc_repro_runs_every_stage_then_does_nothing(repo: Path, tmp_path: Path
     log = _run([dvc, "repro"], work, env)
     stages = _run([dvc, "stage", "list", "--name-only"], work, env).split()
     per_task = 3 + 2 * len(TINY["base"]["methods"]) + len(TINY["base"]["closed_loop"]) + 2
-    expected = len(TINY["base"]["tasks"]) * per_task + len(yaml.safe_load(
+    multi = len(TINY["base"]["multi_task"]) * (1 + len(TINY["base"]["multi_tasks"]))  # train once, evaluate per task
+    expected = len(TINY["base"]["tasks"]) * per_task + multi + len(yaml.safe_load(
         (work / "params.yaml").read_text())["methods"]) + 1  # method_code of every variant, report
     assert len(stages) == expected and all(f"Running stage '{s}'" in log for s in stages), log[-2000:]
 
     for task in TINY["base"]["tasks"]:
-        for method in TINY["base"]["methods"]:
+        for method in [*TINY["base"]["methods"], *TINY["base"]["multi_task"]]:
             res = json.loads((work / "metrics" / task / f"{method}.json").read_text())
             assert res["distributions"] == ["paper", "env"]
             assert res["paper"]["cases"] == 2 and res["env"]["expert_success_rate"] is not None
@@ -82,6 +88,7 @@ def test_dvc_repro_runs_every_stage_then_does_nothing(repo: Path, tmp_path: Path
     table = (work / "reports/results.md").read_text()
     assert "### door" in table and "### insertion" in table and "nearest-demo" in table
     assert "| bc-image | closed loop (1) |" in table
+    assert "| korol-multi | open loop |" in table and "| kodex-multi | open loop |" in table
     assert (work / "plots/report/success.png").stat().st_size > 5000
 
     again = _run([dvc, "repro"], work, env)

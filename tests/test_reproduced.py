@@ -50,6 +50,7 @@ def test_readme_without_blocks_is_a_one_line_error(tmp_path: Path) -> None:
     page.write_text("# nothing generated here\n")
     result = CliRunner().invoke(app, ["report", "--metrics", str(REPO / "metrics"), "--out", str(tmp_path / "r"),
                                       "--chart", str(tmp_path / "c.png"), "--curves", str(tmp_path / "none"),
-                                      "--params", str(REPO / "params.yaml"), "--readme", str(page)])
+                                      "--params", str(REPO / "params.yaml"), "--set", "base.multi_task=[]",
+                                      "--readme", str(page)])
     assert result.exit_code == 2 and "holds neither" in result.output
     assert page.read_text() == "# nothing generated here\n"

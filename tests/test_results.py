@@ -181,7 +181,7 @@ def test_report_cli_writes_tables_chart_and_readme_block(tmp_path: Path, repo: P
             "--chart", str(tmp_path / "success.png"), "--curves", str(tmp_path / "curves"),
             "--loss-chart", str(tmp_path / "loss.png"), "--params", str(repo / "params.yaml"),
             "--set", "base.tasks=[door]", "--set", "base.methods=[kodex,korol,mean-plan,nearest-demo]",
-            "--set", "base.closed_loop=[kodex]"]
+            "--set", "base.closed_loop=[kodex]", "--set", "base.multi_task=[]"]
     result = CliRunner().invoke(app, [*args, "--readme", str(readme)])
     assert result.exit_code == 0, result.output
     text = (tmp_path / "reports" / "results.md").read_text()

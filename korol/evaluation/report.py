@@ -12,7 +12,7 @@ from __future__ import annotations
 import csv
 import io
 import json
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -51,19 +51,21 @@ def _summary(res: dict[str, Any]) -> dict[str, Any]:
 
 
 def collect(metrics: Path, tasks: Sequence[str], methods: Sequence[str],
-            closed_loop: Sequence[str]) -> tuple[list[Row], list[Path]]:
+            closed_loop: Sequence[str], per_task: Mapping[str, Sequence[str]] | None = None
+            ) -> tuple[list[Row], list[Path]]:
     """Return the report rows and the metrics files that were expected but missing.
 
     ``methods`` are the variants evaluated open loop, ``closed_loop`` those also evaluated
-    re-planning; a variant whose method declares itself a reference (``Method.reference``, as
-    its results record) is shown as one; the probe R^2 comes from ``<task>/probe.json``.
+    re-planning, ``per_task`` variants evaluated on some tasks only (the multi-task ones); a
+    variant whose method declares itself a reference (``Method.reference``, as its results
+    record) is shown as one; the probe R^2 comes from ``<task>/probe.json``.
     """
     rows: list[Row] = []
     missing: list[Path] = []
     for task in tasks:
         expert: Row | None = None
         probe = _read(metrics / task / "probe.json") or {}
-        for method in methods:
+        for method in [*methods, *(per_task or {}).get(task, ())]:
             for suffix in ("", "_closed_loop"):
                 if suffix and method not in closed_loop:
                     continue

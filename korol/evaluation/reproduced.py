@@ -23,6 +23,10 @@ BEGIN, END = "<!-- reproduced:begin -->", "<!-- reproduced:end -->"
 ADROIT = ("door", "tool", "relocation", "reorientation")
 KINOVA = ("toy-relocation", "pickup", "insertion")
 # The paper's Kinova results are real-robot successes out of 20 cases at 50 demos.
+# The paper's multi-tasking table (800 demos, 200 cases per task, mean of 5 seeds).
+PAPER_MULTI = {"resnet18": {"door": 99.9, "tool": 100.0, "relocation": 78.2, "reorientation": 85.9},
+               "resnet34": {"door": 100.0, "tool": 99.9, "relocation": 93.8, "reorientation": 86.8},
+               "resnet50": {"door": 100.0, "tool": 100.0, "relocation": 81.3, "reorientation": 85.9}}
 PAPER_KINOVA_50 = {"korol": {"toy-relocation": 20 / 20 * 100, "pickup": 19 / 20 * 100, "insertion": 14 / 20 * 100}}
 
 
@@ -60,7 +64,10 @@ PARTS: tuple[Part, ...] = (
          ("results", "bc-image"), "make repro"),
     Part("Kinova, 50 demos: KOROL (paper: real robot, 20 cases)", KINOVA, PAPER_KINOVA_50["korol"],
          ("results", "korol"), "make repro; simulated tasks of ours, 50 cases"),
-    Part("Multi-task K (4 tasks, ResNet-18/34/50)", ADROIT, None, None, "not built yet"),
+    Part("Multi-task K_multi, ResNet-18 (paper: 800 demos)", ADROIT, PAPER_MULTI["resnet18"],
+         ("results", "korol-multi"), "make repro: 4 x 50 demos, 64 px"),
+    Part("Multi-task K_multi, ResNet-34 (ResNet-50: 100 / 100 / 81.3 / 85.9)", ADROIT, PAPER_MULTI["resnet34"],
+         None, "built (korol-multi-34, korol-multi-50), not run here"),
     Part("Ablation of the refit period M (door)", ("door",), None, None, "not run yet"),
     Part("CAM figure (features on the object)", ADROIT, None, None,
          "drawn by export-cam (plots/cam); at 64 px the door CAM lights the floor, not the handle"),

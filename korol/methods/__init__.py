@@ -300,7 +300,8 @@ def read_model(path: str | Path, variant: str, task: str) -> dict[str, Any]:
     theirs = payload.get("variant")
     if theirs is None:
         raise KorolError(f"{path}: a checkpoint without a variant (written before variants): {remedy}")
-    if theirs != variant or payload.get("task") != task:
+    tasks = (payload.get("multi_task") or {}).get("tasks") or [payload.get("task")]  # one, or a multi-task set
+    if theirs != variant or task not in tasks:
         raise KorolError(f"{path}: a {theirs!r} model of task {payload.get('task')!r}, "
                          f"not {variant!r} of {task!r}")
     return payload

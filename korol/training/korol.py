@@ -130,6 +130,9 @@ class KorolTrainer:
             starts=s.episode_starts, ends=s.episode_ends,
         )
         self.n = self.frames.robot.shape[1]
+        # a multi-task store's padding (korol.data.multi): 1 where a frame's task has the joint
+        mask = getattr(s, "robot_mask", None)
+        self.robot_mask = torch.from_numpy(mask).to(self.device) if mask is not None else None
         weights = loss_weights(s.stats("robot_state")["std"], self.cfg.loss_weights)
         self.loss_weights = torch.from_numpy(weights).to(self.device)
         self.encoder = build_encoder(self.cfg.encoder, s).to(self.device)
@@ -197,7 +200,10 @@ class KorolTrainer:
         x = torch.from_numpy(self.frames.robot[steps]).to(self.device)  # (B, N+1, n)
         feature = self._encode_frames(t0)  # (B, m)
         planned = plan(self.K, x[:, 0], feature, horizon)  # (B, N+1, n), differentiable in feature
-        return ((planned[:, 1:] - x[:, 1:]).abs() * self.loss_weights).sum(dim=(1, 2)).mean()
+        error = (planned[:, 1:] - x[:, 1:]).abs() * self.loss_weights
+        if self.robot_mask is not None:
+            error = error * self.robot_mask[torch.from_numpy(steps[:, 1:])]
+        return error.sum(dim=(1, 2)).mean()
 
     def reference_window_loss(self, windows: np.ndarray) -> torch.Tensor:
         """The reference's loss (door's ``Door_optimal_feature_training.py``): per window, the
@@ -219,7 +225,12 @@ class KorolTrainer:
             feats = self._encode_frames(frames.reshape(-1)).view(len(t0), len(offsets), -1)  # (B, F, m)
         z = rollout(self.K, lift(x[:, 0], feats[:, 0]), horizon)  # (B, N+1, p)
         n, m = x.shape[-1], feats.shape[-1]
-        robot = ((unlift(z[:, 1:], n) - x[:, 1:]).abs() * self.loss_weights).mean(dim=-1).sum()
+        error = (unlift(z[:, 1:], n) - x[:, 1:]).abs() * self.loss_weights
+        if self.robot_mask is None:
+            robot = error.mean(dim=-1).sum()
+        else:  # the mean over the joints the window's task has
+            mask = self.robot_mask[torch.from_numpy(steps[:, 1:])]
+            robot = ((error * mask).sum(dim=-1) / mask.sum(dim=-1)).sum()
         objects = (z[:, offsets[1:], object_slice(n, m)] - feats[:, 1:]).abs().mean(dim=-1).sum()
         return 0.05 * (robot + objects)
 
@@ -271,7 +282,10 @@ class KorolTrainer:
             start, end = self.frames.starts[e], self.frames.ends[e]
             x0 = self.frames.robot[start].astype(np.float64)
             planned = plan(K, x0, self.encode(np.array([start]))[0], int(end - start) - 1)
-            errors.append(np.sqrt(np.mean((planned - self.frames.robot[start:end]) ** 2)))
+            error = planned - self.frames.robot[start:end]
+            if self.robot_mask is not None:  # the episode's own joints
+                error = error[:, self.robot_mask[start].cpu().numpy() > 0]
+            errors.append(np.sqrt(np.mean(error ** 2)))
         return float(np.mean(errors))
 
     # --- checkpoints ---------------------------------------------------------------------------
@@ -360,11 +374,11 @@ HISTORY_FIELDS = ["epoch", "train_loss", "val_loss", "val_plan_rms", "refit", "s
 
 
 def train_korol(store: Store, run: FitRun, checkpoint_dir: Path | None = None,
-                stop_after: int | None = None) -> dict[str, float]:
+                stop_after: int | None = None, method: str = "korol") -> dict[str, float]:
     """Run Algorithm 1 with ``run.settings`` (resuming from ``checkpoint_dir/latest.pt`` when it
     matches) and write ``run.out`` (encoder + K + config) and the curves ``run.curves``; return
     the final metrics. ``stop_after`` ends the run after that many epochs in total without
-    writing ``run.out`` (to test resuming)."""
+    writing ``run.out`` (to test resuming); ``method`` is the one the checkpoint names (its loader)."""
     cfg, out, tracker, history_csv = run.settings, Path(run.out), run.tracker, run.curves
     device = resolve_device(run.device)
     checkpoint_dir = checkpoint_dir or out.with_suffix(".ckpt")
@@ -404,9 +418,10 @@ def train_korol(store: Store, run: FitRun, checkpoint_dir: Path | None = None,
         encoder, K, epoch = trainer.best["encoder"], trainer.best["K"], trainer.best["epoch"]
     else:
         encoder, K, epoch = trainer.encoder.state_dict(), trainer.K.detach().cpu().double(), trainer.epoch
-    save_checkpoint(out, {**run.header(store, "korol"), "n": trainer.n, "encoder": encoder,
+    save_checkpoint(out, {**run.header(store, method), "n": trainer.n, "encoder": encoder,
                      "encoder_config": trainer.encoder.config, "K": K, "channels": cfg.encoder.channels,
-                     "depth_clip": store.depth_clip, "epochs": trainer.epoch, "selected_epoch": epoch})
+                     "depth_clip": store.depth_clip, "epochs": trainer.epoch, "selected_epoch": epoch,
+                     **({"multi_task": store.describe()} if hasattr(store, "describe") else {})})
     final = trainer.history[-1]
     refits = sum(1 for r in trainer.history if r["refit"])
     return {"final_train_loss": final["train_loss"], "final_val_loss": final["val_loss"],

@@ -1,0 +1,82 @@
+"""KOROL across tasks: one object-feature extractor f_theta and one Koopman operator K_multi
+trained on the demos of several tasks together (the paper's section "Multi-tasking Koopman
+Operator" and its multi-tasking table: 800 demos of the four ADROIT tasks).
+
+Training is Algorithm 1 (``korol.training.korol``) on a ``korol.data.multi.MultiStore``: robot
+states aligned by joint name and zero-padded to the union of the tasks' joints (30 for ADROIT),
+goals zero-padded to the largest goal (3), the padding left out of the loss. Execution is per
+task, through that task's own controller (as the paper's appendix does): the agent pads the
+task's robot state and goal, plans with K_multi, and returns the task's own joints of the plan.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+from pydantic import Field
+
+from korol.errors import KorolError
+from korol.methods import Agent, FitRun, Method, Observation, register
+from korol.methods.korol import KorolAgent, KorolMethod, KorolSettings
+
+__all__ = ["KorolMultiMethod", "KorolMultiSettings", "MultiTaskAgent"]
+
+
+class KorolMultiSettings(KorolSettings):
+    """KOROL's settings, plus the tasks whose stores are trained on together."""
+
+    tasks: tuple[str, ...] = Field(min_length=2)
+
+
+class MultiTaskAgent(Agent):
+    """One task's view of a multi-task planner: observations padded into the shared layout, the
+    plan cut back to the task's own joints."""
+
+    def __init__(self, inner: KorolAgent, joints: np.ndarray, n: int, goal_dim: int) -> None:
+        self.inner, self.joints, self.n, self.goal_dim = inner, np.asarray(joints), n, goal_dim
+        self.needs, self.image = inner.needs, inner.image
+
+    def pad(self, obs: Observation) -> Observation:
+        """Return ``obs`` in the shared layout (zeros where the task has no joint or goal)."""
+        robot = np.zeros(self.n)
+        robot[self.joints] = obs.robot_state
+        goal = np.zeros(self.goal_dim)
+        if obs.goal is not None and obs.goal.size:
+            goal[: obs.goal.size] = obs.goal
+        return dataclasses.replace(obs, robot_state=robot, goal=goal)
+
+    def act(self, observations: Sequence[Observation], steps_left: int) -> np.ndarray:
+        return self.inner.act([self.pad(o) for o in observations], steps_left)[:, self.joints]
+
+    def feature(self, obs: Observation) -> np.ndarray:
+        return self.inner.feature(self.pad(obs))
+
+    def feature_encoder(self) -> tuple[Any, bool]:
+        return self.inner.feature_encoder()
+
+
+@register
+class KorolMultiMethod(Method):
+    name = "korol-multi"
+    Settings = KorolMultiSettings
+
+    def fit(self, store: Any, run: FitRun) -> dict[str, float]:
+        from korol.data.multi import MultiStore
+        from korol.training.korol import train_korol
+
+        if not isinstance(store, MultiStore):
+            raise KorolError(f"{run.variant}: a multi-task variant trains on several tasks' stores: "
+                             f"korol-stage train-multi --method {run.variant}")
+        return train_korol(store, run, method=self.name)
+
+    def load(self, payload: Mapping[str, Any], spec: Any) -> MultiTaskAgent:
+        multi = payload.get("multi_task")
+        if not multi or spec.name not in multi["joint_index"]:
+            raise KorolError(f"{spec.name}: the {payload.get('variant')!r} model was trained on "
+                             f"{', '.join(multi['tasks']) if multi else 'one task'}, not on {spec.name}")
+        inner = KorolMethod().load(payload, spec)
+        return MultiTaskAgent(inner, np.asarray(multi["joint_index"][spec.name]),
+                              len(multi["robot_state_names"]), int(multi["goal_dim"]))

@@ -1,0 +1,61 @@
+"""``korol-stage train-multi``: one model on the stores of several tasks (K_multi)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from stages.common import MethodOpt, ParamsOpt, SetOpt, TrackOpt, handle_errors, read_params
+
+
+@handle_errors
+def train_multi(
+    method: MethodOpt = "korol-multi",
+    datasets: Annotated[Path, typer.Option(help="Folder of the Zarr stores (<task>.zarr for each task the variant names).")] = Path("data/datasets"),
+    out: Annotated[Path | None, typer.Option(help="Checkpoint (default: models/multi/<method>.pt).")] = None,
+    metrics: Annotated[Path | None, typer.Option(help="Metrics JSON (default: metrics/multi/<method>_train.json).")] = None,
+    plots: Annotated[Path | None, typer.Option(help="Folder for loss curves (default: plots/train/multi).")] = None,
+    params: ParamsOpt = Path("params.yaml"),
+    set_: SetOpt = None,
+    track: TrackOpt = True,
+) -> None:
+    """Train a multi-task variant (its settings' tasks) on the union of its tasks' stores."""
+    from korol.atomic import check_writable, write_json
+    from korol.data.multi import MultiStore
+    from korol.data.store import open_store
+    from korol.errors import KorolError
+    from korol.methods import make_run, resolve_variant
+    from korol.tasks import get_task, list_tasks
+    from korol.tracking import make_tracker
+
+    p = read_params(params, set_)
+    variant = resolve_variant(p, method, known_tasks=list_tasks())
+    tasks = getattr(variant.settings, "tasks", None)
+    if not tasks:
+        raise KorolError(f"{method}: not a multi-task variant (its settings name no tasks); "
+                         f"train it with korol-stage train --task <task> --method {method}")
+    if method in p.base.multi_task and tuple(tasks) != tuple(p.base.multi_tasks):
+        raise KorolError(f"methods.{method}.tasks {list(tasks)} differ from base.multi_tasks "
+                         f"{list(p.base.multi_tasks)}: dvc.yaml evaluates the variants of base.multi_task "
+                         "on base.multi_tasks; set both to the same list")
+    specs = [get_task(t) for t in tasks]
+    out = out or Path("models/multi") / f"{method}.pt"
+    metrics = metrics or Path("metrics/multi") / f"{method}_train.json"
+    plots = plots or Path("plots/train/multi")
+    check_writable(checkpoints=(out,), json_files=(metrics,), folders=(plots,))
+    encoder = getattr(variant.settings, "encoder", None)  # the frames an image method reads
+    keys = () if encoder is None else ("rgbd", "dct") if encoder.channels == "rgbd+dct" else ("rgbd",)
+    store = MultiStore([open_store(datasets / f"{t}.zarr", task=t) for t in tasks], specs, keys)
+    label = "+".join(tasks)
+    with make_tracker("multi", f"train-{method}", enabled=track, stage="train", method=method) as tracker:
+        tracker.log_params({"settings": variant.settings.model_dump(mode="json"), "base.seed": p.base.seed,
+                            "tasks": label, "variant": method, "method": variant.method.name})
+        _, run = make_run(p, method, out, tracker, curves=plots / f"{method}.csv")
+        summary = variant.method.fit(store, run)
+        tracker.log_metrics(summary)
+    write_json(metrics, {"task": label, "method": method, "runs": variant.method.name,
+                         "episodes": store.n_episodes, "frames": store.n_frames, **summary})
+    shown = ", ".join(f"{k} {v:.4g}" for k, v in summary.items())
+    typer.echo(f"{label}: {method} ({variant.method.name}) model {out} on {store.n_episodes} episodes ({shown})")
