@@ -230,6 +230,30 @@ stages:
         - metrics/${item}/probe.json:
             cache: false
 
+  probe_multi:
+    # the same probe of the multi-task variants' shared encoders, per task of base.multi_tasks
+    foreach: ${base.multi_tasks}
+    do:
+      cmd: >-
+        korol-stage probe --task ${item} --multi --models models/multi
+        --dataset data/datasets/${item}.zarr --out metrics/${item}/probe_multi.json
+      deps:
+        - stages/probe.py
+        - stages/common.py
+        - korol/evaluation/probe.py
+        - korol/methods
+        - korol/training/korol.py
+        - korol/models/encoder.py
+        - korol/data/dct.py
+        - models/multi
+        - data/datasets/${item}.zarr
+      params:
+        - base.multi_task
+        - evaluate.probe_ridge
+      metrics:
+        - metrics/${item}/probe_multi.json:
+            cache: false
+
   export_cam:
     foreach: ${base.tasks}
     do:

@@ -59,7 +59,7 @@ def handle_errors(func: F) -> F:
     return wrapper  # type: ignore[return-value]
 
 
-def encoder_variants(p: Params, task: str, models: Path, only: list[str] | None):
+def encoder_variants(p: Params, task: str, models: Path, only: list[str] | None, multi: bool = False):
     """Return ``[(variant, agent, payload)]`` for the variants (``only``, else base.methods) whose
     checkpoint in ``models`` has a learned image encoder, as its agent declares
     (``Agent.feature_encoder``); a named variant without one is an error."""
@@ -68,7 +68,7 @@ def encoder_variants(p: Params, task: str, models: Path, only: list[str] | None)
 
     spec = get_task(task)
     found = []
-    for name in only or p.base.methods:
+    for name in only or (p.base.multi_task if multi else p.base.methods):
         path = models / f"{name}.pt"
         if not path.is_file():
             raise KorolError(f"{path}: model checkpoint not found (run korol-stage train --task {task} --method {name})")

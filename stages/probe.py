@@ -18,7 +18,8 @@ def probe(
         "--method", help="Variant to probe (repeatable; default: every base.methods variant with an image encoder).")] = None,
     models: Annotated[Path | None, typer.Option(help="Folder of the checkpoints (default: models/<task>).")] = None,
     dataset: Annotated[Path | None, typer.Option(help="Zarr store (default: data/datasets/<task>.zarr).")] = None,
-    out: Annotated[Path | None, typer.Option(help="Metrics JSON (default: metrics/<task>/probe.json).")] = None,
+    out: Annotated[Path | None, typer.Option(help="Metrics JSON (default: metrics/<task>/probe.json; --multi: probe_multi.json).")] = None,
+    multi: Annotated[bool, typer.Option("--multi", help="Probe the base.multi_task variants' shared encoders (models/multi) instead.")] = False,
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
     track: TrackOpt = True,
@@ -30,15 +31,17 @@ def probe(
     from korol.data.store import open_store
     from korol.evaluation.probe import encode_episodes, linear_probe
     from korol.methods import EncoderSettings
+    from korol.models.encoder import ObjectEncoder
     from korol.tasks import get_task
     from korol.tracking import make_tracker
     from korol.training.korol import build_encoder
 
     p = read_params(params, set_)
     spec = get_task(task)
-    out = out or Path("metrics") / task / "probe.json"
+    out = out or Path("metrics") / task / ("probe_multi.json" if multi else "probe.json")
     check_writable(json_files=(out,))
-    variants = encoder_variants(p, task, models or Path("models") / task, method)
+    variants = encoder_variants(p, task, models or (Path("models/multi") if multi else Path("models") / task),
+                                method, multi=multi)
     store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
     results = {"task": task, "ridge": p.evaluate.probe_ridge, "train_episodes": len(store.train_episodes),
                "val_episodes": len(store.val_episodes), "variants": {}}
@@ -46,7 +49,11 @@ def probe(
     for name, agent, payload in variants:
         trained, with_dct = agent.feature_encoder()
         torch.manual_seed(int(payload["seed"]))  # the training run's own initial encoder
-        untrained = build_encoder(EncoderSettings(**payload["settings"]["encoder"]), store)
+        if "multi_task" in payload:  # built for the union of the tasks: its sizes, its input scaling
+            untrained = ObjectEncoder(**payload["encoder_config"])
+            untrained.set_normalisation(trained.input_mean.clone(), trained.input_std.clone())
+        else:
+            untrained = build_encoder(EncoderSettings(**payload["settings"]["encoder"]), store)
         res = {"method": payload["method"]}
         for label, encoder in (("trained", trained), ("untrained", untrained)):
             train_x, train_y = encode_episodes(encoder, store, store.train_episodes, with_dct)

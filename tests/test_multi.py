@@ -154,3 +154,12 @@ def test_train_multi_then_evaluate_each_task(tmp_path: Path) -> None:
         assert json.loads(out.read_text())["env"]["cases"] == 1
     with pytest.raises(KorolError, match="not 'korol-multi' of 'relocation'"):
         load_agent(model, "korol-multi", get_task("relocation"))
+    # the shared feature's linear probe, per task (the door has no goal: zeros fill the encoder's)
+    for task in ("door", "tool"):
+        out = tmp_path / task / "probe_multi.json"
+        invoke(["probe", "--task", task, "--multi", "--models", str(tmp_path / "multi"),
+                "--dataset", str(tmp_path / "datasets" / f"{task}.zarr"), "--out", str(out), "--no-track",
+                "--set", "base.multi_task=[korol-multi]", "--set", "base.multi_tasks=[door,tool]",
+                "--set", "methods.korol-multi.tasks=[door,tool]"])
+        probe = json.loads(out.read_text())["variants"]
+        assert list(probe) == ["korol-multi"] and {"trained", "untrained"} <= probe["korol-multi"].keys()

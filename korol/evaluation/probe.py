@@ -86,6 +86,9 @@ def encode_episodes(encoder: ObjectEncoder, store: Store, episodes: Sequence[int
         rgbd = store.episode(int(e), "rgbd")
         dct = store.episode(int(e), "dct") if with_dct else None
         goal = store.episode(int(e), "goal")  # (T, 0) for tasks without one
+        wanted = int(encoder.config.get("goal_dim", goal.shape[1]))
+        if wanted > goal.shape[1]:  # a multi-task encoder: zeros where this task has no goal
+            goal = np.pad(goal, ((0, 0), (0, wanted - goal.shape[1])))
         for start in range(0, len(rgbd), batch):
             sl = slice(start, start + batch)
             image = torch.from_numpy(model_input(rgbd[sl], dct[sl] if dct is not None else None,
