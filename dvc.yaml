@@ -231,28 +231,29 @@ stages:
             cache: false
 
   probe_multi:
-    # the same probe of the multi-task variants' shared encoders, per task of base.multi_tasks
-    foreach: ${base.multi_tasks}
-    do:
-      cmd: >-
-        korol-stage probe --task ${item} --multi --models models/multi
-        --dataset data/datasets/${item}.zarr --out metrics/${item}/probe_multi.json
-      deps:
-        - stages/probe.py
-        - stages/common.py
-        - korol/evaluation/probe.py
-        - korol/methods
-        - korol/training/korol.py
-        - korol/models/encoder.py
-        - korol/data/dct.py
-        - models/multi
-        - data/datasets/${item}.zarr
-      params:
-        - base.multi_task
-        - evaluate.probe_ridge
-      metrics:
-        - metrics/${item}/probe_multi.json:
-            cache: false
+    # the same probe of each multi-task variant's shared encoder, per task of base.multi_tasks (a
+    # variant without an image encoder writes an empty file)
+    matrix:
+      task: ${base.multi_tasks}
+      method: ${base.multi_task}
+    cmd: >-
+      korol-stage probe --task ${item.task} --multi --method ${item.method} --models models/multi
+      --dataset data/datasets/${item.task}.zarr --out metrics/${item.task}/probe_${item.method}.json
+    deps:
+      - stages/probe.py
+      - stages/common.py
+      - korol/evaluation/probe.py
+      - korol/methods
+      - korol/training/korol.py
+      - korol/models/encoder.py
+      - korol/data/dct.py
+      - models/multi/${item.method}.pt
+      - data/datasets/${item.task}.zarr
+    params:
+      - evaluate.probe_ridge
+    metrics:
+      - metrics/${item.task}/probe_${item.method}.json:
+          cache: false
 
   export_cam:
     foreach: ${base.tasks}

@@ -76,6 +76,6 @@ def encoder_variants(p: Params, task: str, models: Path, only: list[str] | None,
         agent = agent_from_payload(payload, spec)
         if agent.feature_encoder() is not None:
             found.append((name, agent, payload))
-        elif only:
+        elif only and not multi:  # a multi-task stage names each variant: one without is skipped
             raise KorolError(f"{name}: its model has no learned image encoder (nothing to probe or draw)")
     return found

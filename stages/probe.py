@@ -18,8 +18,8 @@ def probe(
         "--method", help="Variant to probe (repeatable; default: every base.methods variant with an image encoder).")] = None,
     models: Annotated[Path | None, typer.Option(help="Folder of the checkpoints (default: models/<task>).")] = None,
     dataset: Annotated[Path | None, typer.Option(help="Zarr store (default: data/datasets/<task>.zarr).")] = None,
-    out: Annotated[Path | None, typer.Option(help="Metrics JSON (default: metrics/<task>/probe.json; --multi: probe_multi.json).")] = None,
-    multi: Annotated[bool, typer.Option("--multi", help="Probe the base.multi_task variants' shared encoders (models/multi) instead.")] = False,
+    out: Annotated[Path | None, typer.Option(help="Metrics JSON (default: metrics/<task>/probe.json; --multi: probe_<method>.json, or probe_multi.json).")] = None,
+    multi: Annotated[bool, typer.Option("--multi", help="Probe the multi-task variants' shared encoders (models/multi; --method, else base.multi_task); one without an image encoder gives an empty result.")] = False,
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
     track: TrackOpt = True,
@@ -38,7 +38,8 @@ def probe(
 
     p = read_params(params, set_)
     spec = get_task(task)
-    out = out or Path("metrics") / task / ("probe_multi.json" if multi else "probe.json")
+    out = out or Path("metrics") / task / (f"probe_{'_'.join(method)}.json" if multi and method else
+                                           "probe_multi.json" if multi else "probe.json")
     check_writable(json_files=(out,))
     variants = encoder_variants(p, task, models or (Path("models/multi") if multi else Path("models") / task),
                                 method, multi=multi)

@@ -68,8 +68,8 @@ def test_dvc_repro_runs_every_stage_then_does_nothing(repo: Path, tmp_path: Path
     log = _run([dvc, "repro"], work, env)
     stages = _run([dvc, "stage", "list", "--name-only"], work, env).split()
     per_task = 3 + 2 * len(TINY["base"]["methods"]) + len(TINY["base"]["closed_loop"]) + 2
-    # train once, evaluate per task, probe per task
-    multi = len(TINY["base"]["multi_task"]) * (1 + len(TINY["base"]["multi_tasks"])) + len(TINY["base"]["multi_tasks"])
+    # train once; evaluate and probe per task
+    multi = len(TINY["base"]["multi_task"]) * (1 + 2 * len(TINY["base"]["multi_tasks"]))
     expected = len(TINY["base"]["tasks"]) * per_task + multi + len(yaml.safe_load(
         (work / "params.yaml").read_text())["methods"]) + 1  # method_code of every variant, report
     assert len(stages) == expected and all(f"Running stage '{s}'" in log for s in stages), log[-2000:]
@@ -81,8 +81,9 @@ def test_dvc_repro_runs_every_stage_then_does_nothing(repo: Path, tmp_path: Path
             assert res["paper"]["cases"] == 2 and res["env"]["expert_success_rate"] is not None
             # insertion's paper cases are the env's (the paper gives no ranges): run once
             assert ("same_cases_as" in res["env"]) == (task == "insertion")
-        multi_probe = json.loads((work / "metrics" / task / "probe_multi.json").read_text())["variants"]
-        assert sorted(multi_probe) == ["korol-multi"]  # kodex-multi has no image encoder
+        multi_probe = json.loads((work / "metrics" / task / "probe_korol-multi.json").read_text())["variants"]
+        assert sorted(multi_probe) == ["korol-multi"]
+        assert not json.loads((work / "metrics" / task / "probe_kodex-multi.json").read_text())["variants"]
         probe = json.loads((work / "metrics" / task / "probe.json").read_text())["variants"]
         assert sorted(probe) == ["bc-image", "korol"]  # the variants with an image encoder
         assert all({"trained", "untrained"} <= v.keys() for v in probe.values())

@@ -65,8 +65,10 @@ def collect(metrics: Path, tasks: Sequence[str], methods: Sequence[str],
     for task in tasks:
         expert: Row | None = None
         probe = _read(metrics / task / "probe.json") or {}
-        multi_probe = _read(metrics / task / "probe_multi.json") or {}  # the multi-task variants'
-        probe = {"variants": {**probe.get("variants", {}), **multi_probe.get("variants", {})}}
+        variants = dict(probe.get("variants", {}))
+        for method in (per_task or {}).get(task, ()):  # a multi-task variant's own probe file
+            variants.update((_read(metrics / task / f"probe_{method}.json") or {}).get("variants", {}))
+        probe = {"variants": variants}
         for method in [*methods, *(per_task or {}).get(task, ())]:
             for suffix in ("", "_closed_loop"):
                 if suffix and method not in closed_loop:
