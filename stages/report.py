@@ -29,7 +29,7 @@ def report(
     (with --profile: the mean and spread over the profile's seeds, beside the paper's Table 1)."""
     from korol.errors import KorolError
     from korol.evaluation.report import (bar_chart, collect, loss_curves, markdown,
-                                         write_csv)
+                                         multi_task_markdown, write_csv)
     from korol.tasks import get_task
 
     if profile is not None:
@@ -44,6 +44,12 @@ def report(
         raise KorolError("missing metrics files (run their evaluate stage first): "
                          + ", ".join(str(m) for m in missing))
     text = markdown(rows, rules)
+    if p.base.multi_task:
+        pairs = []
+        for name in p.base.multi_task:
+            single = str(p.methods[name]["method"]).removesuffix("-multi")
+            pairs.append((name, single if single in p.base.methods else None))
+        text += multi_task_markdown(rows, p.base.multi_tasks, pairs)
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.md").write_text(text)
     write_csv(rows, out / "results.csv")

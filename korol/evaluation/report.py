@@ -19,7 +19,8 @@ from typing import Any
 
 from korol.errors import KorolError
 
-__all__ = ["Row", "bar_chart", "collect", "has_block", "loss_curves", "markdown", "replace_block", "write_csv"]
+__all__ = ["Row", "bar_chart", "collect", "has_block", "loss_curves", "markdown", "multi_task_markdown", "replace_block",
+           "write_csv"]
 
 BEGIN, END = "<!-- report:begin -->", "<!-- report:end -->"
 
@@ -149,6 +150,35 @@ def markdown(rows: Sequence[Row], margin_rules: dict[str, str] | None = None) ->
             cells.append("-" if r.probe is None else f"{_num(r.probe[0], 2)} / {_num(r.probe[1], 2)}")
             out.write("| " + " | ".join(cells) + " |\n")
         out.write("\n")
+    return out.getvalue()
+
+
+def multi_task_markdown(rows: Sequence[Row], tasks: Sequence[str],
+                        pairs: Sequence[tuple[str, str | None]]) -> str:
+    """Return the multi-task table: each multi-task variant's success per task (open loop),
+    beside its single-task counterpart (``pairs``: (multi variant, single variant or None)) on the
+    same cases and the paper's multi-tasking table (ResNet-18, 800 demos)."""
+    from korol.evaluation.reproduced import PAPER_MULTI
+
+    found = {(r.task, r.method): r for r in rows if r.mode == "open loop"}
+    dists = _distributions([r for r in rows if r.task in tasks])
+    out = io.StringIO()
+    out.write(f"### Multi-task: one model on {', '.join(tasks)}\n\n")
+    out.write("Success over the same unseen cases as the single-task rows; the single-task variant "
+              "trains one model per task on that task's demos only.\n\n")
+    out.write("| variant | distribution | " + " | ".join(tasks) + " |\n")
+    out.write("|" + " --- |" * (len(tasks) + 2) + "\n")
+    for multi, single in pairs:
+        for name, label in ((multi, multi), (single, f"{single} (one model per task)")):
+            if name is None:
+                continue
+            for d in dists:
+                cells = [_pct((found.get((t, name)) or Row(t, name, "")).by_distribution.get(d, {}).get("success_rate"))
+                         for t in tasks]
+                out.write(f"| {label} | {d} | " + " | ".join(cells) + " |\n")
+    paper = PAPER_MULTI["resnet18"]
+    out.write("| paper: KOROL multi-task, ResNet-18, 800 demos | paper | "
+              + " | ".join(f"{paper[t]:.1f}%" if t in paper else "-" for t in tasks) + " |\n\n")
     return out.getvalue()
 
 
