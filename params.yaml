@@ -127,7 +127,7 @@ methods:
   # lr 1e-4 x0.9 every 10 epochs with Adam re-created every epoch, K fitted before training and
   # refitted after epochs 51, 101, ... by A pinv(G), the L1 loss summed, the last epoch kept.
   # Not in base.methods of the default profile (profiles/paper-10.yaml runs it).
-  korol-reference:
+  korol-reference: &korol_reference
     <<: *korol
     encoder:
       <<: *encoder
@@ -153,6 +153,33 @@ methods:
       tool: {epochs: 251}
       relocation: {epochs: 501}
       reorientation: {epochs: 16, passes: 10, lr_decay_every: 1, refit_every: 5}
+  # the reference's multi-task script (Korol/Multitask_optimal_feature_training.py): its schedule
+  # on the four tasks' demos together (an epoch: one window per demo of all tasks), 2001 epochs,
+  # K refitted every 50, ResNet-18 on RGB-D; -34 and -50 are the paper's deeper rows. The paper
+  # profile runs them (a GPU's work: 2001 x 800 windows at 256 px).
+  korol-multi-reference: &korol_multi_reference
+    <<: *korol_reference
+    method: korol-multi
+    tasks: *multi_tasks
+    encoder:
+      <<: *encoder
+      channels: rgbd
+    epochs: 2001
+    feature_loss_every: 0
+    validate_every: 50
+    per_task: {}
+  korol-multi-reference-34:
+    <<: *korol_multi_reference
+    encoder:
+      <<: *encoder
+      channels: rgbd
+      backbone: resnet34
+  korol-multi-reference-50:
+    <<: *korol_multi_reference
+    encoder:
+      <<: *encoder
+      channels: rgbd
+      backbone: resnet50
   # Behavior Cloning as the KOROL reference runs it (../shared/notes/baselines.md, "BC")
   bc-gt:
     method: bc

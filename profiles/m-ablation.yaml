@@ -10,6 +10,7 @@ params:
     methods: [korol-reference, mean-plan, nearest-demo]
     closed_loop: []
     multi_task: []
+    multi_tasks: []
   generate_demos:
     num_demos: 12
   evaluate:

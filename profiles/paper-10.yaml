@@ -9,6 +9,7 @@ params:
     methods: [kodex, korol-reference, mean-plan, nearest-demo]
     closed_loop: []
     multi_task: []
+    multi_tasks: []
   generate_demos:
     num_demos: 12          # build_dataset.val_fraction 0.2 keeps 2 for validation: 10 training demos
   evaluate:
