@@ -184,3 +184,37 @@ def test_import_refuses_a_folder_it_did_not_write(dapg_pickle: Path, tmp_path: P
     with pytest.raises(KorolError, match=r"'qpos' has shape \(29,\), expected \(30,\)"):
         import_demos("door", "dapg", bad_state, tmp_path / "out", image_size=16, progress=False)
     assert not (tmp_path / "out").exists()
+
+
+def test_minari_with_simulator_states_in_infos(dapg_pickle: Path, tmp_path: Path) -> None:
+    """A D4RL-style Minari dataset: flat simulator observations, the state in infos/state, no
+    reset options: the start comes from infos at step 0 and the drift from the observations."""
+    from gymnasium import spaces
+    from minari.data_collector import EpisodeBuffer
+    from minari.dataset.minari_storage import MinariStorage
+
+    from korol.tasks import get_task
+
+    source = read_dapg(dapg_pickle)[0]
+    with get_task("door").make_env(image_size=16) as env:
+        env.reset_to(source.init_state)
+        states, obs = [], []
+        for action in [*source.actions, None]:
+            states.append(env.init_state())  # qpos, qvel, door_body_pos at each step
+            obs.append(env.observation())
+            if action is not None:
+                env.step(action)
+    steps = len(source.actions)
+    (tmp_path / "d4rl-door").mkdir()
+    storage = MinariStorage.new(tmp_path / "d4rl-door" / "data",
+                                observation_space=spaces.Box(-np.inf, np.inf, (len(obs[0]),), np.float64),
+                                action_space=spaces.Box(-1, 1, (source.actions.shape[1],), np.float64))
+    storage.update_metadata({"dataset_id": "d4rl-door-v0", "minari_version": "0.5.3"})
+    storage.update_episodes([EpisodeBuffer(
+        id=0, observations=np.asarray(obs), actions=source.actions, rewards=np.zeros(steps),
+        terminations=np.zeros(steps, bool), truncations=np.arange(steps) == steps - 1,
+        infos={"state": {k: np.asarray([s[k] for s in states]) for k in states[0]}})])
+    report = import_demos("door", "minari", tmp_path / "d4rl-door", tmp_path / "out", image_size=16,
+                          progress=False)
+    assert report.kept == [0] and report.drift[0]["compared"] == "observation"
+    assert report.drift[0]["max_abs"] == 0.0  # the same simulator from the same start

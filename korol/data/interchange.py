@@ -159,8 +159,8 @@ def read_minari(path: str | Path) -> list[SourceEpisode]:
         raise KorolError(f"{path}: cannot read the Minari dataset: {exc}") from None
     episodes = []
     for meta, ep in zip(metadata, raw):
-        init = ((meta.get("options") or {}).get("init_state")
-                or _first_step(ep.infos.get("state")) if isinstance(ep.infos, Mapping) else None)
+        infos = ep.infos if isinstance(ep.infos, Mapping) else {}
+        init = (meta.get("options") or {}).get("init_state") or _first_step(infos.get("state"))
         obs, states = ep.observations, {}
         if isinstance(obs, Mapping):
             states = {k: np.asarray(v, np.float64) for k, v in obs.items()
