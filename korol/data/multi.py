@@ -27,7 +27,7 @@ import numpy as np
 from korol.data.store import Store
 from korol.errors import KorolError
 
-__all__ = ["MultiStore", "joint_layout"]
+__all__ = ["MultiStore", "joint_layout", "require_multi", "task_layout"]
 
 
 def joint_layout(specs: Sequence) -> tuple[list[str], dict[str, np.ndarray]]:
@@ -178,3 +178,22 @@ def _pool(stats: Sequence[dict[str, np.ndarray]], counts: np.ndarray) -> dict[st
                  for wi, s in zip(w, stats))
     return {"mean": mean.astype(np.float32), "std": np.sqrt(np.maximum(second - mean ** 2, 0)).astype(np.float32),
             "min": np.min([s["min"] for s in stats], axis=0), "max": np.max([s["max"] for s in stats], axis=0)}
+
+
+def require_multi(store: object, variant: str) -> MultiStore:
+    """Return ``store`` if it is a ``MultiStore``; else say how a multi-task variant is trained."""
+    if not isinstance(store, MultiStore):
+        raise KorolError(f"{variant}: a multi-task variant trains on several tasks' stores: "
+                         f"korol-stage train-multi --method {variant}")
+    return store
+
+
+def task_layout(payload: dict, task: str) -> tuple[np.ndarray, int, int]:
+    """Return (the task's joints in the shared layout, its size, the goal size) of a multi-task
+    checkpoint; a task it was not trained on is an error."""
+    multi = payload.get("multi_task")
+    if not multi or task not in multi["joint_index"]:
+        raise KorolError(f"{task}: the {payload.get('variant')!r} model was trained on "
+                         f"{', '.join(multi['tasks']) if multi else 'one task'}, not on {task}")
+    return (np.asarray(multi["joint_index"][task], np.int64), len(multi["robot_state_names"]),
+            int(multi["goal_dim"]))

@@ -25,7 +25,6 @@ from pydantic import Field
 
 from korol.atomic import write_text
 from korol.checkpoint import save_checkpoint
-from korol.errors import KorolError
 from korol.koopman import fit_operator, lift, plan
 from korol.methods import Agent, FitRun, Method, Observation, Settings, register
 
@@ -68,11 +67,9 @@ class KodexMultiMethod(Method):
     Settings = KodexMultiSettings
 
     def fit(self, store: Any, run: FitRun) -> dict[str, float]:
-        from korol.data.multi import MultiStore
+        from korol.data.multi import require_multi
 
-        if not isinstance(store, MultiStore):
-            raise KorolError(f"{run.variant}: a multi-task variant trains on several tasks' stores: "
-                             f"korol-stage train-multi --method {run.variant}")
+        store = require_multi(store, run.variant)
         cfg = run.settings
         robot = store.read("robot_state").astype(np.float64)
         maps, trajectories, per_task = {}, [], {}
@@ -106,12 +103,11 @@ class KodexMultiMethod(Method):
         return metrics
 
     def load(self, payload: Mapping[str, Any], spec: Any) -> KodexMultiAgent:
-        multi = payload["multi_task"]
-        if spec.name not in multi["joint_index"]:
-            raise KorolError(f"{spec.name}: the {payload.get('variant')!r} model was trained on "
-                             f"{', '.join(multi['tasks'])}, not on {spec.name}")
+        from korol.data.multi import task_layout
+
+        joints, n, _ = task_layout(payload, spec.name)
         p = payload["projections"][spec.name]
-        return KodexMultiAgent(payload["K"].double().numpy(), np.asarray(multi["joint_index"][spec.name]),
-                               int(payload["n"]), p["W"].double().numpy(), p["b"].double().numpy())
+        return KodexMultiAgent(payload["K"].double().numpy(), joints, n, p["W"].double().numpy(),
+                               p["b"].double().numpy())
 
 

@@ -18,7 +18,6 @@ from typing import Any
 import numpy as np
 from pydantic import Field
 
-from korol.errors import KorolError
 from korol.methods import Agent, FitRun, Method, Observation, register
 from korol.methods.korol import KorolAgent, KorolMethod, KorolSettings
 
@@ -64,19 +63,13 @@ class KorolMultiMethod(Method):
     Settings = KorolMultiSettings
 
     def fit(self, store: Any, run: FitRun) -> dict[str, float]:
-        from korol.data.multi import MultiStore
+        from korol.data.multi import require_multi
         from korol.training.korol import train_korol
 
-        if not isinstance(store, MultiStore):
-            raise KorolError(f"{run.variant}: a multi-task variant trains on several tasks' stores: "
-                             f"korol-stage train-multi --method {run.variant}")
-        return train_korol(store, run, method=self.name)
+        return train_korol(require_multi(store, run.variant), run, method=self.name)
 
     def load(self, payload: Mapping[str, Any], spec: Any) -> MultiTaskAgent:
-        multi = payload.get("multi_task")
-        if not multi or spec.name not in multi["joint_index"]:
-            raise KorolError(f"{spec.name}: the {payload.get('variant')!r} model was trained on "
-                             f"{', '.join(multi['tasks']) if multi else 'one task'}, not on {spec.name}")
-        inner = KorolMethod().load(payload, spec)
-        return MultiTaskAgent(inner, np.asarray(multi["joint_index"][spec.name]),
-                              len(multi["robot_state_names"]), int(multi["goal_dim"]))
+        from korol.data.multi import task_layout
+
+        joints, n, goal_dim = task_layout(payload, spec.name)
+        return MultiTaskAgent(KorolMethod().load(payload, spec), joints, n, goal_dim)
