@@ -79,3 +79,13 @@ def encoder_variants(p: Params, task: str, models: Path, only: list[str] | None,
         elif only and not multi:  # a multi-task stage names each variant: one without is skipped
             raise KorolError(f"{name}: its model has no learned image encoder (nothing to probe or draw)")
     return found
+
+
+def replan_steps(p: Params, method: str, task: str, closed_loop: bool) -> int:
+    """Return the re-planning period of a run: the variant's closed_loop_replan_every, else
+    evaluate.closed_loop_replan_every, with ``closed_loop``; else evaluate.replan_every."""
+    from korol.methods import resolve_variant
+
+    if not closed_loop:
+        return p.evaluate.replan_every
+    return resolve_variant(p, method, task).closed_loop_replan_every or p.evaluate.closed_loop_replan_every

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from stages.common import ParamsOpt, SetOpt, TaskOpt, handle_errors, read_params
+from stages.common import ParamsOpt, SetOpt, TaskOpt, handle_errors, read_params, replan_steps
 
 
 @handle_errors
@@ -18,7 +18,7 @@ def view(
     episode: Annotated[int, typer.Option(help="With --demos: which episode (0 = the first).")] = 0,
     case: Annotated[int, typer.Option(help="Evaluation case k: seed evaluate.first_seed + k.")] = 0,
     distribution: Annotated[str | None, typer.Option(help="Case distribution (default: the first of evaluate.distributions).")] = None,
-    closed_loop: Annotated[bool, typer.Option("--closed-loop", help="Re-plan every evaluate.closed_loop_replan_every steps (the variant's own value first).")] = False,
+    closed_loop: Annotated[bool, typer.Option("--closed-loop", help="Re-plan every k steps as evaluate --closed-loop does (default: evaluate.replan_every, 0 = open loop).")] = False,
     model: Annotated[Path | None, typer.Option(help="Checkpoint (default: models/<task>/<method>.pt).")] = None,
     controller: Annotated[Path | None, typer.Option(help="Controller (default: models/<task>/controller.pt).")] = None,
     out: Annotated[Path | None, typer.Option(help="Recording (default: plots/view/<task>/<method>-case<k>.rrd or demo-<episode>.rrd).")] = None,
@@ -28,7 +28,7 @@ def view(
     """Write frames, depth, robot state (planned and executed), object state, learned feature
     and CAM of one episode on one timeline; open it with `rerun <file>.rrd`."""
     from korol.errors import KorolError
-    from korol.methods import load_agent, resolve_variant
+    from korol.methods import load_agent
     from korol.tasks import get_task
     from korol.viz.viewer import demo_episode, evaluation_episode, write_recording
 
@@ -50,9 +50,7 @@ def view(
         if spec.actuation == "inverse_dynamics" and not controller.is_file():
             raise KorolError(f"{controller}: controller not found (run korol-stage train-controller --task {task})")
         cfg = p.evaluate
-        replan = 0
-        if closed_loop:
-            replan = resolve_variant(p, method, task).closed_loop_replan_every or cfg.closed_loop_replan_every
+        replan = replan_steps(p, method, task, closed_loop)  # as evaluate chooses it
         shown = evaluation_episode(
             task, method, model, controller if spec.actuation == "inverse_dynamics" else None,
             cfg.first_seed + case, distribution=distribution or cfg.distributions[0],

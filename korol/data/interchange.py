@@ -38,6 +38,7 @@ store's first frame.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import pickle
 from collections.abc import Iterator, Mapping
@@ -271,7 +272,9 @@ def _sha256(path: Path) -> str:
     h = hashlib.sha256()
     files = [path] if path.is_file() else sorted(p for p in path.rglob("*") if p.is_file())
     for f in files:
-        h.update(f.read_bytes())
+        with f.open("rb") as stream:
+            for block in iter(lambda: stream.read(1 << 20), b""):
+                h.update(block)
     return h.hexdigest()
 
 
@@ -373,7 +376,7 @@ def _episodes_for_export(task: str, src: Path, env: TaskEnv, distribution: str,
         yield item
 
 
-def _minari_spaces(task_spec: Any, first: dict[str, Any]) -> tuple[Any, Any]:
+def _minari_spaces(first: dict[str, Any]) -> tuple[Any, Any]:
     from gymnasium import spaces
 
     obs = {k: spaces.Box(-np.inf, np.inf, (v.shape[1],), np.float32) for k, v in first["states"].items()}
@@ -399,8 +402,8 @@ def export_demos(task: str, src: str | Path, out: str | Path, fmt: str = "minari
     if out.exists():
         raise KorolError(f"{out}: exists; pass a new --out (an export never overwrites)")
     with spec.make_env(distribution=distribution) as env:
-        items = list(tqdm(_episodes_for_export(task, src, env, distribution, images and fmt == "minari"),
-                          desc=f"{task} export", disable=not progress, unit="ep"))
+        items = tqdm(_episodes_for_export(task, src, env, distribution, images and fmt == "minari"),
+                     desc=f"{task} export", disable=not progress, unit="ep")
         if fmt == "dapg":
             demos = []
             for item in items:  # the simulator's observation vectors, from a replay of the actions
@@ -412,9 +415,10 @@ def export_demos(task: str, src: str | Path, out: str | Path, fmt: str = "minari
                 demos.append({"init_state_dict": item["init_state"], "actions": item["actions"],
                               "observations": np.asarray(obs), "seed": item["seed"]})
             write_dapg(out, demos)
+            episodes, steps = len(demos), sum(len(d["actions"]) for d in demos)
         else:
-            _write_minari(spec, out, items)
-    return ExportReport(task, fmt, str(out), len(items), sum(len(i["actions"]) for i in items))
+            episodes, steps = _write_minari(spec, out, items)
+    return ExportReport(task, fmt, str(out), episodes, steps)
 
 
 def write_dapg(path: str | Path, demos: list[dict[str, Any]]) -> None:
@@ -425,47 +429,48 @@ def write_dapg(path: str | Path, demos: list[dict[str, Any]]) -> None:
         pickle.dump(demos, f, protocol=4)
 
 
-def _write_minari(spec: Any, out: Path, items: list[dict[str, Any]]) -> None:
+def _write_minari(spec: Any, out: Path, items: Iterator[dict[str, Any]]) -> tuple[int, int]:
+    """Write the episodes of ``items`` one by one into a Minari dataset at ``out``; return the
+    episodes and steps written."""
     import warnings
 
+    import minari
     from minari.data_collector import EpisodeBuffer
     from minari.dataset.minari_storage import MinariStorage
 
     import korol
 
-    if "rgb" in items[0] and min(items[0]["rgb"].shape[1:3]) < 32:
-        raise KorolError(f"frames of {items[0]['rgb'].shape[1]} px: Minari 0.5.3 writes uint8 frames "
+    items = iter(items)
+    first = next(items, None)
+    if first is None:
+        raise KorolError(f"{out}: no episodes to export")
+    if "rgb" in first and min(first["rgb"].shape[1:3]) < 32:
+        raise KorolError(f"frames of {first['rgb'].shape[1]} px: Minari 0.5.3 writes uint8 frames "
                          "as JPEG but reads frames under 32 px back raw; export without --images, or "
                          "from demos of 32 px or more")
-    observation_space, action_space = _minari_spaces(spec, items[0])
-    buffers = []
-    for i, item in enumerate(items):
-        steps = len(item["actions"])
-        obs = {k: v.astype(np.float32) for k, v in item["states"].items()}
-        if "rgb" in item:
-            obs["rgb"], obs["depth"] = item["rgb"], item["depth"].astype(np.float32)
-        buffers.append(EpisodeBuffer(
-            id=i, seed=int(item["seed"]), options={"init_state": item["init_state"]},
-            observations=obs, actions=item["actions"].astype(np.float32),
-            rewards=np.zeros(steps), terminations=np.zeros(steps, bool),
-            truncations=np.arange(steps) == steps - 1, infos={},
-        ))
-    with atomic_dir(out, lambda p: False, "Minari dataset") as tmp:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)
-            storage = MinariStorage.new(tmp / "data", observation_space=observation_space,
-                                        action_space=action_space)
-            storage.update_metadata({
-                "dataset_id": out.name, "minari_version": _minari_version(),
-                "algorithm_name": f"korol {korol.__version__} experts ({spec.expert})",
-                "description": (f"korol's {spec.name} demonstrations: observations robot_state, "
-                                "object_state (and goal, rgb, depth); actions in the task's action "
-                                "space; the initial state in each episode's options/init_state"),
-            })
-            storage.update_episodes(buffers)
-
-
-def _minari_version() -> str:
-    import minari
-
-    return minari.__version__
+    observation_space, action_space = _minari_spaces(first)
+    episodes = steps = 0
+    with atomic_dir(out, lambda p: False, "Minari dataset") as tmp, warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        storage = MinariStorage.new(tmp / "data", observation_space=observation_space,
+                                    action_space=action_space)
+        storage.update_metadata({
+            "dataset_id": out.name, "minari_version": minari.__version__,
+            "algorithm_name": f"korol {korol.__version__} experts ({spec.expert})",
+            "description": (f"korol's {spec.name} demonstrations: observations robot_state, "
+                            "object_state (and goal, rgb, depth); actions in the task's action "
+                            "space; the initial state in each episode's options/init_state"),
+        })
+        for one in itertools.chain([first], items):
+            n = len(one["actions"])
+            obs = {k: v.astype(np.float32) for k, v in one["states"].items()}
+            if "rgb" in one:
+                obs["rgb"], obs["depth"] = one["rgb"], one["depth"].astype(np.float32)
+            storage.update_episodes([EpisodeBuffer(
+                id=episodes, seed=int(one["seed"]), options={"init_state": one["init_state"]},
+                observations=obs, actions=one["actions"].astype(np.float32),
+                rewards=np.zeros(n), terminations=np.zeros(n, bool),
+                truncations=np.arange(n) == n - 1, infos={},
+            )])
+            episodes, steps = episodes + 1, steps + n
+    return episodes, steps

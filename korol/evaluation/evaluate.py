@@ -26,15 +26,14 @@ from typing import Any
 import numpy as np
 
 from korol.errors import KorolError
-from korol.evaluation.execute import PlanDiverged, run_episode
+from korol.evaluation.execute import PlanDiverged, RecordingEnv, run_episode
 from korol.methods import load_agent
 from korol.models.controller import load_controller
-from korol.tasks.base import TaskEnv
 from korol.tasks.registry import get_task
 from korol.training.controller import make_policy_controller
 from korol.workers import WorkerPool
 
-__all__ = ["CaseResult", "EvalConfig", "check_case_seeds", "evaluate", "summarise", "wilson_interval"]
+__all__ = ["CaseResult", "CaseRunner", "EvalConfig", "check_case_seeds", "evaluate", "summarise", "wilson_interval"]
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -97,27 +96,6 @@ def _plan_errors(plan: np.ndarray, expert: np.ndarray) -> tuple[float, float]:
     return float(np.sqrt(np.mean(diff ** 2))), float(np.sqrt(np.mean(diff[-1] ** 2)))
 
 
-class _RecordingEnv:
-    """Delegates to an env and renders a frame after every reset and step (for videos)."""
-
-    def __init__(self, env: TaskEnv) -> None:
-        self._env, self.frames = env, []
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._env, name)
-
-    def reset(self, seed: int):
-        self.frames = []
-        out = self._env.reset(seed)
-        self.frames.append(self._env.render()[0])
-        return out
-
-    def step(self, action):
-        out = self._env.step(action)
-        self.frames.append(self._env.render()[0])
-        return out
-
-
 class _Timer:
     """Adds up the seconds spent in the agent's ``act`` calls."""
 
@@ -132,7 +110,9 @@ class _Timer:
             self.seconds += time.perf_counter() - start
 
 
-class _Runner:
+class CaseRunner:
+    """One evaluation set-up (agent, env, controller, expert) that runs cases of ``cfg``."""
+
     def __init__(self, cfg: EvalConfig) -> None:
         self.cfg = cfg
         self.spec = get_task(cfg.task)
@@ -162,7 +142,7 @@ class _Runner:
     def run(self, seed: int, video: Path | None = None) -> CaseResult:
         horizon = self.cfg.horizon or self.spec.horizon
         expert = self.run_expert(seed, horizon) if self.expert is not None else None
-        env = _RecordingEnv(self.env) if video is not None else self.env
+        env = RecordingEnv(self.env) if video is not None else self.env
         timer = _Timer()
         plan = margin = None
         start = time.perf_counter()
@@ -182,18 +162,18 @@ class _Runner:
             finer.update(expert_success=expert.success, expert_margin=expert.margin)
             if plan is not None:
                 finer["plan_rms"], finer["plan_final_rms"] = _plan_errors(plan, expert.states)
-        if video is not None and getattr(env, "frames", None):
+        if video is not None and env.rows.get("rgb"):
             import imageio.v2 as imageio
 
             video.parent.mkdir(parents=True, exist_ok=True)
-            imageio.mimsave(video, env.frames, duration=50, loop=0)  # ms per frame
+            imageio.mimsave(video, env.rows["rgb"], duration=50, loop=0)  # ms per frame
         return CaseResult(int(seed), success, final, plan_s, sim_s, **finer)
 
     def close(self) -> None:
         self.env.close()
 
 
-_WORKER: dict[str, _Runner] = {}
+_WORKER: dict[str, CaseRunner] = {}
 
 
 def _init_worker(cfg: EvalConfig) -> None:
@@ -202,7 +182,7 @@ def _init_worker(cfg: EvalConfig) -> None:
     import torch
 
     torch.set_num_threads(1)
-    _WORKER["runner"] = _Runner(cfg)
+    _WORKER["runner"] = CaseRunner(cfg)
     _WORKER["runner"].env.render()  # GL context first, so its teardown runs after ours
     atexit.register(_WORKER["runner"].close)
 
@@ -252,7 +232,7 @@ def evaluate(
     bar = tqdm(total=len(seeds), desc=f"{cfg.task} {cfg.method}", disable=not progress, unit="case")
     results: list[CaseResult] = []
     if workers <= 1:
-        runner = _Runner(cfg)
+        runner = CaseRunner(cfg)
         try:
             for seed in seeds:
                 video = video_for.get(seed)

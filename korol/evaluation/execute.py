@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -23,7 +24,7 @@ from korol.errors import KorolError
 from korol.methods import Agent, Observation
 from korol.tasks.base import Measures, TaskEnv
 
-__all__ = ["Controller", "Episode", "PlanDiverged", "execute_plan", "observe", "run_episode"]
+__all__ = ["Controller", "Episode", "PlanDiverged", "RecordingEnv", "execute_plan", "observe", "run_episode"]
 
 Controller = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -74,6 +75,37 @@ def observe(env: TaskEnv, agent: Agent) -> Observation:
         rgbd=rgbd,
         goal=env.goal() if "goal" in needs else None,
     )
+
+
+class RecordingEnv:
+    """Delegates to an env and records every state it reaches, after the reset and each step:
+    ``rows`` holds ``rgb``, ``depth``, ``robot_state``, ``object_state``, ``goal`` and
+    ``measure/<name>``, one entry per state (rollout GIFs, the episode viewer)."""
+
+    def __init__(self, env: TaskEnv) -> None:
+        self._env = env
+        self.rows: dict[str, list[Any]] = {}
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._env, name)
+
+    def _record(self, measures: Measures) -> None:
+        rgb, depth = self._env.render()
+        for key, value in (("rgb", rgb), ("depth", depth), ("robot_state", self._env.robot_state()),
+                           ("object_state", self._env.object_state()), ("goal", self._env.goal()),
+                           *((f"measure/{k}", v) for k, v in measures.items())):
+            self.rows.setdefault(key, []).append(value)
+
+    def reset(self, seed: int) -> Measures:
+        self.rows = {}
+        measures = self._env.reset(seed)
+        self._record(measures)
+        return measures
+
+    def step(self, action: np.ndarray) -> Measures:
+        measures = self._env.step(action)
+        self._record(measures)
+        return measures
 
 
 @dataclass

@@ -160,8 +160,12 @@ def multi_task_markdown(rows: Sequence[Row], tasks: Sequence[str],
     same cases and the paper's multi-tasking table (ResNet-18, 800 demos)."""
     from korol.evaluation.reproduced import PAPER_MULTI
 
-    found = {(r.task, r.method): r for r in rows if r.mode == "open loop"}
+    found = {(r.task, r.method): r.by_distribution for r in rows if r.mode == "open loop"}
     dists = _distributions([r for r in rows if r.task in tasks])
+
+    def rate(task: str, name: str, dist: str) -> float | None:
+        return found.get((task, name), {}).get(dist, {}).get("success_rate")
+
     out = io.StringIO()
     out.write(f"### Multi-task: one model on {', '.join(tasks)}\n\n")
     out.write("Success over the same unseen cases as the single-task rows; the single-task variant "
@@ -173,8 +177,7 @@ def multi_task_markdown(rows: Sequence[Row], tasks: Sequence[str],
             if name is None:
                 continue
             for d in dists:
-                cells = [_pct((found.get((t, name)) or Row(t, name, "")).by_distribution.get(d, {}).get("success_rate"))
-                         for t in tasks]
+                cells = [_pct(rate(t, name, d)) for t in tasks]
                 out.write(f"| {label} | {d} | " + " | ".join(cells) + " |\n")
     paper = PAPER_MULTI["resnet18"]
     out.write("| paper: KOROL multi-task, ResNet-18, 800 demos | paper | "

@@ -66,7 +66,8 @@ class KorolMultiMethod(Method):
         from korol.data.multi import require_multi
         from korol.training.korol import train_korol
 
-        return train_korol(require_multi(store, run.variant), run, method=self.name)
+        store = require_multi(store, run.variant)
+        return train_korol(store, run, method=self.name, extra={"multi_task": store.describe()})
 
     def load(self, payload: Mapping[str, Any], spec: Any) -> MultiTaskAgent:
         from korol.data.multi import task_layout

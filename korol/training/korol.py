@@ -374,11 +374,13 @@ HISTORY_FIELDS = ["epoch", "train_loss", "val_loss", "val_plan_rms", "refit", "s
 
 
 def train_korol(store: Store, run: FitRun, checkpoint_dir: Path | None = None,
-                stop_after: int | None = None, method: str = "korol") -> dict[str, float]:
+                stop_after: int | None = None, method: str = "korol",
+                extra: dict[str, Any] | None = None) -> dict[str, float]:
     """Run Algorithm 1 with ``run.settings`` (resuming from ``checkpoint_dir/latest.pt`` when it
     matches) and write ``run.out`` (encoder + K + config) and the curves ``run.curves``; return
     the final metrics. ``stop_after`` ends the run after that many epochs in total without
-    writing ``run.out`` (to test resuming); ``method`` is the one the checkpoint names (its loader)."""
+    writing ``run.out`` (to test resuming); ``method`` is the one the checkpoint names (its
+    loader), ``extra`` more of what it records (a multi-task model's layout)."""
     cfg, out, tracker, history_csv = run.settings, Path(run.out), run.tracker, run.curves
     device = resolve_device(run.device)
     checkpoint_dir = checkpoint_dir or out.with_suffix(".ckpt")
@@ -421,7 +423,7 @@ def train_korol(store: Store, run: FitRun, checkpoint_dir: Path | None = None,
     save_checkpoint(out, {**run.header(store, method), "n": trainer.n, "encoder": encoder,
                      "encoder_config": trainer.encoder.config, "K": K, "channels": cfg.encoder.channels,
                      "depth_clip": store.depth_clip, "epochs": trainer.epoch, "selected_epoch": epoch,
-                     **({"multi_task": store.describe()} if hasattr(store, "describe") else {})})
+                     **(extra or {})})
     final = trainer.history[-1]
     refits = sum(1 for r in trainer.history if r["refit"])
     return {"final_train_loss": final["train_loss"], "final_val_loss": final["val_loss"],

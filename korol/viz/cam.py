@@ -135,6 +135,15 @@ def strip_image(rgbs: list[np.ndarray], overlays: list[np.ndarray]) -> np.ndarra
     return np.concatenate([np.concatenate(top, axis=1), np.concatenate(overlays, axis=1)], axis=0)
 
 
+def episode_overlays(rgb: np.ndarray, cams: np.ndarray, display_scale: int = 4,
+                     alpha: float = 0.5) -> list[np.ndarray]:
+    """Return every frame's overlay (S, S, 3), S = H * ``display_scale``, all on one colour
+    scale: the episode's maximum."""
+    scale = float(cams.max())
+    heat = upsample(cams, rgb.shape[1] * display_scale) / (scale if scale > 0 else 1.0)
+    return [overlay(rgb[t], heat[t], alpha) for t in range(len(rgb))]
+
+
 def render_episode(rgb: np.ndarray, cams: np.ndarray, strip_frames: np.ndarray,
                    display_scale: int = 4, alpha: float = 0.5) -> tuple[np.ndarray, list[np.ndarray], dict[str, Any]]:
     """Return ``(strip, gif_frames, stats)`` of an episode.
@@ -143,12 +152,9 @@ def render_episode(rgb: np.ndarray, cams: np.ndarray, strip_frames: np.ndarray,
     indices of the strip. Every overlay uses one scale, the episode's maximum; ``stats`` holds it
     and, per frame, the map's max and mean at image resolution (before scaling) and its centroid.
     """
-    size = rgb.shape[1]
     scale = float(cams.max())
-    norm = scale if scale > 0 else 1.0
-    heat_image = upsample(cams, size)  # (T, H, W), for the numbers
-    heat_display = upsample(cams, size * display_scale) / norm  # (T, S, S), for the pictures
-    overlays = [overlay(rgb[t], heat_display[t], alpha) for t in range(len(rgb))]
+    heat_image = upsample(cams, rgb.shape[1])  # (T, H, W), for the numbers
+    overlays = episode_overlays(rgb, cams, display_scale, alpha)
     strip = strip_image([rgb[t] for t in strip_frames], [overlays[t] for t in strip_frames])
     per_frame = [{"frame": t, "max": float(heat_image[t].max()), "mean": float(heat_image[t].mean()),
                   "centroid_px": centroid(heat_image[t])} for t in range(len(rgb))]

@@ -108,16 +108,13 @@ def _features_and_cams(agent: Any, rgbd: np.ndarray, goal: np.ndarray | None,
     found = agent.feature_encoder()
     if found is None:
         return None, None
-    from korol.data.dct import dct2, model_input, normalise_rgbd
-    from korol.viz.cam import episode_cams, overlay, upsample
+    from korol.data.dct import model_input
+    from korol.viz.cam import episode_cams, episode_overlays
 
     encoder, with_dct = found
-    dct = dct2(normalise_rgbd(rgbd)).astype(np.float16) if with_dct else None
     use_goal = goal if encoder.harmonic is not None and goal is not None and goal.shape[1] else None
-    cams, features = episode_cams(encoder, model_input(rgbd, dct, with_dct=with_dct), use_goal)
-    scale = float(cams.max()) or 1.0
-    heat = upsample(cams, 4 * rgb.shape[1]) / scale
-    return features, np.stack([overlay(rgb[t], heat[t]) for t in range(len(rgb))])
+    cams, features = episode_cams(encoder, model_input(rgbd, with_dct=with_dct), use_goal)
+    return features, np.stack(episode_overlays(rgb, cams))
 
 
 def demo_episode(task: str, src: str | Path, index: int, agent: Any = None) -> ViewEpisode:
@@ -159,56 +156,27 @@ def demo_episode(task: str, src: str | Path, index: int, agent: Any = None) -> V
                        features=features, cam_overlays=cams, success=success)
 
 
-class _Tape:
-    """Delegates to an env and records every state it reaches (after reset and each step)."""
-
-    def __init__(self, env: Any) -> None:
-        self._env = env
-        self.rows: dict[str, list[Any]] = {}
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._env, name)
-
-    def _record(self, measures: Mapping[str, float]) -> None:
-        rgb, depth = self._env.render()
-        for key, value in (("rgb", rgb), ("depth", depth), ("robot_state", self._env.robot_state()),
-                           ("object_state", self._env.object_state()), ("goal", self._env.goal()),
-                           *((f"measure/{k}", v) for k, v in measures.items())):
-            self.rows.setdefault(key, []).append(value)
-
-    def reset(self, seed: int):
-        self.rows = {}
-        measures = self._env.reset(seed)
-        self._record(measures)
-        return measures
-
-    def step(self, action):
-        measures = self._env.step(action)
-        self._record(measures)
-        return measures
-
-
 def evaluation_episode(task: str, variant: str, model: str | Path, controller: str | Path | None,
                        seed: int, *, distribution: str, controller_state: str, image_size: int,
                        replan_every: int = 0, horizon: int | None = None) -> ViewEpisode:
     """Run one evaluation case of a trained variant, as ``korol-stage evaluate`` does, and
     return what it did: frames, executed and planned states, features and CAMs."""
     from korol.data.store import rgbd_from_render
-    from korol.evaluation.execute import run_episode
-    from korol.methods import load_agent
-    from korol.models.controller import load_controller
-    from korol.tasks import get_task
-    from korol.training.controller import make_policy_controller
+    from korol.evaluation.evaluate import CaseRunner, EvalConfig
+    from korol.evaluation.execute import RecordingEnv, run_episode
 
-    spec = get_task(task)
-    agent = load_agent(Path(model), variant, spec)
-    size = agent.image.size if agent.image is not None else image_size
-    with spec.make_env(image_size=size, distribution=distribution) as env:
-        loaded = load_controller(controller, task) if controller else None
-        policy = make_policy_controller(env, loaded, controller_state) if loaded is not None else None
-        tape = _Tape(env)
-        episode = run_episode(tape, seed, agent, horizon or spec.horizon, replan_every, controller=policy)
-        success = bool(env.success(episode.history))
+    runner = CaseRunner(EvalConfig(task=task, method=variant, model=str(model),
+                                   controller=str(controller) if controller else None,
+                                   controller_state=controller_state, image_size=image_size,
+                                   horizon=horizon, replan_every=replan_every, distribution=distribution))
+    spec, agent = runner.spec, runner.agent
+    try:
+        tape = RecordingEnv(runner.env)
+        episode = run_episode(tape, seed, agent, horizon or spec.horizon, replan_every,
+                              controller=runner.controller)
+        success = bool(runner.env.success(episode.history))
+    finally:
+        runner.close()
     rows = {k: np.asarray(v) for k, v in tape.rows.items()}
     features = cams = None
     if agent.feature_encoder() is not None:
