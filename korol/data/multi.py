@@ -81,7 +81,6 @@ class MultiStore:
         lengths = [s.n_frames for s in stores]
         offsets = np.concatenate([[0], np.cumsum(lengths)])
         total = int(offsets[-1])
-        self.frame_task = np.repeat(np.arange(len(stores)), lengths)
         self._data: dict[str, np.ndarray] = {}
         self._data["robot_state"] = np.zeros((total, n), np.float32)
         self.robot_mask = np.zeros((total, n), np.float32)
@@ -104,8 +103,6 @@ class MultiStore:
         self.val_episodes = np.concatenate([s.val_episodes + episodes[k] for k, s in enumerate(stores)])
         self.depth_clip = stores[0].depth_clip
         self.fingerprint = hashlib.sha256(json.dumps([s.fingerprint for s in stores]).encode()).hexdigest()
-        self.path = "+".join(str(s.path) for s in stores)
-        self.attrs = {"task": self.task, "tasks": tasks, "robot_state_names": self.names}
         self._stats = self._training_stats()
 
     def describe(self) -> dict:
