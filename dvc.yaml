@@ -71,7 +71,9 @@ stages:
     # unless this variant's code or settings changed, so only that variant's stages rerun.
     foreach: ${methods}
     do:
-      cmd: korol-stage method-code --method ${key} --out build/methods/${key}.json
+      cmd: >-
+        korol-stage method-code --method ${key} --out build/methods/${key}.json
+        --evaluate-out build/methods/${key}.evaluate.json
       deps:
         - stages/method_code.py
         - korol
@@ -79,6 +81,10 @@ stages:
         - methods.${key}
       outs:
         - build/methods/${key}.json:
+            cache: false
+        # how its checkpoint is run (controller_state, closed_loop_replan_every, agent): only
+        # the evaluate stages depend on it
+        - build/methods/${key}.evaluate.json:
             cache: false
 
   train:
@@ -116,6 +122,7 @@ stages:
     deps: &evaluate_deps
       - stages/evaluate.py
       - build/methods/${item.method}.json
+      - build/methods/${item.method}.evaluate.json
       - korol/evaluation/evaluate.py
       - korol/evaluation/execute.py
       - korol/training/controller.py
@@ -189,6 +196,7 @@ stages:
     deps:
       - stages/evaluate.py
       - build/methods/${item.method}.json
+      - build/methods/${item.method}.evaluate.json
       - korol/evaluation/evaluate.py
       - korol/evaluation/execute.py
       - korol/training/controller.py

@@ -245,7 +245,6 @@ methods:
     groups: 8
     step_dim: 64           # the reference: 256
     train_steps: 100
-    inference_steps: 100
     lr: 1.0e-4
     weight_decay: 1.0e-6
     warmup_steps: 500
@@ -253,6 +252,10 @@ methods:
     epochs: 1000
     ema_warmup: false      # diffusers' default decay, as the reference's call gives
     validate_every: 100
+    controller_state: measured   # the reference: DP's controller sees the measured hand state
+    agent:                 # evaluate time: changing these re-evaluates without retraining
+      sampler: ddpm        # ddpm: the reference's | ddim
+      inference_steps: 100
   dp-image:
     <<: *dp
     observation: image

@@ -81,6 +81,17 @@ def encoder_variants(p: Params, task: str, models: Path, only: list[str] | None,
     return found
 
 
+def run_settings(p: Params, method: str, task: str) -> tuple[str, dict[str, Any] | None]:
+    """Return how a variant's checkpoint is run: the controller's state (the variant's
+    controller_state, else evaluate.controller_state) and its agent settings as a map (None:
+    the agent's defaults)."""
+    from korol.methods import resolve_variant
+
+    variant = resolve_variant(p, method, task)
+    agent = variant.agent.model_dump(mode="json") if variant.agent is not None else None
+    return variant.controller_state or p.evaluate.controller_state, agent
+
+
 def replan_steps(p: Params, method: str, task: str, closed_loop: bool) -> int:
     """Return the re-planning period of a run: the variant's closed_loop_replan_every, else
     evaluate.closed_loop_replan_every, with ``closed_loop``; else evaluate.replan_every."""

@@ -7,7 +7,8 @@ from typing import Annotated
 
 import typer
 
-from stages.common import MethodOpt, ParamsOpt, SetOpt, TaskOpt, TrackOpt, handle_errors, read_params, replan_steps
+from stages.common import (MethodOpt, ParamsOpt, SetOpt, TaskOpt, TrackOpt, handle_errors, read_params, replan_steps,
+                           run_settings)
 
 
 @handle_errors
@@ -44,6 +45,7 @@ def evaluate(
     spec = get_task(task)
     variant = resolve_variant(p, method, task)
     replan_every = replan_steps(p, method, task, closed_loop)
+    controller_state, agent = run_settings(p, method, task)
     model = model or Path("models") / task / f"{method}.pt"
     controller = controller or Path("models") / task / "controller.pt"
     video_dir = videos or (out.with_name(f"{out.stem}_videos") if out else Path("plots/rollouts") / task / method)
@@ -61,11 +63,12 @@ def evaluate(
                "reference": variant.method.reference, "distributions": list(cfg.distributions),
                "demo_distribution": p.generate_demos.distribution}
     ran: dict[str, str] = {}  # drawn distribution -> the name it ran under
-    execution = (f"controller sees the {cfg.controller_state} state"
+    execution = (f"controller sees the {controller_state} state"
                  if spec.actuation == "inverse_dynamics" else "plan tracked by OSC")
     with make_tracker(task, run_name, enabled=track, stage="evaluate", method=method,
                       replan_every=str(replan_every)) as tracker:
-        tracker.log_params({"evaluate": {**cfg.model_dump(), "cases": n_cases, "replan_every": replan_every},
+        tracker.log_params({"evaluate": {**cfg.model_dump(), "cases": n_cases, "replan_every": replan_every,
+                                         "controller_state": controller_state, "agent": agent},
                             "task": task,
                             "method": method, "demo_distribution": p.generate_demos.distribution})
         for distribution in cfg.distributions:
@@ -81,7 +84,7 @@ def evaluate(
             ran[drawn] = distribution
             eval_cfg = EvalConfig(
                 task=task, method=method, model=str(model), controller=str(controller),
-                controller_state=cfg.controller_state, image_size=p.generate_demos.image_size,
+                controller_state=controller_state, agent=agent, image_size=p.generate_demos.image_size,
                 horizon=cfg.horizon, replan_every=replan_every, distribution=distribution,
                 # the expert's own run per case gives the plan error (open loop only)
                 expert_reference=not replan_every,

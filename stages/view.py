@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from stages.common import ParamsOpt, SetOpt, TaskOpt, handle_errors, read_params, replan_steps
+from stages.common import ParamsOpt, SetOpt, TaskOpt, handle_errors, read_params, replan_steps, run_settings
 
 
 @handle_errors
@@ -40,7 +40,7 @@ def view(
     if model is not None and not model.is_file():
         raise KorolError(f"{model}: model checkpoint not found (run korol-stage train --task {task} --method {method})")
     if demos is not None:
-        agent = load_agent(model, method, spec) if method else None
+        agent = load_agent(model, method, spec, run_settings(p, method, task)[1]) if method else None
         shown = demo_episode(task, demos, episode, agent)
         out = out or Path("plots/view") / task / f"demo-{episode}.rrd"
     else:
@@ -51,11 +51,12 @@ def view(
             raise KorolError(f"{controller}: controller not found (run korol-stage train-controller --task {task})")
         cfg = p.evaluate
         replan = replan_steps(p, method, task, closed_loop)  # as evaluate chooses it
+        controller_state, agent_settings = run_settings(p, method, task)
         shown = evaluation_episode(
             task, method, model, controller if spec.actuation == "inverse_dynamics" else None,
             cfg.first_seed + case, distribution=distribution or cfg.distributions[0],
-            controller_state=cfg.controller_state, image_size=p.generate_demos.image_size, replan_every=replan,
-            horizon=cfg.horizon)
+            controller_state=controller_state, agent=agent_settings, image_size=p.generate_demos.image_size,
+            replan_every=replan, horizon=cfg.horizon)
         out = out or Path("plots/view") / task / f"{method}-case{case}.rrd"
     path = write_recording(shown, out)
     outcome = "" if shown.success is None else (" succeeded" if shown.success else " failed")

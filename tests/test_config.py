@@ -86,6 +86,22 @@ def test_variants_name_known_methods_and_entries(params_file) -> None:
     assert "'x' is not a variant" in message
 
 
+def test_a_variants_evaluate_time_settings_are_typed_and_checked(repo: Path) -> None:
+    params = load_params(repo / "params.yaml")
+    dp = resolve_variant(params, "dp-gt", "door")
+    assert dp.controller_state == "measured" and dp.agent.inference_steps == 100 and dp.agent.sampler == "ddpm"
+    assert resolve_variant(params, "korol").controller_state is None and resolve_variant(params, "korol").agent is None
+    file = repo / "params.yaml"
+    assert "methods.dp-gt.agent.inference_step: unknown key (did you mean inference_steps?)" in \
+        _variant_error(file, ["methods.dp-gt.agent.inference_step=10"], "dp-gt")
+    assert "evaluate-time settings are inference_steps, sampler" in \
+        _variant_error(file, ["methods.dp-gt.agent.sampler=ddim2"], "dp-gt")
+    assert "methods.kodex.agent: the kodex method has no evaluate-time settings" in \
+        _variant_error(file, ["methods.kodex.agent={inference_steps: 3}"], "kodex")
+    assert "methods.dp-gt.controller_state: expected one of predicted, measured" in \
+        _variant_error(file, ["methods.dp-gt.controller_state=measure"], "dp-gt")
+
+
 def test_set_overrides_are_typed_and_checked(repo: Path) -> None:
     params = load_params(repo / "params.yaml", ["methods.korol.epochs=7", "base.tasks=[tool]", "base.multi_task=[]"])
     assert resolve_variant(params, "korol").settings.epochs == 7 and params.base.tasks == ("tool",)

@@ -12,6 +12,7 @@ import torch
 
 from korol.config import load_params
 from korol.data.store import open_store
+from korol.errors import KorolError
 from korol.methods import Observation, fit_variant, load_agent
 from korol.methods.diffusion import window_targets
 from korol.models.unet1d import ConditionalUnet1D
@@ -79,7 +80,7 @@ def test_ddpm_denoises_a_toy_conditional_distribution() -> None:
 
 def test_dp_learns_the_blob_task_through_the_method_contract(tmp_path: Path) -> None:
     store = open_store(make_blob_store(tmp_path, episodes=16, steps=20, size=16))
-    small = ["down_dims=[16,32]", "step_dim=16", "groups=4", "train_steps=20", "inference_steps=20",
+    small = ["down_dims=[16,32]", "step_dim=16", "groups=4", "train_steps=20",
              "warmup_steps=20", "lr=3.0e-3"]
     params = load_params(REPO / "params.yaml", [f"methods.dp-gt.{s}" for s in small] + [
         "methods.dp-gt.epochs=150", "methods.dp-gt.batch_size=64", "methods.dp-gt.validate_every=50",
@@ -102,6 +103,18 @@ def test_dp_learns_the_blob_task_through_the_method_contract(tmp_path: Path) -> 
         agent.reset()
         assert np.array_equal(agent.act([obs], 30), chunk)  # re-seeded at each episode
     assert np.mean(errors) < 0.5 * np.mean(still), (errors, still)
+    # the evaluate-time sampler: 10 deterministic DDIM steps on the same checkpoint do as well
+    fast = load_agent(tmp_path / "gt.pt", "dp-gt", get_task("door"), {"inference_steps": 10, "sampler": "ddim"})
+    assert len(fast.scheduler.timesteps) == 10
+    fast_errors = []
+    for e in store.val_episodes:
+        s = int(store.episode_starts[e])
+        obs = Observation(robot_state=robot[s].astype(np.float64), object_state=obj[s].astype(np.float64))
+        fast.reset()
+        fast_errors.append(np.sqrt(np.mean((fast.act([obs], 30)[1:] - robot[s + 1:s + 9]) ** 2)))
+    assert np.mean(fast_errors) < 0.75 * np.mean(still), (fast_errors, errors, still)  # DDPM: below 0.5
+    with pytest.raises(KorolError, match="inference_steps 21: at most the model's train_steps"):
+        load_agent(tmp_path / "gt.pt", "dp-gt", get_task("door"), {"inference_steps": 21, "sampler": "ddpm"})
     fit_variant(params, "dp-image", store, tmp_path / "image.pt")
     image = load_agent(tmp_path / "image.pt", "dp-image", get_task("door"))
     assert image.needs == {"robot_state", "rgbd", "goal"} and image.feature_encoder() is not None

@@ -58,3 +58,26 @@ def test_a_variants_stages_depend_on_its_own_code_and_settings_only(repo: Path) 
     pipeline = yaml.safe_load((repo / "dvc.yaml").read_text())["stages"]
     for name in ("train", "evaluate", "evaluate_closed_loop"):
         assert "build/methods/${item.method}.json" in pipeline[name]["deps"], name
+
+
+def test_a_variants_evaluate_time_settings_re_evaluate_without_retraining(repo: Path) -> None:
+    """Diffusion Policy's sampler and the controller's state change the evaluate-time file, which
+    only the evaluate stages depend on, and leave the file the train stage depends on alone."""
+    from korol.config import load_params
+    from korol.methods._code import evaluate_settings, variant_code
+
+    base = load_params(repo / "params.yaml")
+    for change in ("methods.dp-gt.agent.inference_steps=10", "methods.dp-gt.controller_state=predicted",
+                   "methods.dp-gt.closed_loop_replan_every=4"):
+        edited = load_params(repo / "params.yaml", [change])
+        assert variant_code(edited, "dp-gt") == variant_code(base, "dp-gt"), change
+        assert evaluate_settings(edited, "dp-gt") != evaluate_settings(base, "dp-gt"), change
+    assert evaluate_settings(base, "dp-gt")["agent"] == {"sampler": "ddpm", "inference_steps": 100}
+    assert evaluate_settings(base, "korol") == {"variant": "korol", "closed_loop_replan_every": None,
+                                                "controller_state": None, "agent": None}
+    pipeline = yaml.safe_load((repo / "dvc.yaml").read_text())["stages"]
+    evaluated = "build/methods/${item.method}.evaluate.json"
+    for name in ("evaluate", "evaluate_closed_loop", "evaluate_multi"):
+        assert evaluated in pipeline[name]["deps"], name
+    assert evaluated not in pipeline["train"]["deps"] and "build/methods/${item}.evaluate.json" not in \
+        pipeline["train_multi"]["do"]["deps"]

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -64,6 +65,7 @@ class EvalConfig:
     distribution: str = "env"  # where the cases are drawn from (korol.tasks.base.DISTRIBUTIONS)
     expert_reference: bool = False  # roll out the task's expert per case: plan error, its success
     expert_options: tuple[tuple[str, str], ...] = ()  # e.g. (("expert_dir", "/path"),)
+    agent: Mapping[str, Any] | None = None  # the variant's evaluate-time settings (None: the agent's defaults)
 
 
 @dataclass
@@ -116,7 +118,7 @@ class CaseRunner:
     def __init__(self, cfg: EvalConfig) -> None:
         self.cfg = cfg
         self.spec = get_task(cfg.task)
-        self.agent = load_agent(Path(cfg.model), cfg.method, self.spec)
+        self.agent = load_agent(Path(cfg.model), cfg.method, self.spec, cfg.agent)
         size = self.agent.image.size if self.agent.image is not None else cfg.image_size
         self.env = self.spec.make_env(image_size=size, distribution=cfg.distribution)
         model = load_controller(cfg.controller, cfg.task) if cfg.controller else None
@@ -255,6 +257,7 @@ def evaluate(
         "method": cfg.method,
         "distribution": cfg.distribution,
         "controller_state": cfg.controller_state,
+        **({"agent": dict(cfg.agent)} if cfg.agent is not None else {}),  # e.g. Diffusion Policy's sampler
         "replan_every": cfg.replan_every,
         "cases": n,
         "successes": k,

@@ -20,6 +20,13 @@ starts from (as the agent sees it), rows 1..k its next targets.
 How targets become simulator actions stays with the task (``TaskSpec.actuation``): ADROIT's
 inverse-dynamics controller, Kinova's pose tracking.
 
+A variant's evaluate-time settings sit beside its trained ones in its entry and change how its
+checkpoint is run, not the checkpoint: ``controller_state`` (which state the inverse-dynamics
+controller is given, over ``evaluate.controller_state``), ``closed_loop_replan_every`` and
+``agent`` (the method's ``AgentSettings``, e.g. Diffusion Policy's denoising steps). The
+``method_code`` stage writes them to their own file, so changing one re-evaluates without
+retraining.
+
 Methods register themselves with ``@register`` in their own module. The built-in ones are the
 modules of this package, imported on the first lookup; a variant entry's ``module:`` key names
 any other importable module to import first (a method of your own, without editing korol).
@@ -88,6 +95,11 @@ class Agent:
         as the agent sees it, rows 1..k the targets of the next k steps."""
         raise NotImplementedError
 
+    def configure(self, settings: Any) -> None:
+        """Apply the variant's evaluate-time settings (an instance of its method's
+        ``AgentSettings``); only called for methods that have them."""
+        raise NotImplementedError
+
     def feature_encoder(self) -> tuple[Any, bool] | None:
         """Return ``(encoder, with_dct)`` when the agent has a learned image encoder (an
         ``ObjectEncoder``: probe and CAM export use it), else None."""
@@ -152,6 +164,9 @@ class Method:
 
     name: ClassVar[str]
     Settings: ClassVar[type[Settings]] = Settings
+    # evaluate-time settings (a variant entry's ``agent:``), applied by ``Agent.configure``;
+    # None: the method has none
+    AgentSettings: ClassVar[type[Settings] | None] = None
     reference: ClassVar[bool] = False  # a trivial reference (the report shows it apart)
 
     def fit(self, store: Any, run: FitRun) -> dict[str, float]:
@@ -205,7 +220,10 @@ def get_method(name: str) -> Method:
 
 
 # Keys of a ``methods:`` entry that belong to the runner, not to the method's settings.
-ENTRY_KEYS = ("method", "module", "closed_loop_replan_every", "per_task")
+ENTRY_KEYS = ("method", "module", "closed_loop_replan_every", "controller_state", "agent", "per_task")
+# ...and of those, the ones that change how a checkpoint is run, not the checkpoint
+EVALUATE_KEYS = ("closed_loop_replan_every", "controller_state", "agent")
+CONTROLLER_STATES = ("predicted", "measured")
 
 
 def _merged(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
@@ -225,6 +243,14 @@ class Variant:
     method: Method
     settings: Any
     closed_loop_replan_every: int | None = None
+    controller_state: str | None = None  # None: evaluate.controller_state
+    agent: Any = None  # the method's AgentSettings, or None: the agent's defaults
+
+    def evaluate_settings(self) -> dict[str, Any]:
+        """Return the evaluate-time settings as JSON (what ``method_code`` writes apart)."""
+        return {"closed_loop_replan_every": self.closed_loop_replan_every,
+                "controller_state": self.controller_state,
+                "agent": self.agent.model_dump(mode="json") if self.agent is not None else None}
 
 
 def resolve_variant(params: Any, name: str, task: str | None = None, source: str | None = None,
@@ -257,6 +283,18 @@ def resolve_variant(params: Any, name: str, task: str | None = None, source: str
     if every is not None and (isinstance(every, bool) or not isinstance(every, int) or every < 1):
         raise ConfigError(f"{source}: methods.{name}.closed_loop_replan_every: expected an integer >= 1 "
                          f"or null (got {every!r})")
+    state = entry.get("controller_state")
+    if state is not None and state not in CONTROLLER_STATES:
+        raise ConfigError(f"{source}: methods.{name}.controller_state: expected one of "
+                         f"{', '.join(CONTROLLER_STATES)} or null (got {state!r})")
+    agent = entry.get("agent")
+    if agent is not None:
+        if method.AgentSettings is None:
+            raise ConfigError(f"{source}: methods.{name}.agent: the {method.name} method has no "
+                             "evaluate-time settings; remove the key")
+        if not isinstance(agent, Mapping):
+            raise ConfigError(f"{source}: methods.{name}.agent: expected a map of settings (got {agent!r})")
+        agent = _validated(method, agent, f"methods.{name}.agent", source, method.AgentSettings)
     raw = {k: v for k, v in entry.items() if k not in ENTRY_KEYS}
     per_task = entry.get("per_task") or {}
     if not isinstance(per_task, Mapping) or not all(isinstance(v, Mapping) for v in per_task.values()):
@@ -270,24 +308,28 @@ def resolve_variant(params: Any, name: str, task: str | None = None, source: str
         task_settings = _validated(method, _merged(raw, over), f"methods.{name}.per_task.{other}", source)
         if other == task:
             settings = task_settings
-    return Variant(name, method, settings, every)
+    return Variant(name, method, settings, every, state, agent)
 
 
-def _validated(method: Method, raw: Mapping[str, Any], where: str, source: str) -> Any:
-    """Return ``method.Settings`` of ``raw``, or raise the first error as one line at ``where``."""
+def _validated(method: Method, raw: Mapping[str, Any], where: str, source: str,
+               model: type[Settings] | None = None) -> Any:
+    """Return ``model`` (default ``method.Settings``) of ``raw``, or raise the first error as
+    one line at ``where``."""
+    model = model or method.Settings
     try:
-        return method.Settings.model_validate(raw)
+        return model.model_validate(raw)
     except ValidationError as exc:
         err = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")[0]  # a typo first
         key = ".".join(str(k) for k in err["loc"])
-        known = ", ".join(sorted(method.Settings.model_fields))
-        close = difflib.get_close_matches(str(err["loc"][-1]), list(method.Settings.model_fields), n=1)
+        known = ", ".join(sorted(model.model_fields))
+        close = difflib.get_close_matches(str(err["loc"][-1]), list(model.model_fields), n=1)
         hint = f" (did you mean {close[0]}?)" if close and err["type"] == "extra_forbidden" else ""
         what = (f"unknown key{hint}" if err["type"] == "extra_forbidden" else
                 "missing key" if err["type"] == "missing" else f"{err['msg']} (got {err.get('input')!r})")
         more = f" (and {len(exc.errors()) - 1} more)" if len(exc.errors()) > 1 else ""
+        kind = "evaluate-time settings" if model is method.AgentSettings else "settings"
         raise ConfigError(f"{source}: {where}.{key}: {what}{more}; the {method.name} method's "
-                         f"settings are {known}") from None
+                         f"{kind} are {known}") from None
 
 
 def read_model(path: str | Path, variant: str, task: str) -> dict[str, Any]:
@@ -307,18 +349,25 @@ def read_model(path: str | Path, variant: str, task: str) -> dict[str, Any]:
     return payload
 
 
-def load_agent(path: str | Path, variant: str, spec: Any) -> Agent:
-    """Return the agent of a variant's checkpoint, loaded by the method it records."""
-    return agent_from_payload(read_model(path, variant, spec.name), spec)
+def load_agent(path: str | Path, variant: str, spec: Any, agent: Mapping[str, Any] | None = None) -> Agent:
+    """Return the agent of a variant's checkpoint, loaded by the method it records and
+    configured with ``agent`` (the variant's evaluate-time settings as a map, if any)."""
+    return agent_from_payload(read_model(path, variant, spec.name), spec, agent)
 
 
-def agent_from_payload(payload: Mapping[str, Any], spec: Any) -> Agent:
+def agent_from_payload(payload: Mapping[str, Any], spec: Any, agent: Mapping[str, Any] | None = None) -> Agent:
     """Return the agent of a checkpoint payload already read (``read_model``), loaded by the
-    method it records (importing its ``module`` first)."""
+    method it records (importing its ``module`` first) and configured with ``agent``."""
     module = payload.get("module")
     if module:
         importlib.import_module(str(module))
-    return get_method(str(payload["method"])).load(payload, spec)
+    method = get_method(str(payload["method"]))
+    loaded = method.load(payload, spec)
+    if agent is not None:
+        if method.AgentSettings is None:
+            raise KorolError(f"the {method.name} method has no evaluate-time settings (got {dict(agent)})")
+        loaded.configure(method.AgentSettings.model_validate(dict(agent)))
+    return loaded
 
 
 def make_run(params: Any, name: str, out: str | Path, tracker: Any = None,

@@ -6,6 +6,10 @@ transitively, at module level or inside a function. That set is read from the so
 not from what happens to be imported, and each module is hashed. The ``method_code`` stage of
 dvc.yaml reruns whenever any of korol's code changes, but rewrites the same file unless this
 variant's code or settings changed, so DVC reruns only that variant's stages.
+
+A variant's evaluate-time settings (``korol.methods.EVALUATE_KEYS``) go to a second file
+(``evaluate_settings``) that only its evaluate stages depend on: changing how a checkpoint is
+run (Diffusion Policy's denoising steps, the controller's state) re-evaluates without retraining.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ import importlib.util
 from pathlib import Path
 from typing import Any
 
-__all__ = ["import_closure", "variant_code"]
+__all__ = ["evaluate_settings", "import_closure", "variant_code"]
 
 
 def _source(module: str) -> Path | None:
@@ -75,8 +79,17 @@ def import_closure(module: str, roots: tuple[str, ...] = ("korol",)) -> list[str
     return sorted(seen)
 
 
+def evaluate_settings(params: Any, name: str) -> dict[str, Any]:
+    """Return the variant's evaluate-time settings (``Variant.evaluate_settings``)."""
+    from korol.methods import resolve_variant
+    from korol.tasks import list_tasks
+
+    return {"variant": name, **resolve_variant(params, name, known_tasks=list_tasks()).evaluate_settings()}
+
+
 def variant_code(params: Any, name: str) -> dict[str, Any]:
-    """Return the variant's method, settings and the sha256 of every module its method imports."""
+    """Return the variant's method, trained settings and the sha256 of every module its method
+    imports (what its checkpoint depends on)."""
     from korol.methods import resolve_variant
     from korol.tasks import list_tasks
 
@@ -89,6 +102,5 @@ def variant_code(params: Any, name: str) -> dict[str, Any]:
     modules = import_closure(module, roots) + (import_closure(str(extra), roots) if extra else [])
     digests = {m: hashlib.sha256(_source(m).read_bytes()).hexdigest() for m in sorted(set(modules))}
     return {"variant": name, "method": variant.method.name, "module": module,
-            "settings": variant.settings.model_dump(mode="json"),
-            "closed_loop_replan_every": variant.closed_loop_replan_every, "code": digests,
+            "settings": variant.settings.model_dump(mode="json"), "code": digests,
             **({"per_task": per_task} if per_task else {})}

@@ -4,7 +4,7 @@ baselines, as the KOROL reference runs them (hychen-naza/KOROL ``Korol/baselines
 
 * a policy: from the last ``obs_horizon`` (2) observations it samples a chunk of
   ``pred_horizon`` (16) states by DDPM (``train_steps`` noise levels, squaredcos_cap_v2 betas,
-  epsilon prediction, clipped samples; ``inference_steps`` at sampling) with the 1-D U-Net of
+  epsilon prediction, clipped samples) with the 1-D U-Net of
   ``korol.models.unet1d`` conditioned on the flattened observations; the chunk's row 0 is the
   current state and rows 1 .. ``action_horizon`` (8) go to the task's actuation, then it observes
   again and samples the next chunk;
@@ -17,6 +17,11 @@ baselines, as the KOROL reference runs them (hychen-naza/KOROL ``Korol/baselines
   exponential moving average of the weights used for sampling (``ema_warmup`` false: diffusers'
   decay min((1 + s) / (10 + s), 0.9999), which is what the reference's call gives; true: the
   original's 1 - (1 + s)^-0.75).
+
+Sampling is the variant's evaluate-time setting (``agent:`` in its entry, ``DpAgentSettings``):
+``inference_steps`` denoising steps of ``sampler`` ``ddpm`` (the reference: DDPM over all
+``train_steps``) or ``ddim`` (deterministic DDIM, Song et al. 2021), so a cheaper sampler is
+measured on the same checkpoint.
 
 Departures: the GT variant observes the measured object state at each chunk (the reference feeds
 back the object part of its own previous chunk); sampling noise is re-seeded at every episode's
@@ -35,13 +40,14 @@ from pydantic import Field, model_validator
 from korol.atomic import write_csv
 from korol.checkpoint import save_checkpoint
 from korol.data.store import Store
+from korol.errors import KorolError
 from korol.methods import EncoderSettings, FitRun, ImageInput, Method, Observation, Settings, register
 from korol.methods._fit import ObjectInputAgent, encoder_payload, fit_inputs
 from korol.methods.korol import image_agent_parts
 from korol.models.encoder import ObjectEncoder
 from korol.models.unet1d import ConditionalUnet1D
 
-__all__ = ["DpAgent", "DpMethod", "DpSettings", "MinMax", "window_targets"]
+__all__ = ["DpAgent", "DpAgentSettings", "DpMethod", "DpSettings", "MinMax", "window_targets"]
 
 
 class DpSettings(Settings):
@@ -55,7 +61,6 @@ class DpSettings(Settings):
     groups: int = Field(gt=0)
     step_dim: int = Field(gt=2)
     train_steps: int = Field(gt=1)  # DDPM noise levels
-    inference_steps: int = Field(gt=0)  # denoising steps when sampling
     lr: float = Field(gt=0)
     weight_decay: float = Field(ge=0)
     warmup_steps: int = Field(ge=0)
@@ -72,13 +77,18 @@ class DpSettings(Settings):
             raise ValueError("action_horizon: must be below pred_horizon (row 0 is the current state)")
         if self.pred_horizon % 2 ** (len(self.down_dims) - 1):
             raise ValueError(f"pred_horizon: must be divisible by 2^(levels - 1) = {2 ** (len(self.down_dims) - 1)}")
-        if self.inference_steps > self.train_steps:
-            raise ValueError("inference_steps: at most train_steps")
         return self
 
 
+class DpAgentSettings(Settings):
+    """How a trained policy samples (evaluate time; changing it does not retrain)."""
+
+    inference_steps: int = Field(gt=0)  # denoising steps per chunk, at most the model's train_steps
+    sampler: Literal["ddpm", "ddim"]  # ddpm: the reference's; ddim: deterministic, for fewer steps
+
+
 class MinMax(torch.nn.Module):
-    """Per-dimension min-max scaling to [-1, 1] (a constant dimension maps to 0)."""
+    """Per-dimension min-max scaling to [-1, 1] (a constant dimension maps to -1)."""
 
     def __init__(self, low: np.ndarray, high: np.ndarray) -> None:
         super().__init__()
@@ -103,11 +113,12 @@ def window_targets(length: int, obs_horizon: int, pred_horizon: int, action_hori
     return obs, target
 
 
-def _scheduler(cfg: DpSettings):
-    from diffusers import DDPMScheduler
+def _scheduler(cfg: DpSettings, sampler: str = "ddpm"):
+    from diffusers import DDIMScheduler, DDPMScheduler
 
-    return DDPMScheduler(num_train_timesteps=cfg.train_steps, beta_schedule="squaredcos_cap_v2", clip_sample=True,
-                         prediction_type="epsilon")
+    kind = DDPMScheduler if sampler == "ddpm" else DDIMScheduler
+    return kind(num_train_timesteps=cfg.train_steps, beta_schedule="squaredcos_cap_v2", clip_sample=True,
+                prediction_type="epsilon")
 
 
 class DpAgent(ObjectInputAgent):
@@ -122,9 +133,16 @@ class DpAgent(ObjectInputAgent):
         super().__init__(encoder, image, with_dct)
         self.net, self.cfg, self.n, self.scale, self.seed = net.eval(), cfg, n, scale, seed
         self.history = cfg.obs_horizon
-        self.scheduler = _scheduler(cfg)
-        self.scheduler.set_timesteps(cfg.inference_steps)
+        self.configure(DpAgentSettings(inference_steps=cfg.train_steps, sampler="ddpm"))  # the reference's
         self.generator = torch.Generator().manual_seed(seed)
+
+    def configure(self, settings: DpAgentSettings) -> None:
+        if settings.inference_steps > self.cfg.train_steps:
+            raise KorolError(f"agent.inference_steps {settings.inference_steps}: at most the model's "
+                             f"train_steps ({self.cfg.train_steps})")
+        self.sampling = settings
+        self.scheduler = _scheduler(self.cfg, settings.sampler)
+        self.scheduler.set_timesteps(settings.inference_steps)
 
     def reset(self) -> None:
         self.generator = torch.Generator().manual_seed(self.seed)
@@ -142,7 +160,7 @@ class DpAgent(ObjectInputAgent):
         a = torch.randn((1, self.cfg.pred_horizon, dim), generator=self.generator)
         for k in self.scheduler.timesteps:
             eps = self.net(a, k, cond)
-            a = self.scheduler.step(eps, k, a, generator=self.generator).prev_sample
+            a = self.scheduler.step(eps, k, a, generator=self.generator).prev_sample  # DDIM: eta 0, no noise
         return self.scale.inverse(a[0])
 
     @torch.no_grad()
@@ -167,6 +185,7 @@ def _ema(cfg: DpSettings, params):
 class DpMethod(Method):
     name = "diffusion-policy"
     Settings = DpSettings
+    AgentSettings = DpAgentSettings
 
     def fit(self, store: Store, run: FitRun) -> dict[str, float]:
         from diffusers.optimization import get_scheduler
@@ -254,7 +273,8 @@ class DpMethod(Method):
                 "parameters": sum(p.numel() for p in net.parameters())}
 
     def load(self, payload: Mapping[str, Any], spec: Any) -> DpAgent:
-        cfg = DpSettings.model_validate(payload["settings"])
+        settings = {k: v for k, v in payload["settings"].items() if k != "inference_steps"}  # older checkpoints
+        cfg = DpSettings.model_validate(settings)
         net = ConditionalUnet1D(payload["dim"], payload["obs_dim"] * cfg.obs_horizon, cfg.down_dims, cfg.kernel,
                                 cfg.groups, cfg.step_dim)
         net.load_state_dict(payload["net"])

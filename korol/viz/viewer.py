@@ -158,7 +158,8 @@ def demo_episode(task: str, src: str | Path, index: int, agent: Any = None) -> V
 
 def evaluation_episode(task: str, variant: str, model: str | Path, controller: str | Path | None,
                        seed: int, *, distribution: str, controller_state: str, image_size: int,
-                       replan_every: int = 0, horizon: int | None = None) -> ViewEpisode:
+                       replan_every: int = 0, horizon: int | None = None,
+                       agent: Mapping[str, Any] | None = None) -> ViewEpisode:
     """Run one evaluation case of a trained variant, as ``korol-stage evaluate`` does, and
     return what it did: frames, executed and planned states, features and CAMs."""
     from korol.data.store import rgbd_from_render
@@ -168,7 +169,8 @@ def evaluation_episode(task: str, variant: str, model: str | Path, controller: s
     runner = CaseRunner(EvalConfig(task=task, method=variant, model=str(model),
                                    controller=str(controller) if controller else None,
                                    controller_state=controller_state, image_size=image_size,
-                                   horizon=horizon, replan_every=replan_every, distribution=distribution))
+                                   horizon=horizon, replan_every=replan_every, distribution=distribution,
+                                   agent=agent))
     spec, agent = runner.spec, runner.agent
     try:
         tape = RecordingEnv(runner.env)
