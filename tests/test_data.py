@@ -7,7 +7,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -205,18 +204,21 @@ def test_a_build_killed_half_way_leaves_no_store_and_the_rerun_succeeds(tmp_path
     for seed in range(40):
         write_episode(demos, _episode(seed, 60, size=48))
     out = tmp_path / "s.zarr"
-    code = ("from korol.data.store import build_store; "
-            f"build_store('door', {str(demos)!r}, {str(out)!r}, depth_clip=2.0, chunk_frames=16, "
+    # the build kills itself (SIGKILL: no cleanup runs) as it reads its 20th episode, after
+    # chunks of the first 19 are written: the same point every run
+    code = ("import os, signal; import korol.data.store as s; read = s.read_episode; calls = []\n"
+            "def killing(f):\n"
+            "    calls.append(f)\n"
+            "    if len(calls) == 21: os.kill(os.getpid(), signal.SIGKILL)\n"
+            "    return read(f)\n"
+            "s.read_episode = killing\n"
+            f"s.build_store('door', {str(demos)!r}, {str(out)!r}, depth_clip=2.0, chunk_frames=16, "
             "val_fraction=0.2, seed=0, progress=False)")
-    proc = subprocess.Popen([sys.executable, "-c", code])
-    deadline = time.time() + 60
-    while time.time() < deadline and not list(tmp_path.glob(".s.zarr.tmp-*/data/rgbd/c")):
-        time.sleep(0.02)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    assert proc.returncode == -signal.SIGKILL, "the build finished before the kill"
+    proc = subprocess.run([sys.executable, "-c", code])
+    assert proc.returncode == -signal.SIGKILL
+    half = list(tmp_path.glob(".s.zarr.tmp-*"))
+    assert len(half) == 1 and list(half[0].glob("data/rgbd/c/*")), "the kill should leave written chunks"
     assert not out.exists()
     _build(demos, out)
     assert open_store(out).n_episodes == 40
-    assert not list(tmp_path.glob(".s.zarr.tmp-*")) or all(
-        p.stat().st_mtime < time.time() for p in tmp_path.glob(".s.zarr.tmp-*"))
+    assert not list(tmp_path.glob(".s.zarr.tmp-*"))  # the rerun removed the killed build's folder

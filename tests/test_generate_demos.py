@@ -6,7 +6,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -66,15 +65,19 @@ def test_a_killed_run_resumes_with_the_missing_episodes_only(tmp_path: Path, rep
            "--set", "generate_demos.num_demos=3", "--set", "generate_demos.image_size=32",
            "--set", "generate_demos.workers=1", "--set", f"generate_demos.expert_dir={dapg_dir}",
            "--set", "generate_demos.distribution=env"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            env={**os.environ, "MUJOCO_GL": "egl"})
-    deadline = time.time() + 120
-    while not list(out.glob("episode_*.npz")) and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    # korol-stage's own entry point, with the episode writer made to SIGKILL the process (no
+    # cleanup runs) as it is about to write the second episode: the same point every run
+    kill = ("import os, signal, sys; import korol.experts.generate as g; write = g.write_episode; done = []\n"
+            "def killing(out, episode):\n"
+            "    if done: os.kill(os.getpid(), signal.SIGKILL)\n"
+            "    done.append(write(out, episode))\n"
+            "g.write_episode = killing\n"
+            "from stages.cli import main; sys.argv = ['korol-stage'] + sys.argv[1:]; main()")
+    proc = subprocess.run([sys.executable, "-c", kill, *cmd[1:]], stdout=subprocess.DEVNULL,
+                          stderr=subprocess.DEVNULL, env={**os.environ, "MUJOCO_GL": "egl"}, cwd=repo)
+    assert proc.returncode == -signal.SIGKILL
     before = {f.name for f in out.glob("episode_*.npz")}
-    assert 1 <= len(before) < 3, "the kill should land after the first episode"
+    assert before == {"episode_000000.npz"}, before
     (out / "episode_000002.npz.tmp").write_bytes(b"half")  # what a killed writer leaves
 
     report = generate_demos("door", out, _cfg(dapg_dir, num_demos=3), progress=False)

@@ -111,8 +111,11 @@ def test_evaluate_kodex_end_to_end_and_workers_match_serial(door_models, repo: P
     assert results["distributions"] == ["paper", "env"]
     metrics = results["env"]
     assert results["paper"]["distribution"] == "paper" and metrics["distribution"] == "env"
-    assert metrics["cases"] == 2 and 0 <= metrics["success_rate"] <= 1
-    assert metrics["ci95_low"] <= metrics["success_rate"] <= metrics["ci95_high"]
+    # the summary is the per-case outcomes' (a success is the task's rule on the final hinge angle)
+    wins = [case["final"]["hinge"] > 1.35 for case in metrics["per_case"]]
+    assert [case["success"] for case in metrics["per_case"]] == wins
+    assert metrics["cases"] == 2 and metrics["successes"] == sum(wins) and metrics["success_rate"] == sum(wins) / 2
+    assert (metrics["ci95_low"], metrics["ci95_high"]) == wilson_interval(sum(wins), 2)
     assert [c["seed"] for c in metrics["per_case"]] == [100000, 100001]
     assert len(metrics["videos"]) == 1 and Path(metrics["videos"][0]).stat().st_size > 1000
     # finer measures: the margin is the final hinge angle; the expert ran on the same cases
