@@ -52,7 +52,7 @@ $(STAMP): requirements.lock pyproject.toml
 	touch $@
 
 test: setup
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=25   # the 25 slowest, for the test budget (docs/budgets.md)
 
 test-all: setup
 	$(PY) -m pytest -q -m ""

@@ -4,7 +4,7 @@ base:
   seed: 0
   tasks: [door, tool, relocation, reorientation, toy-relocation, pickup, insertion]
   # variants of `methods` below that dvc.yaml trains and evaluates on every task (open loop)
-  methods: [kodex, korol, bc-gt, bc-image, mean-plan, nearest-demo]
+  methods: [kodex, korol, bc-gt, bc-image, ndp-gt, mean-plan, nearest-demo]
   closed_loop: [kodex, korol, bc-image]   # also evaluated re-planning (evaluate_closed_loop)
   # multi-task variants (one model on several tasks' stores: train_multi), evaluated on each of
   # multi_tasks with that task's controller
@@ -204,8 +204,9 @@ methods:
     epochs: 240            # CPU scale: 1,200 steps = KOROL's 9,600 images (the reference: 1001)
     validate_every: 40
     closed_loop_replan_every: 1   # closed loop re-encodes every step, as an image policy runs
-  # Neural Dynamic Policies as the KOROL reference runs them (korol/methods/ndp.py; not in
-  # base.methods until measured here)
+  # Neural Dynamic Policies as the KOROL reference runs them (korol/methods/ndp.py). ndp-gt, door,
+  # 10 demos (profile paper-10's store), 50 cases: 4% paper / 8% env ranges (the paper: 5.2%);
+  # 36 s of training here. ndp-image has no CPU scale yet (3001 epochs: 120 k images a task).
   ndp-gt: &ndp
     method: ndp
     observation: gt
@@ -230,9 +231,12 @@ methods:
     lr_decay_every: 100
     epochs: 3001           # the reference's door
     validate_every: 100
-  # Diffusion Policy as the KOROL reference runs it (korol/methods/diffusion.py), at a CPU scale
-  # (not in base.methods until measured here): the reference's U-Net is 256/512/1024 wide (66 M
-  # parameters), its GT budget 1000 epochs at batch 256, its image budget 500 epochs at batch 8
+  # Diffusion Policy as the KOROL reference runs it (korol/methods/diffusion.py), at a CPU scale;
+  # profiles/paper.yaml sets the reference's back (U-Net 256/512/1024, 66 M parameters, 3 s a step
+  # here; GT 1000 epochs at batch 256, image 500 epochs at batch 8). Measured on door at 10 demos
+  # (paper-10's store and controller, 50 unseen cases, 2-core CPU): this scale with 667 epochs
+  # (2,001 steps, 25 min) 86% env range (43/50) and 40% paper range (20/50); the paper: 97.5%.
+  # Too slow for base.methods (about 25 min a task at 2,000 steps); profile paper-10 runs it.
   dp-gt: &dp
     method: diffusion-policy
     observation: gt
@@ -240,22 +244,22 @@ methods:
     obs_horizon: 2
     pred_horizon: 16
     action_horizon: 8
-    down_dims: [64, 128, 256]   # the reference: [256, 512, 1024]
+    down_dims: [128, 256, 512]  # the reference: [256, 512, 1024]; [64, 128, 256] at 3,000 steps: door 0% (chunks further off than standing still)
     kernel: 5
     groups: 8
-    step_dim: 64           # the reference: 256
+    step_dim: 128          # the reference: 256
     train_steps: 100
-    lr: 1.0e-4
+    lr: 3.0e-4             # the reference: 1e-4 (loss after 200 steps: 0.42 against 0.64; 1e-3 does not train)
     weight_decay: 1.0e-6
-    warmup_steps: 500
+    warmup_steps: 300      # the reference: 500
     batch_size: 256
-    epochs: 1000
+    epochs: 200            # the reference: 1000; about 2,000 steps at 40 training demos (paper-10: 667)
     ema_warmup: false      # diffusers' default decay, as the reference's call gives
     validate_every: 100
     controller_state: measured   # the reference: DP's controller sees the measured hand state
     agent:                 # evaluate time: changing these re-evaluates without retraining
-      sampler: ddpm        # ddpm: the reference's | ddim
-      inference_steps: 100
+      sampler: ddim        # the reference: ddpm, 100 steps (door, 10 demos: 78%, 39/50; ddim 10: 86%, 43/50, 10.6x faster)
+      inference_steps: 10
   dp-image:
     <<: *dp
     observation: image

@@ -1,12 +1,13 @@
 description: >-
   Table 1's 10-demo column on a CPU: the four ADROIT tasks, KOROL on the reference code's schedule
-  (methods.korol-reference) at 64x64, KODex and the trivial references on the same 200 unseen
-  cases of each case distribution, 5 training seeds.
+  (methods.korol-reference) at 64x64, KODex, NDP and Diffusion Policy with ground truth (at their
+  CPU scales) and the trivial references on the same 200 unseen cases of each case distribution,
+  5 training seeds.
 seeds: [0, 1, 2, 3, 4]
 params:
   base:
     tasks: [door, tool, relocation, reorientation]
-    methods: [kodex, korol-reference, mean-plan, nearest-demo]
+    methods: [kodex, korol-reference, ndp-gt, dp-gt, mean-plan, nearest-demo]
     closed_loop: []
     multi_task: []
     multi_tasks: []
@@ -14,3 +15,6 @@ params:
     num_demos: 12          # build_dataset.val_fraction 0.2 keeps 2 for validation: 10 training demos
   evaluate:
     cases: 200
+  methods:
+    dp-gt:
+      epochs: 667          # 2,001 steps at 10 demos: what was measured (params.yaml, dp-gt)

@@ -67,12 +67,12 @@ def test_a_variants_evaluate_time_settings_re_evaluate_without_retraining(repo: 
     from korol.methods._code import evaluate_settings, variant_code
 
     base = load_params(repo / "params.yaml")
-    for change in ("methods.dp-gt.agent.inference_steps=10", "methods.dp-gt.controller_state=predicted",
+    for change in ("methods.dp-gt.agent.inference_steps=20", "methods.dp-gt.controller_state=predicted",
                    "methods.dp-gt.closed_loop_replan_every=4"):
         edited = load_params(repo / "params.yaml", [change])
         assert variant_code(edited, "dp-gt") == variant_code(base, "dp-gt"), change
         assert evaluate_settings(edited, "dp-gt") != evaluate_settings(base, "dp-gt"), change
-    assert evaluate_settings(base, "dp-gt")["agent"] == {"sampler": "ddpm", "inference_steps": 100}
+    assert evaluate_settings(base, "dp-gt")["agent"] == {"sampler": "ddim", "inference_steps": 10}
     assert evaluate_settings(base, "korol") == {"variant": "korol", "closed_loop_replan_every": None,
                                                 "controller_state": None, "agent": None}
     pipeline = yaml.safe_load((repo / "dvc.yaml").read_text())["stages"]

@@ -51,7 +51,7 @@ PARTS: tuple[Part, ...] = (
          "profile paper-10: the reference schedule at 64 px"),
     Part("Table 1, 10 demos: KODex", ADROIT, _t1("kodex", 0), ("paper-10", "kodex"), "profile paper-10"),
     Part("Table 1, 10 demos: BC, NDP, Diffusion Policy (GT and image)", ADROIT, None, None,
-         "not run: NDP and DP are built (ndp-*, dp-* variants), no profile runs them yet"),
+         "not run yet: profile paper-10 runs ndp-gt and dp-gt; the image variants have no CPU scale"),
     Part("Table 1, 200 demos: every row", ADROIT, _t1("korol", 1), None,
          "not run here (profile paper: 256 px, 200 demos, a GPU machine)"),
     Part("50 demos, default profile: KOROL (paper: 200 demos)", ADROIT, _t1("korol", 1), ("results", "korol"),
