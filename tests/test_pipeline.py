@@ -52,6 +52,7 @@ def _run(args: list[str], cwd: Path, env: dict[str, str], timeout: int = 900) ->
 
 
 @pytest.mark.sim
+@pytest.mark.e2e
 def test_dvc_repro_runs_every_stage_then_does_nothing(repo: Path, tmp_path: Path, dapg_dir: Path) -> None:
     work = tmp_path / "pipeline"
     for folder in ("korol", "stages"):
