@@ -81,22 +81,15 @@ def encoder_variants(p: Params, task: str, models: Path, only: list[str] | None,
     return found
 
 
-def run_settings(p: Params, method: str, task: str) -> tuple[str, dict[str, Any] | None]:
-    """Return how a variant's checkpoint is run: the controller's state (the variant's
-    controller_state, else evaluate.controller_state) and its agent settings as a map (None:
-    the agent's defaults)."""
+def run_settings(p: Params, method: str, task: str, closed_loop: bool) -> tuple[int, str, dict[str, Any] | None]:
+    """Return how a variant's checkpoint is run, as evaluate and view run it: the re-planning
+    period (with ``closed_loop`` the variant's closed_loop_replan_every, else
+    evaluate.closed_loop_replan_every; without, evaluate.replan_every), the controller's state
+    (the variant's controller_state, else evaluate.controller_state) and its agent settings as a
+    map (None: the agent's defaults)."""
     from korol.methods import resolve_variant
 
     variant = resolve_variant(p, method, task)
-    agent = variant.agent.model_dump(mode="json") if variant.agent is not None else None
-    return variant.controller_state or p.evaluate.controller_state, agent
-
-
-def replan_steps(p: Params, method: str, task: str, closed_loop: bool) -> int:
-    """Return the re-planning period of a run: the variant's closed_loop_replan_every, else
-    evaluate.closed_loop_replan_every, with ``closed_loop``; else evaluate.replan_every."""
-    from korol.methods import resolve_variant
-
-    if not closed_loop:
-        return p.evaluate.replan_every
-    return resolve_variant(p, method, task).closed_loop_replan_every or p.evaluate.closed_loop_replan_every
+    replan = ((variant.closed_loop_replan_every or p.evaluate.closed_loop_replan_every) if closed_loop
+              else p.evaluate.replan_every)
+    return replan, variant.controller_state or p.evaluate.controller_state, variant.evaluate_settings()["agent"]

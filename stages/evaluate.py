@@ -7,8 +7,7 @@ from typing import Annotated
 
 import typer
 
-from stages.common import (MethodOpt, ParamsOpt, SetOpt, TaskOpt, TrackOpt, handle_errors, read_params, replan_steps,
-                           run_settings)
+from stages.common import MethodOpt, ParamsOpt, SetOpt, TaskOpt, TrackOpt, handle_errors, read_params, run_settings
 
 
 @handle_errors
@@ -44,8 +43,7 @@ def evaluate(
     cfg = p.evaluate
     spec = get_task(task)
     variant = resolve_variant(p, method, task)
-    replan_every = replan_steps(p, method, task, closed_loop)
-    controller_state, agent = run_settings(p, method, task)
+    replan_every, controller_state, agent = run_settings(p, method, task, closed_loop)
     model = model or Path("models") / task / f"{method}.pt"
     controller = controller or Path("models") / task / "controller.pt"
     video_dir = videos or (out.with_name(f"{out.stem}_videos") if out else Path("plots/rollouts") / task / method)

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from stages.common import ParamsOpt, SetOpt, TaskOpt, handle_errors, read_params, replan_steps, run_settings
+from stages.common import ParamsOpt, SetOpt, TaskOpt, handle_errors, read_params, run_settings
 
 
 @handle_errors
@@ -40,7 +40,7 @@ def view(
     if model is not None and not model.is_file():
         raise KorolError(f"{model}: model checkpoint not found (run korol-stage train --task {task} --method {method})")
     if demos is not None:
-        agent = load_agent(model, method, spec, run_settings(p, method, task)[1]) if method else None
+        agent = load_agent(model, method, spec, run_settings(p, method, task, False)[2]) if method else None
         shown = demo_episode(task, demos, episode, agent)
         out = out or Path("plots/view") / task / f"demo-{episode}.rrd"
     else:
@@ -50,8 +50,7 @@ def view(
         if spec.actuation == "inverse_dynamics" and not controller.is_file():
             raise KorolError(f"{controller}: controller not found (run korol-stage train-controller --task {task})")
         cfg = p.evaluate
-        replan = replan_steps(p, method, task, closed_loop)  # as evaluate chooses it
-        controller_state, agent_settings = run_settings(p, method, task)
+        replan, controller_state, agent_settings = run_settings(p, method, task, closed_loop)  # as evaluate does
         shown = evaluation_episode(
             task, method, model, controller if spec.actuation == "inverse_dynamics" else None,
             cfg.first_seed + case, distribution=distribution or cfg.distributions[0],

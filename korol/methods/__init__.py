@@ -221,8 +221,6 @@ def get_method(name: str) -> Method:
 
 # Keys of a ``methods:`` entry that belong to the runner, not to the method's settings.
 ENTRY_KEYS = ("method", "module", "closed_loop_replan_every", "controller_state", "agent", "per_task")
-# ...and of those, the ones that change how a checkpoint is run, not the checkpoint
-EVALUATE_KEYS = ("closed_loop_replan_every", "controller_state", "agent")
 CONTROLLER_STATES = ("predicted", "measured")
 
 

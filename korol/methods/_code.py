@@ -7,7 +7,7 @@ not from what happens to be imported, and each module is hashed. The ``method_co
 dvc.yaml reruns whenever any of korol's code changes, but rewrites the same file unless this
 variant's code or settings changed, so DVC reruns only that variant's stages.
 
-A variant's evaluate-time settings (``korol.methods.EVALUATE_KEYS``) go to a second file
+A variant's evaluate-time settings (``Variant.evaluate_settings``) go to a second file
 (``evaluate_settings``) that only its evaluate stages depend on: changing how a checkpoint is
 run (Diffusion Policy's denoising steps, the controller's state) re-evaluates without retraining.
 """

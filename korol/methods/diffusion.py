@@ -273,8 +273,7 @@ class DpMethod(Method):
                 "parameters": sum(p.numel() for p in net.parameters())}
 
     def load(self, payload: Mapping[str, Any], spec: Any) -> DpAgent:
-        settings = {k: v for k, v in payload["settings"].items() if k != "inference_steps"}  # older checkpoints
-        cfg = DpSettings.model_validate(settings)
+        cfg = DpSettings.model_validate(payload["settings"])
         net = ConditionalUnet1D(payload["dim"], payload["obs_dim"] * cfg.obs_horizon, cfg.down_dims, cfg.kernel,
                                 cfg.groups, cfg.step_dim)
         net.load_state_dict(payload["net"])
