@@ -10,6 +10,7 @@ stages:
         - korol/tasks
         - korol/experts
         - korol/data/episodes.py
+        - korol/workers.py
       params:
         - generate_demos
       outs:

@@ -1,4 +1,22 @@
-"""Worker processes for demo generation and evaluation: errors as in the serial run, no orphans.
+"""Fan-out for demo generation and evaluation: the same results from one process, a local pool
+or a Ray cluster, errors as in the serial run, no orphans.
+
+``fan_out(fn, items, setup=..., workers=n, backend=...)`` yields ``fn(*item)`` for every item, in
+the items' order, from worker processes that each ran ``setup(*setup_args)`` once (an env, a
+renderer, a model). Backends:
+
+* ``local`` (the default): this process when ``workers`` is 1, else a ``WorkerPool`` of
+  ``workers`` spawned processes;
+* ``ray``: ``workers`` Ray actors of one CPU each, on the cluster named by ``RAY_ADDRESS``, or on
+  a local one started on the loopback address for the rest of the process. The cluster's nodes must import
+  the same korol (install it there); MuJoCo's and korol's environment variables travel with the
+  actors.
+
+The backend is ``KOROL_FANOUT`` (``local`` or ``ray``) unless a caller names one: it says where
+the work runs, not what it computes, so it is not a DVC parameter. Every backend runs torch and
+numpy's BLAS with one thread in its workers (the serial run too, for the duration of the call):
+sums in another order differ in the last bits, so this is what makes the results equal case by
+case, to the bit, whichever backend and worker count ran them.
 
 ``WorkerPool`` wraps a spawn-context ``ProcessPoolExecutor`` so that
 
@@ -12,17 +30,27 @@
 
 from __future__ import annotations
 
+import atexit
 import multiprocessing
 import os
 import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
+from contextlib import contextmanager
 from typing import Any
 
-__all__ = ["WorkerPool"]
+from korol.errors import KorolError
+
+__all__ = ["BACKENDS", "WorkerPool", "fan_out", "resolve_backend"]
+
+BACKENDS = ("local", "ray")
+# environment variables a Ray actor gets from the caller (rendering, expert policies, tracking)
+_FORWARDED_ENV = ("MUJOCO_GL", "PYOPENGL_PLATFORM", "EGL_DEVICE_ID", "KOROL_DAPG_DIR", "KOROL_TRACKING",
+                  "PYTHONPATH")
 
 _SETUP_ERROR: list[BaseException] = []
 
@@ -55,6 +83,20 @@ def _setup(parent_pid: int, initializer: Callable[..., None], initargs: tuple[An
         _SETUP_ERROR.append(exc)
 
 
+def _one_thread_setup(setup: Callable[..., None], setup_args: tuple[Any, ...],
+                      teardown: Callable[[], None] | None) -> None:
+    """A worker process's set-up: torch and numpy's BLAS on one thread, ``setup``, ``teardown`` at
+    exit (after ``setup`` made its GL context, so that ours runs before the context's own one)."""
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    torch.set_num_threads(1)
+    threadpool_limits(1)  # for the rest of the process
+    setup(*setup_args)
+    if teardown is not None:
+        atexit.register(teardown)
+
+
 def _call(fn: Callable[..., Any], args: tuple[Any, ...]) -> Any:
     if _SETUP_ERROR:
         raise _SETUP_ERROR[0]
@@ -78,3 +120,186 @@ class WorkerPool:
     def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
         # on an error, drop the queued tasks; the running ones finish (seconds each)
         self._pool.shutdown(wait=True, cancel_futures=exc_type is not None)
+
+
+def resolve_backend(backend: str | None = None) -> str:
+    """Return ``backend``, else ``$KOROL_FANOUT``, else ``local``; one-line error if unknown."""
+    name = backend or os.environ.get("KOROL_FANOUT") or "local"
+    if name not in BACKENDS:
+        source = "--backend" if backend else "KOROL_FANOUT"
+        raise KorolError(f"{source} {name!r}: expected one of {', '.join(BACKENDS)}")
+    return name
+
+
+def fan_out(fn: Callable[..., Any], items: Iterable[tuple[Any, ...]], *, setup: Callable[..., None],
+            setup_args: tuple[Any, ...] = (), teardown: Callable[[], None] | None = None,
+            workers: int = 1, backend: str | None = None) -> Iterator[Any]:
+    """Yield ``fn(*item)`` for each of ``items`` in order; see the module docstring.
+
+    At most ``2 * workers`` items are in flight, so a consumer that stops early (demo generation
+    once it has enough successes) leaves the rest unstarted; closing the generator cancels them.
+    """
+    name = resolve_backend(backend)
+    if workers < 1:
+        raise KorolError(f"workers {workers}: expected 1 or more")
+    if name == "ray":
+        yield from _fan_out_ray(fn, items, setup, setup_args, teardown, workers)
+    elif workers == 1:
+        yield from _fan_out_serial(fn, items, setup, setup_args, teardown)
+    else:
+        with WorkerPool(workers, _one_thread_setup, (setup, setup_args, teardown)) as pool:
+            yield from _ordered(lambda item: pool.submit(fn, *item), Future.result, Future.cancel,
+                                items, 2 * workers)
+
+
+def _ordered(submit: Callable[[Any], Any], result: Callable[[Any], Any], cancel: Callable[[Any], Any],
+             items: Iterable[Any], in_flight: int) -> Iterator[Any]:
+    """Keep ``in_flight`` submissions going and yield their results in submission order."""
+    pending: deque[Any] = deque()
+    queue = iter(items)
+    try:
+        while True:
+            while len(pending) < in_flight:
+                item = next(queue, None)
+                if item is None:
+                    break
+                pending.append(submit(item))
+            if not pending:
+                return
+            yield result(pending.popleft())
+    finally:
+        for handle in pending:
+            cancel(handle)
+
+
+@contextmanager
+def _one_thread() -> Iterator[None]:
+    """Torch and numpy's BLAS on one thread, as in a worker, then the caller's counts again."""
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with threadpool_limits(1):
+            yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _fan_out_serial(fn, items, setup, setup_args, teardown) -> Iterator[Any]:
+    with _one_thread():
+        setup(*setup_args)
+        try:
+            for item in items:
+                yield fn(*item)
+        finally:
+            if teardown is not None:
+                teardown()
+
+
+# --- Ray -----------------------------------------------------------------------------------------
+class _RayWorker:
+    """One actor: ``setup`` once (its error kept for the first task, as in ``WorkerPool``)."""
+
+    def __init__(self, setup, setup_args, teardown) -> None:
+        self.error: BaseException | None = None
+        self.teardown = teardown
+        try:
+            _one_thread_setup(setup, setup_args, None)
+        except Exception as exc:
+            self.error = exc
+
+    def run(self, fn, args):
+        if self.error is not None:
+            raise self.error
+        return fn(*args)
+
+    def close(self) -> None:
+        if self.teardown is not None and self.error is None:
+            self.teardown()
+
+
+def _start_ray(workers: int) -> None:
+    """Connect to ``$RAY_ADDRESS``, or start a loopback cluster that lives as long as this process
+    (so a stage's second fan-out reuses it); refuse more workers than the cluster has CPUs."""
+    try:
+        import ray
+    except ImportError as exc:
+        raise KorolError("the ray backend needs Ray: pip install 'ray==2.60.0' (or unset KOROL_FANOUT)") from exc
+    if not ray.is_initialized():
+        env = {k: os.environ[k] for k in _FORWARDED_ENV if k in os.environ}
+        options = dict(runtime_env={"env_vars": env}, log_to_driver=False, logging_level="error")
+        address = os.environ.get("RAY_ADDRESS")
+        try:
+            if address:
+                ray.init(address=address, **options)
+            else:  # a cluster of our own on the loopback address
+                ray.init(num_cpus=max(workers, os.cpu_count() or 1), include_dashboard=False,
+                         _node_ip_address="127.0.0.1", object_store_memory=512 * 2**20, **options)
+        except (ConnectionError, RuntimeError, ValueError) as exc:
+            where = f"RAY_ADDRESS={address}" if address else "a local Ray cluster"
+            raise KorolError(f"cannot start or reach {where}: {str(exc).splitlines()[0]}") from exc
+        atexit.register(ray.shutdown)
+    cpus = int(ray.cluster_resources().get("CPU", 0))
+    if workers > cpus:
+        raise KorolError(f"{workers} workers asked of a Ray cluster with {cpus} CPUs: pass --workers {cpus} "
+                         "or fewer (or add nodes)")
+
+
+def _ray_result(ref: Any) -> Any:
+    import ray
+
+    try:
+        return ray.get(ref)
+    except ray.exceptions.RayTaskError as err:  # the worker's own exception, as the serial run raises it
+        cause = getattr(err, "cause", None)
+        if isinstance(cause, BaseException):
+            raise cause from None
+        raise KorolError(f"a Ray worker failed: {str(err).splitlines()[0]}") from None
+    except ray.exceptions.RayActorError as err:
+        raise KorolError(f"a Ray worker died (out of memory, or its node went): {str(err).splitlines()[0]}") from None
+
+
+def _ray_cancel(ref: Any) -> None:
+    import ray
+
+    try:
+        ray.cancel(ref)
+    except Exception:  # already finished, or its actor is gone: the actors are killed next anyway
+        pass
+
+
+def _fan_out_ray(fn, items, setup, setup_args, teardown, workers: int) -> Iterator[Any]:
+    import ray
+
+    _start_ray(workers)
+    actor_class = ray.remote(num_cpus=1, max_restarts=0)(_RayWorker)
+    actors = [actor_class.remote(setup, setup_args, teardown) for _ in range(workers)]
+    idle: deque[Any] = deque(actors)
+    busy: dict[Any, Any] = {}  # ObjectRef -> the actor running it
+
+    def submit(item: tuple[Any, ...]) -> Any:
+        if not idle:  # wait for the oldest running task's actor (results are taken in order)
+            ready, _ = ray.wait(list(busy), num_returns=1)
+            idle.append(busy.pop(ready[0]))
+        actor = idle.popleft()
+        ref = actor.run.remote(fn, item)
+        busy[ref] = actor
+        return ref
+
+    def result(ref: Any) -> Any:
+        value = _ray_result(ref)
+        if ref in busy:
+            idle.append(busy.pop(ref))
+        return value
+
+    try:
+        yield from _ordered(submit, result, _ray_cancel, items, workers)
+    finally:
+        try:
+            ray.get([a.close.remote() for a in actors], timeout=60)
+        except Exception:  # a failed worker must not hide the error that ended the run
+            pass
+        for actor in actors:
+            ray.kill(actor)

@@ -29,6 +29,9 @@ TrackOpt = Annotated[
     bool, typer.Option("--track/--no-track", help="Log the run to MLflow ($KOROL_TRACKING=off too).")
 ]
 MethodOpt = Annotated[str, typer.Option("--method", help="Method name, e.g. korol or kodex.")]
+BackendOpt = Annotated[str | None, typer.Option(
+    help="Where the workers run: local (processes) or ray ($RAY_ADDRESS, else a local cluster); "
+    "default $KOROL_FANOUT, else local. The results are the same.")]
 
 
 

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from stages.common import MethodOpt, ParamsOpt, SetOpt, TaskOpt, TrackOpt, handle_errors, read_params, run_settings
+from stages.common import BackendOpt, MethodOpt, ParamsOpt, SetOpt, TaskOpt, TrackOpt, handle_errors, read_params, run_settings
 
 
 @handle_errors
@@ -27,6 +27,7 @@ def evaluate(
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
     track: TrackOpt = True,
+    backend: BackendOpt = None,
 ) -> None:
     """Run a method variant on unseen seeds; success rate with a 95% interval."""
     from korol.atomic import check_writable, write_json
@@ -36,6 +37,9 @@ def evaluate(
     from korol.tasks import get_task
     from korol.tracking import make_tracker
 
+    from korol.workers import resolve_backend
+
+    backend = resolve_backend(backend)
     for flag, value in (("--cases", cases), ("--workers", workers)):
         if value is not None and value < 1:
             raise KorolError(f"{flag} {value}: expected 1 or more")
@@ -89,7 +93,7 @@ def evaluate(
                 expert_options=(("expert_dir", expert_dir),) if expert_dir else (),
             )
             res = run(eval_cfg, seeds, workers=workers if workers is not None else cfg.workers, videos=cfg.videos,
-                      video_dir=video_dir / distribution)
+                      video_dir=video_dir / distribution, backend=backend)
             results[distribution] = res
             tracker.log_metrics({f"{distribution}.{k}": res[k] for k in SUMMARY if res.get(k) is not None})
             typer.echo(

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from stages.common import ParamsOpt, SetOpt, TaskOpt, TrackOpt, handle_errors, read_params
+from stages.common import BackendOpt, ParamsOpt, SetOpt, TaskOpt, TrackOpt, handle_errors, read_params
 
 
 @handle_errors
@@ -17,12 +17,16 @@ def generate_demos(
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
     track: TrackOpt = True,
+    backend: BackendOpt = None,
 ) -> None:
     """Roll out the task's expert, render RGB-D, keep successful episodes."""
     from korol.experts.generate import DemoConfig, generate_demos as run
     from korol.tasks import get_task
     from korol.tracking import make_tracker
 
+    from korol.workers import resolve_backend
+
+    backend = resolve_backend(backend)
     cfg = read_params(params, set_).generate_demos
     spec = get_task(task)
     out = out or Path("data/demos") / task
@@ -34,7 +38,7 @@ def generate_demos(
     )
     with make_tracker(task, "generate-demos", enabled=track, stage="generate-demos") as tracker:
         tracker.log_params({"generate_demos": cfg.model_dump(), "task": task})
-        report = run(task, out, demo_cfg)
+        report = run(task, out, demo_cfg, backend=backend)
         tracker.log_metrics({
             "demo_yield": report.yield_rate, "demos_kept": len(report.kept),
             "sim_steps_per_s": report.sim_steps_per_s,

@@ -128,13 +128,22 @@ def test_evaluate_kodex_end_to_end_and_workers_match_serial(door_models, repo: P
     cfg = EvalConfig(task="door", method="kodex", model=str(root / "kodex.pt"),
                      controller=str(root / "controller.pt"), controller_state="predicted",
                      image_size=16, distribution="env")
-    parallel = evaluate(cfg, [100000, 100001], workers=2, progress=False)
-    for a, b in zip(metrics["per_case"], parallel["per_case"]):
-        assert (a["seed"], a["success"], a["final"]) == (b["seed"], b["success"], b["final"])
-
-    # closed loop that never re-plans is open loop, exactly; re-planning runs and changes the run
     from dataclasses import replace
 
+    with_expert = replace(cfg, expert_reference=True)  # as the stage runs it: every per-case measure
+    parallel = evaluate(with_expert, [100000, 100001], workers=2, progress=False)
+    import ray
+
+    try:  # a loopback cluster
+        on_ray = evaluate(with_expert, [100000, 100001], workers=2, progress=False, backend="ray")
+    finally:
+        ray.shutdown()
+    timings = ("plan_s", "sim_s")
+    for a, b, c in zip(metrics["per_case"], parallel["per_case"], on_ray["per_case"]):
+        assert ({k: v for k, v in a.items() if k not in timings} == {k: v for k, v in b.items() if k not in timings}
+                == {k: v for k, v in c.items() if k not in timings})
+
+    # closed loop that never re-plans is open loop, exactly; re-planning runs and changes the run
     never = evaluate(replace(cfg, replan_every=70), [100000], progress=False)["per_case"][0]
     assert never["final"] == metrics["per_case"][0]["final"]
     often = evaluate(replace(cfg, replan_every=7), [100000], progress=False)

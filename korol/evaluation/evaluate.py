@@ -32,7 +32,7 @@ from korol.methods import load_agent
 from korol.models.controller import load_controller
 from korol.tasks.registry import get_task
 from korol.training.controller import make_policy_controller
-from korol.workers import WorkerPool
+from korol.workers import fan_out
 
 __all__ = ["CaseResult", "CaseRunner", "EvalConfig", "check_case_seeds", "evaluate", "summarise", "wilson_interval"]
 
@@ -178,15 +178,16 @@ class CaseRunner:
 _WORKER: dict[str, CaseRunner] = {}
 
 
-def _init_worker(cfg: EvalConfig) -> None:
-    import atexit
-
-    import torch
-
-    torch.set_num_threads(1)
+def _open_runner(cfg: EvalConfig) -> None:
+    """A worker's set-up (``korol.workers.fan_out``): one runner, reused for every case."""
     _WORKER["runner"] = CaseRunner(cfg)
     _WORKER["runner"].env.render()  # GL context first, so its teardown runs after ours
-    atexit.register(_WORKER["runner"].close)
+
+
+def _close_runner() -> None:
+    runner = _WORKER.pop("runner", None)
+    if runner is not None:
+        runner.close()
 
 
 def _run_case(seed: int, video: str | None) -> CaseResult:
@@ -221,8 +222,12 @@ def evaluate(
     videos: int = 0,
     video_dir: Path | None = None,
     progress: bool = True,
+    backend: str | None = None,
 ) -> dict[str, Any]:
-    """Run every case and return the results dict written to ``metrics/<task>/<method>.json``."""
+    """Run every case and return the results dict written to ``metrics/<task>/<method>.json``.
+
+    ``workers`` and ``backend`` say where the cases run (``korol.workers.fan_out``); the
+    results are the same case by case whichever ran them."""
     from tqdm import tqdm
 
     if not seeds:
@@ -233,21 +238,10 @@ def evaluate(
     video_for = {s: str(video_dir / f"case_{s}.gif") for s in seeds[:videos]} if video_dir else {}
     bar = tqdm(total=len(seeds), desc=f"{cfg.task} {cfg.method}", disable=not progress, unit="case")
     results: list[CaseResult] = []
-    if workers <= 1:
-        runner = CaseRunner(cfg)
-        try:
-            for seed in seeds:
-                video = video_for.get(seed)
-                results.append(runner.run(seed, Path(video) if video else None))
-                bar.update(1)
-        finally:
-            runner.close()
-    else:
-        with WorkerPool(workers, _init_worker, (cfg,)) as pool:
-            futures = [pool.submit(_run_case, s, video_for.get(s)) for s in seeds]
-            for fut in futures:
-                results.append(fut.result())
-                bar.update(1)
+    for result in fan_out(_run_case, [(s, video_for.get(s)) for s in seeds], setup=_open_runner,
+                          setup_args=(cfg,), teardown=_close_runner, workers=workers, backend=backend):
+        results.append(result)
+        bar.update(1)
     bar.close()
     results.sort(key=lambda r: r.seed)
     k, n = sum(r.success for r in results), len(results)

@@ -15,7 +15,6 @@ import json
 import re
 import time
 from collections.abc import Callable, Iterator
-from concurrent.futures import Future
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -29,7 +28,7 @@ from korol.errors import KorolError
 from korol.experts import Expert, make_expert
 from korol.tasks.base import Measures, TaskEnv
 from korol.tasks.registry import TaskSpec, get_task
-from korol.workers import WorkerPool
+from korol.workers import fan_out
 
 __all__ = ["DemoConfig", "DemoReport", "generate_demos", "record_rollout", "rollout_expert"]
 
@@ -127,12 +126,11 @@ _WORKER: dict[str, Any] = {}
 
 def _init_worker(task: str, image_size: int, distribution: str,
                  expert_options: dict[str, Any]) -> None:
-    import torch
-
-    torch.set_num_threads(1)
+    """A worker's set-up (``korol.workers.fan_out``)."""
     spec = get_task(task)
     _WORKER["env"] = spec.make_env(image_size=image_size, distribution=distribution)
     _WORKER["expert"] = make_expert(spec, **expert_options)
+    _WORKER["env"].render()  # make the GL context now, so its own atexit teardown runs after ours
 
 
 def _close_worker() -> None:
@@ -140,15 +138,6 @@ def _close_worker() -> None:
     env = _WORKER.pop("env", None)
     if env is not None:
         env.close()
-
-
-def _init_pool_worker(task: str, image_size: int, distribution: str,
-                      expert_options: dict[str, Any]) -> None:
-    import atexit
-
-    _init_worker(task, image_size, distribution, expert_options)
-    _WORKER["env"].render()  # make the GL context now, so its own atexit teardown runs after ours
-    atexit.register(_close_worker)
 
 
 def _worker_rollout(seed: int, horizon: int) -> tuple[Episode, dict[str, float]]:
@@ -221,37 +210,18 @@ def _prepare_folder(out: Path, task: str, fingerprint: dict[str, Any]) -> tuple[
     return done, rejected
 
 
-def _rollouts(task: str, cfg: DemoConfig, seeds: list[int], horizon: int) -> Iterator[tuple[Episode, dict[str, float]]]:
-    """Yield rollouts of ``seeds`` in order, from ``cfg.workers`` processes (or this one)."""
-    if cfg.workers <= 1:
-        _init_worker(task, cfg.image_size, cfg.distribution, cfg.expert_options)
-        try:
-            for seed in seeds:
-                yield _worker_rollout(seed, horizon)
-        finally:
-            _close_worker()
-        return
-    with WorkerPool(cfg.workers, _init_pool_worker,
-                    (task, cfg.image_size, cfg.distribution, cfg.expert_options)) as pool:
-        pending: list[Future] = []
-        queue = iter(seeds)
-        try:
-            while True:
-                while len(pending) < 2 * cfg.workers:
-                    seed = next(queue, None)
-                    if seed is None:
-                        break
-                    pending.append(pool.submit(_worker_rollout, seed, horizon))
-                if not pending:
-                    return
-                yield pending.pop(0).result()
-        finally:
-            for fut in pending:
-                fut.cancel()
+def _rollouts(task: str, cfg: DemoConfig, seeds: list[int], horizon: int,
+              backend: str | None) -> Iterator[tuple[Episode, dict[str, float]]]:
+    """Yield rollouts of ``seeds`` in order, from ``cfg.workers`` workers (``fan_out``)."""
+    yield from fan_out(_worker_rollout, [(seed, horizon) for seed in seeds], setup=_init_worker,
+                       setup_args=(task, cfg.image_size, cfg.distribution, cfg.expert_options),
+                       teardown=_close_worker, workers=cfg.workers, backend=backend)
 
 
-def generate_demos(task: str, out: str | Path, cfg: DemoConfig, progress: bool = True) -> DemoReport:
-    """Fill ``out`` with the first ``cfg.num_demos`` successful expert episodes of ``task``."""
+def generate_demos(task: str, out: str | Path, cfg: DemoConfig, progress: bool = True,
+                   backend: str | None = None) -> DemoReport:
+    """Fill ``out`` with the first ``cfg.num_demos`` successful expert episodes of ``task``;
+    ``backend`` is where the rollouts run (``korol.workers.fan_out``: the same episodes)."""
     from tqdm import tqdm
 
     spec = get_task(task)
@@ -272,7 +242,7 @@ def generate_demos(task: str, out: str | Path, cfg: DemoConfig, progress: bool =
     bar = tqdm(total=cfg.num_demos, initial=len(selection()), desc=f"{task} demos",
                disable=not progress, unit="ep")
     if needed > 0:
-        for episode, t in _rollouts(task, cfg, todo, horizon):
+        for episode, t in _rollouts(task, cfg, todo, horizon, backend):
             generated += 1
             for k in timings:
                 timings[k] += t[k]
