@@ -30,16 +30,12 @@ def _rate(fn, steps: int) -> float:
     return (time.perf_counter() - start) / steps
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--store", default="data/datasets/door.zarr")
-    parser.add_argument("--params", default="params.yaml")
-    parser.add_argument("--steps", type=int, default=20)
-    args = parser.parse_args()
-    torch.set_num_threads(2)
-    params = load_params(args.params)
+def measure(store: str, params_path: str, steps: int) -> dict[str, float | str]:
+    """Return seconds per batch of the encoder alone, the full step, the data and the rollout,
+    the refit's seconds and a description of the set-up."""
+    params = load_params(params_path)
     cfg = resolve_variant(params, "korol").settings
-    trainer = KorolTrainer(open_store(args.store), cfg, params.base.seed)
+    trainer = KorolTrainer(open_store(store), cfg, params.base.seed)
     start = time.perf_counter()
     trainer.refit_operator()
     refit_s = time.perf_counter() - start
@@ -74,18 +70,33 @@ def main() -> None:
     def rollout_only():
         plan(trainer.K, x, feature, trainer.horizon).abs().sum().backward()
 
-    enc_s, step_s = _rate(encoder_only, args.steps), _rate(full_step, args.steps)
-    data_s, roll_s = _rate(data_only, args.steps), _rate(rollout_only, args.steps)
     size = images.shape[-1]
-    print(f"image {images.shape[1]}x{size}x{size}, batch {b}, horizon {trainer.horizon}, "
-          f"p = {trainer.K.shape[0]}, backbone {cfg.encoder.backbone}, {torch.get_num_threads()} threads")
+    return {
+        "setup": (f"image {images.shape[1]}x{size}x{size}, batch {b}, horizon {trainer.horizon}, "
+                  f"p = {trainer.K.shape[0]}, backbone {cfg.encoder.backbone}, {torch.get_num_threads()} threads"),
+        "batch": b, "encoder_s": _rate(encoder_only, steps), "step_s": _rate(full_step, steps),
+        "data_s": _rate(data_only, steps), "rollout_s": _rate(rollout_only, steps),
+        "refit_s": refit_s, "train_frames": train_frames, "p": trainer.K.shape[0],
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--store", default="data/datasets/door.zarr")
+    parser.add_argument("--params", default="params.yaml")
+    parser.add_argument("--steps", type=int, default=20)
+    args = parser.parse_args()
+    torch.set_num_threads(2)
+    m = measure(args.store, args.params, args.steps)
+    b, enc_s, step_s, data_s, roll_s = m["batch"], m["encoder_s"], m["step_s"], m["data_s"], m["rollout_s"]
+    print(m["setup"])
     print(f"encoder forward+backward  {b / enc_s:7.1f} images/s  ({enc_s * 1e3:6.1f} ms/batch)")
     print(f"full training step        {b / step_s:7.1f} images/s  ({step_s * 1e3:6.1f} ms/batch): "
           f"{enc_s / step_s:.2f}x the encoder's rate")
     print(f"  data loading            {data_s * 1e3:7.1f} ms/batch ({data_s / enc_s:.1%} of the encoder)")
     print(f"  lift+rollout+backward   {roll_s * 1e3:7.1f} ms/batch ({roll_s / enc_s:.1%} of the encoder)")
-    print(f"refit of K                {refit_s:7.1f} s (encode {train_frames} training frames, fit p = "
-          f"{trainer.K.shape[0]}): {train_frames / refit_s:.0f} frames/s")
+    print(f"refit of K                {m['refit_s']:7.1f} s (encode {m['train_frames']} training frames, fit p = "
+          f"{m['p']}): {m['train_frames'] / m['refit_s']:.0f} frames/s")
 
 
 if __name__ == "__main__":
