@@ -112,6 +112,24 @@ stages:
       - plots/train/${item.task}/${item.method}.csv:
           cache: false
 
+  expert_runs:
+    # the task expert's own rollout of every evaluation case, once per task: each open-loop
+    # evaluate stage reads it for the plan error instead of rolling the expert out again
+    foreach: ${base.tasks}
+    do:
+      cmd: korol-stage expert-runs --task ${item} --out data/expert_runs/${item}.npz
+      deps:
+        - stages/expert_runs.py
+        - korol/evaluation/expert_runs.py
+        - korol/workers.py
+        - korol/tasks
+        - korol/experts
+      params:
+        - evaluate
+        - generate_demos.expert_dir
+      outs:
+        - data/expert_runs/${item}.npz
+
   evaluate:
     matrix:
       task: ${base.tasks}
@@ -119,13 +137,15 @@ stages:
     cmd: >-
       korol-stage evaluate --task ${item.task} --method ${item.method}
       --model models/${item.task}/${item.method}.pt --controller models/${item.task}/controller.pt
+      --expert-runs data/expert_runs/${item.task}.npz
       --out metrics/${item.task}/${item.method}.json --videos plots/rollouts/${item.task}/${item.method}
-    deps: &evaluate_deps
+    deps:
       - stages/evaluate.py
       - build/methods/${item.method}.json
       - build/methods/${item.method}.evaluate.json
       - korol/evaluation/evaluate.py
       - korol/evaluation/execute.py
+      - korol/evaluation/expert_runs.py
       - korol/training/controller.py
       - korol/models/controller.py
       - korol/workers.py
@@ -133,6 +153,7 @@ stages:
       - korol/experts
       - models/${item.task}/${item.method}.pt
       - models/${item.task}/controller.pt
+      - data/expert_runs/${item.task}.npz
     params: &evaluate_params
       - evaluate
       - generate_demos.image_size
@@ -154,7 +175,20 @@ stages:
       --model models/${item.task}/${item.method}.pt --controller models/${item.task}/controller.pt
       --out metrics/${item.task}/${item.method}_closed_loop.json
       --videos plots/rollouts/${item.task}/${item.method}_closed_loop
-    deps: *evaluate_deps
+    deps:
+      - stages/evaluate.py
+      - build/methods/${item.method}.json
+      - build/methods/${item.method}.evaluate.json
+      - korol/evaluation/evaluate.py
+      - korol/evaluation/execute.py
+      - korol/evaluation/expert_runs.py
+      - korol/training/controller.py
+      - korol/models/controller.py
+      - korol/workers.py
+      - korol/tasks
+      - korol/experts
+      - models/${item.task}/${item.method}.pt
+      - models/${item.task}/controller.pt
     params: *evaluate_params
     metrics:
       - metrics/${item.task}/${item.method}_closed_loop.json:
@@ -193,13 +227,16 @@ stages:
     cmd: >-
       korol-stage evaluate --task ${item.task} --method ${item.method}
       --model models/multi/${item.method}.pt --controller models/${item.task}/controller.pt
+      --expert-runs data/expert_runs/${item.task}.npz
       --out metrics/${item.task}/${item.method}.json --videos plots/rollouts/${item.task}/${item.method}
     deps:
+      - data/expert_runs/${item.task}.npz
       - stages/evaluate.py
       - build/methods/${item.method}.json
       - build/methods/${item.method}.evaluate.json
       - korol/evaluation/evaluate.py
       - korol/evaluation/execute.py
+      - korol/evaluation/expert_runs.py
       - korol/training/controller.py
       - korol/models/controller.py
       - korol/workers.py

@@ -126,7 +126,7 @@ def _is_kind(path: Path, kind: str) -> bool:
     """Return whether the existing file ``path`` is an output of ``kind`` (what may replace it)."""
     import zipfile
 
-    if kind == "checkpoint":  # torch.save writes a zip archive
+    if kind in ("checkpoint", "npz"):  # torch.save and numpy's savez write zip archives
         return zipfile.is_zipfile(path)
     if kind in ("json", "csv"):
         try:
@@ -143,13 +143,15 @@ def _is_kind(path: Path, kind: str) -> bool:
 
 
 def check_writable(*, checkpoints: tuple[str | Path | None, ...] = (), json_files: tuple[str | Path | None, ...] = (),
-                   csv_files: tuple[str | Path | None, ...] = (), folders: tuple[str | Path | None, ...] = ()) -> None:
+                   csv_files: tuple[str | Path | None, ...] = (), folders: tuple[str | Path | None, ...] = (),
+                   npz_files: tuple[str | Path | None, ...] = ()) -> None:
     """Raise ``KorolError`` before any work if an output could not be written, or would replace
     a file of another kind: an existing checkpoint path must hold a torch checkpoint (a zip
     archive), a JSON path a JSON object, a CSV path text; a folder is refused where a file goes
     and the other way round. ``None`` entries are skipped; nothing is created."""
     targets = [(p, kind) for kind, group in (("checkpoint", checkpoints), ("json", json_files),
-                                              ("csv", csv_files), ("folder", folders)) for p in group]
+                                              ("csv", csv_files), ("folder", folders), ("npz", npz_files))
+               for p in group]
     for target, kind in targets:
         if target is None:
             continue

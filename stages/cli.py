@@ -8,6 +8,7 @@ from stages.build_dataset import build_dataset
 from stages.evaluate import evaluate
 from stages.export_cam import export_cam
 from stages.export_demos import export_demos
+from stages.expert_runs import expert_runs
 from stages.generate_demos import generate_demos
 from stages.import_demos import import_demos
 from stages.method_code import method_code
@@ -35,6 +36,7 @@ for name, command in [
     ("method-code", method_code),
     ("train", train),
     ("train-multi", train_multi),
+    ("expert-runs", expert_runs),
     ("evaluate", evaluate),
     ("probe", probe),
     ("export-cam", export_cam),

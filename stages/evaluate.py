@@ -21,6 +21,9 @@ def evaluate(
         help="Rollout GIFs (default: plots/rollouts/<task>/<method>; with --out: <out>_videos beside it).")] = None,
     cases: Annotated[int | None, typer.Option(help="Number of unseen cases (default: evaluate.cases).")] = None,
     workers: Annotated[int | None, typer.Option(help="Worker processes (default: evaluate.workers).")] = None,
+    expert_runs: Annotated[Path | None, typer.Option(
+        help="The expert's stored runs of the cases (korol-stage expert-runs), for the plan error "
+        "(default: the expert is rolled out here, with the same results).")] = None,
     closed_loop: Annotated[bool, typer.Option(
         "--closed-loop", help="Re-plan every k steps: the variant's closed_loop_replan_every, else "
         "evaluate.closed_loop_replan_every (default: evaluate.replan_every, 0 = open loop).")] = False,
@@ -91,6 +94,7 @@ def evaluate(
                 # the expert's own run per case gives the plan error (open loop only)
                 expert_reference=not replan_every,
                 expert_options=(("expert_dir", expert_dir),) if expert_dir else (),
+                expert_runs=str(expert_runs) if expert_runs and not replan_every else None,
             )
             res = run(eval_cfg, seeds, workers=workers if workers is not None else cfg.workers, videos=cfg.videos,
                       video_dir=video_dir / distribution, backend=backend)

@@ -143,6 +143,22 @@ def test_evaluate_kodex_end_to_end_and_workers_match_serial(door_models, repo: P
         assert ({k: v for k, v in a.items() if k not in timings} == {k: v for k, v in b.items() if k not in timings}
                 == {k: v for k, v in c.items() if k not in timings})
 
+    # the expert's runs, rolled out once by the expert-runs stage, give the same cases exactly
+    result = runner.invoke(app, ["expert-runs", "--task", "door", "--cases", "2", "--workers", "2",
+                                 "--out", str(root / "expert.npz"), *_params(repo)])
+    assert result.exit_code == 0, result.output
+    assert "(its success: env 2/2, paper" in result.output
+    stored = runner.invoke(app, [*args, "--out", str(root / "stored.json"), "--workers", "1",
+                                 "--expert-runs", str(root / "expert.npz"), *_params(repo, "--set", "evaluate.videos=0")])
+    assert stored.exit_code == 0, stored.output
+    from_file = json.loads((root / "stored.json").read_text())
+    for distribution in ("paper", "env"):
+        for a, b in zip(results[distribution]["per_case"], from_file[distribution]["per_case"]):
+            assert {k: v for k, v in a.items() if k not in timings} == {k: v for k, v in b.items() if k not in timings}
+    more = runner.invoke(app, [*args[:-1], "3", "--out", str(root / "more.json"),
+                               "--expert-runs", str(root / "expert.npz"), *_params(repo)])
+    assert more.exit_code == 2 and "lacks 1 of the 3 cases (first seed 100002)" in more.output, more.output
+
     # closed loop that never re-plans is open loop, exactly; re-planning runs and changes the run
     never = evaluate(replace(cfg, replan_every=70), [100000], progress=False)["per_case"][0]
     assert never["final"] == metrics["per_case"][0]["final"]

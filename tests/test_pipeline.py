@@ -68,7 +68,8 @@ def test_dvc_repro_runs_every_stage_then_does_nothing(repo: Path, tmp_path: Path
 
     log = _run([dvc, "repro"], work, env)
     stages = _run([dvc, "stage", "list", "--name-only"], work, env).split()
-    per_task = 3 + 2 * len(TINY["base"]["methods"]) + len(TINY["base"]["closed_loop"]) + 2
+    # demos, store, controller, the expert's runs; train and evaluate per variant; closed loop; probe, CAM
+    per_task = 4 + 2 * len(TINY["base"]["methods"]) + len(TINY["base"]["closed_loop"]) + 2
     # train once; evaluate and probe per task
     multi = len(TINY["base"]["multi_task"]) * (1 + 2 * len(TINY["base"]["multi_tasks"]))
     expected = len(TINY["base"]["tasks"]) * per_task + multi + len(yaml.safe_load(

@@ -28,6 +28,7 @@ import numpy as np
 
 from korol.errors import KorolError
 from korol.evaluation.execute import PlanDiverged, RecordingEnv, run_episode
+from korol.evaluation.expert_runs import ExpertRun, read_expert_runs, roll_out_expert
 from korol.methods import load_agent
 from korol.models.controller import load_controller
 from korol.tasks.registry import get_task
@@ -63,7 +64,8 @@ class EvalConfig:
     horizon: int | None = None  # None: the task's
     replan_every: int = 0  # 0: open loop (the reference); k: closed loop, replanning every k steps
     distribution: str = "env"  # where the cases are drawn from (korol.tasks.base.DISTRIBUTIONS)
-    expert_reference: bool = False  # roll out the task's expert per case: plan error, its success
+    expert_reference: bool = False  # the task's expert per case: plan error, its success
+    expert_runs: str | None = None  # with expert_reference: its stored runs (korol.evaluation.expert_runs), else rolled out
     expert_options: tuple[tuple[str, str], ...] = ()  # e.g. (("expert_dir", "/path"),)
     agent: Mapping[str, Any] | None = None  # the variant's evaluate-time settings (None: the agent's defaults)
 
@@ -83,13 +85,6 @@ class CaseResult:
     plan_final_rms: float | None = None
     expert_success: bool | None = None
     expert_margin: float | None = None
-
-
-@dataclass
-class _ExpertRun:
-    states: np.ndarray  # (H+1, n) robot states
-    success: bool
-    margin: float
 
 
 def _plan_errors(plan: np.ndarray, expert: np.ndarray) -> tuple[float, float]:
@@ -125,25 +120,21 @@ class CaseRunner:
         self.controller = (make_policy_controller(self.env, model, cfg.controller_state)
                            if model is not None else None)
         self.expert = None
-        if cfg.expert_reference:
+        if cfg.expert_reference and not cfg.expert_runs:
             from korol.experts import make_expert
 
             self.expert = make_expert(self.spec, **dict(cfg.expert_options))
 
-    def run_expert(self, seed: int, horizon: int) -> _ExpertRun:
+    def run_expert(self, seed: int, horizon: int) -> ExpertRun:
         """Roll the task's expert out from case ``seed`` (no rendering)."""
-        history = [self.env.reset(seed)]
-        self.expert.reset(self.env, seed)
-        states = [self.env.robot_state()]
-        for _ in range(horizon):
-            history.append(self.env.step(np.asarray(self.expert.act(self.env), np.float64)))
-            states.append(self.env.robot_state())
-        return _ExpertRun(np.asarray(states), bool(self.env.success(history[1:])),
-                          float(self.env.margin(history[1:])))
+        return roll_out_expert(self.env, self.expert, seed, horizon)
 
-    def run(self, seed: int, video: Path | None = None) -> CaseResult:
+    def run(self, seed: int, video: Path | None = None, expert: ExpertRun | None = None) -> CaseResult:
+        """Run case ``seed``; ``expert``: the expert's stored run of it (else rolled out here when
+        the config asks for the expert reference)."""
         horizon = self.cfg.horizon or self.spec.horizon
-        expert = self.run_expert(seed, horizon) if self.expert is not None else None
+        if expert is None and self.expert is not None:
+            expert = self.run_expert(seed, horizon)
         env = RecordingEnv(self.env) if video is not None else self.env
         timer = _Timer()
         plan = margin = None
@@ -190,8 +181,8 @@ def _close_runner() -> None:
         runner.close()
 
 
-def _run_case(seed: int, video: str | None) -> CaseResult:
-    return _WORKER["runner"].run(seed, Path(video) if video else None)
+def _run_case(seed: int, video: str | None, expert: ExpertRun | None) -> CaseResult:
+    return _WORKER["runner"].run(seed, Path(video) if video else None, expert)
 
 
 def check_case_seeds(seeds: list[int], *checkpoints: tuple[str | Path | None, str, str]) -> None:
@@ -236,9 +227,13 @@ def evaluate(
         seeds, (cfg.model, "model checkpoint", f"run korol-stage train --task {cfg.task} --method {cfg.method}"),
         (cfg.controller, "controller checkpoint", f"run korol-stage train-controller --task {cfg.task}"))
     video_for = {s: str(video_dir / f"case_{s}.gif") for s in seeds[:videos]} if video_dir else {}
+    stored: dict[int, ExpertRun] = {}
+    if cfg.expert_reference and cfg.expert_runs:  # checked here, before any worker starts
+        stored = read_expert_runs(cfg.expert_runs, cfg.task, cfg.distribution, seeds,
+                                  cfg.horizon or get_task(cfg.task).horizon)
     bar = tqdm(total=len(seeds), desc=f"{cfg.task} {cfg.method}", disable=not progress, unit="case")
     results: list[CaseResult] = []
-    for result in fan_out(_run_case, [(s, video_for.get(s)) for s in seeds], setup=_open_runner,
+    for result in fan_out(_run_case, [(s, video_for.get(s), stored.get(s)) for s in seeds], setup=_open_runner,
                           setup_args=(cfg,), teardown=_close_runner, workers=workers, backend=backend):
         results.append(result)
         bar.update(1)
