@@ -7,7 +7,8 @@ from typing import Annotated
 
 import typer
 
-from stages.common import BackendOpt, MethodOpt, ParamsOpt, SetOpt, TaskOpt, TrackOpt, handle_errors, read_params, run_settings
+from stages.common import (BackendOpt, MethodOpt, ParamsOpt, SetOpt, TaskOpt, TrackOpt, evaluation_cases,
+                           expert_options, handle_errors, read_params, run_settings)
 
 
 @handle_errors
@@ -39,14 +40,11 @@ def evaluate(
     from korol.methods import resolve_variant
     from korol.tasks import get_task
     from korol.tracking import make_tracker
-
     from korol.workers import resolve_backend
 
     backend = resolve_backend(backend)
-    for flag, value in (("--cases", cases), ("--workers", workers)):
-        if value is not None and value < 1:
-            raise KorolError(f"{flag} {value}: expected 1 or more")
     p = read_params(params, set_)
+    seeds, workers = evaluation_cases(p, cases, workers)
     cfg = p.evaluate
     spec = get_task(task)
     variant = resolve_variant(p, method, task)
@@ -60,9 +58,6 @@ def evaluate(
         raise KorolError(f"{model}: model checkpoint not found (run korol-stage train --task {task} --method {method})")
     if spec.actuation == "inverse_dynamics" and not controller.is_file():
         raise KorolError(f"{controller}: controller not found (run korol-stage train-controller --task {task})")
-    n_cases = cases if cases is not None else cfg.cases
-    seeds = list(range(cfg.first_seed, cfg.first_seed + n_cases))
-    expert_dir = p.generate_demos.expert_dir
     run_name = f"evaluate-{method}" + (f"-replan{replan_every}" if replan_every else "")
     results = {"task": task, "method": method, "runs": variant.method.name,
                "reference": variant.method.reference, "distributions": list(cfg.distributions),
@@ -72,7 +67,7 @@ def evaluate(
                  if spec.actuation == "inverse_dynamics" else "plan tracked by OSC")
     with make_tracker(task, run_name, enabled=track, stage="evaluate", method=method,
                       replan_every=str(replan_every)) as tracker:
-        tracker.log_params({"evaluate": {**cfg.model_dump(), "cases": n_cases, "replan_every": replan_every,
+        tracker.log_params({"evaluate": {**cfg.model_dump(), "cases": len(seeds), "replan_every": replan_every,
                                          "controller_state": controller_state, "agent": agent},
                             "task": task,
                             "method": method, "demo_distribution": p.generate_demos.distribution})
@@ -93,10 +88,10 @@ def evaluate(
                 horizon=cfg.horizon, replan_every=replan_every, distribution=distribution,
                 # the expert's own run per case gives the plan error (open loop only)
                 expert_reference=not replan_every,
-                expert_options=(("expert_dir", expert_dir),) if expert_dir else (),
+                expert_options=expert_options(p),
                 expert_runs=str(expert_runs) if expert_runs and not replan_every else None,
             )
-            res = run(eval_cfg, seeds, workers=workers if workers is not None else cfg.workers, videos=cfg.videos,
+            res = run(eval_cfg, seeds, workers=workers, videos=cfg.videos,
                       video_dir=video_dir / distribution, backend=backend)
             results[distribution] = res
             tracker.log_metrics({f"{distribution}.{k}": res[k] for k in SUMMARY if res.get(k) is not None})

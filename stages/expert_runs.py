@@ -7,7 +7,8 @@ from typing import Annotated
 
 import typer
 
-from stages.common import BackendOpt, ParamsOpt, SetOpt, TaskOpt, TrackOpt, handle_errors, read_params
+from stages.common import (BackendOpt, ParamsOpt, SetOpt, TaskOpt, TrackOpt, evaluation_cases, expert_options,
+                           handle_errors, read_params)
 
 
 @handle_errors
@@ -24,34 +25,28 @@ def expert_runs(
     """Roll the expert out on the evaluation cases of every distribution; evaluate reads the runs
     (--expert-runs) for the plan error and the expert's own success instead of rolling it out."""
     from korol.atomic import check_writable
-    from korol.errors import KorolError
     from korol.evaluation.expert_runs import roll_out_experts, write_expert_runs
     from korol.tasks import get_task
     from korol.tracking import make_tracker
     from korol.workers import resolve_backend
 
     backend = resolve_backend(backend)
-    for flag, value in (("--cases", cases), ("--workers", workers)):
-        if value is not None and value < 1:
-            raise KorolError(f"{flag} {value}: expected 1 or more")
     p = read_params(params, set_)
+    seeds, workers = evaluation_cases(p, cases, workers)
     cfg = p.evaluate
     spec = get_task(task)
     out = out or Path("data/expert_runs") / f"{task}.npz"
     check_writable(npz_files=(out,))
-    n_cases = cases if cases is not None else cfg.cases
-    seeds = list(range(cfg.first_seed, cfg.first_seed + n_cases))
     horizon = cfg.horizon or spec.horizon
-    expert_dir = p.generate_demos.expert_dir
-    options = (("expert_dir", expert_dir),) if expert_dir else ()
+    options = expert_options(p)
     runs = {}
     with make_tracker(task, "expert-runs", enabled=track, stage="expert-runs") as tracker:
-        tracker.log_params({"evaluate": {**cfg.model_dump(), "cases": n_cases}, "task": task})
+        tracker.log_params({"evaluate": {**cfg.model_dump(), "cases": len(seeds)}, "task": task})
         for distribution in cfg.distributions:
             drawn = distribution if spec.paper_cases_differ else "env"  # as evaluate draws them
             if drawn not in runs:
                 runs[drawn] = (seeds, roll_out_experts(task, drawn, seeds, horizon, options,
-                                                       workers=workers or cfg.workers, backend=backend))
+                                                       workers=workers, backend=backend))
         for distribution in cfg.distributions:  # a name evaluate asks for, drawn as another
             runs.setdefault(distribution, runs[distribution if spec.paper_cases_differ else "env"])
         write_expert_runs(out, task, horizon, options, runs)
