@@ -20,7 +20,7 @@ help:
 	@echo "make repro          run the whole pipeline: dvc repro"
 	@echo "make repro-paper    queue the paper profile (profiles/paper.yaml), 5 seeds, as dvc experiments (GPU machine)"
 	@echo "make repro-paper-10 queue Table 1's 10-demo column (profiles/paper-10.yaml), 5 seeds, on this CPU"
-	@echo "make repro-profile PROFILE=name   queue any profile of profiles/"
+	@echo "make repro-profile PROFILE=name [JOBS=n]   queue any profile of profiles/ (n experiments at once)"
 	@echo "make test-e2e       the end-to-end dvc repro test (8-9 min)"
 	@echo "make test-all       tests including the slow and end-to-end ones"
 	@echo "make bench          every benchmark below (after make repro: they read its data)"
@@ -69,9 +69,10 @@ repro: setup
 # per seed (korol-stage profile prints the commands). paper: the paper's scale, for a GPU machine;
 # paper-10: Table 1's 10-demo column on this CPU.
 PROFILE ?= paper-10
+JOBS ?= 1   # experiments run at once (dvc queue start --jobs); each takes the cores its stages ask for
 repro-profile: setup
 	$(VENV)/bin/korol-stage profile profiles/$(PROFILE).yaml --run
-	$(VENV)/bin/dvc queue start --jobs 1
+	$(VENV)/bin/dvc queue start --jobs $(JOBS)
 	@echo "queued; follow with: dvc queue status, then dvc exp show"
 
 repro-paper:

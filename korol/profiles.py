@@ -9,7 +9,9 @@
       methods: {korol-reference: {epochs: 201}}
 
 and optionally ``sweep``, one params key and the values it takes (``sweep:
-{methods.korol-reference.refit_every: [1, 10, 0]}``: the M ablation). It runs as one DVC
+{methods.korol-reference.refit_every: [1, 10, 0]}``: the M ablation), and ``paper``, the paper's
+success (%) at each swept value on the profile's first task (``paper: {1: 80.4, 0: 0}``), which
+the report writes beside the measured rows. It runs as one DVC
 experiment per seed and swept value (``dvc exp run -n <profile>[-<key><value>]-seed<k> -S
 key=value ...``, queued or in the workspace); ``korol-stage profile`` prints or runs those
 commands. Every
@@ -39,6 +41,11 @@ class Profile:
     overrides: tuple[str, ...]  # section.key=value, as --set and dvc exp run -S take them
     sweep_key: str | None = None
     sweep_values: tuple[Any, ...] = ()
+    paper: tuple[tuple[str, float], ...] = ()  # (point label, the paper's success %) of swept values
+
+    def paper_rows(self, variant: str, task: str) -> dict[str, dict[str, float]]:
+        """``{"<variant> (<point>)": {task: the paper's %}}``, as the report labels swept rows."""
+        return {f"{variant} ({point})": {task: value} for point, value in self.paper}
 
     def points(self) -> list[tuple[str, tuple[str, ...]]]:
         """Each swept value's label (``refit_every=50``; ``""`` without a sweep) and overrides."""
@@ -97,8 +104,8 @@ def load_profile(path: str | Path, params_path: str | Path = "params.yaml", extr
         raw = yaml.safe_load(path.read_text())
     except yaml.YAMLError:
         raise ConfigError(f"{path}: not valid YAML") from None
-    if not isinstance(raw, dict) or set(raw) - {"description", "seeds", "params", "sweep"} or "params" not in raw:
-        raise ConfigError(f"{path}: a profile has the keys description, seeds, params and sweep")
+    if not isinstance(raw, dict) or set(raw) - {"description", "seeds", "params", "sweep", "paper"} or "params" not in raw:
+        raise ConfigError(f"{path}: a profile has the keys description, seeds, params, sweep and paper")
     sweep = raw.get("sweep") or {}
     if not isinstance(sweep, dict) or len(sweep) > 1 or not all(isinstance(v, list) and v for v in sweep.values()):
         raise ConfigError(f"{path}: sweep: expected one params key and a list of its values")
@@ -118,7 +125,14 @@ def load_profile(path: str | Path, params_path: str | Path = "params.yaml", extr
     overrides = tuple(flatten(raw["params"])) + tuple(extra)
     load_params(params_path)  # params.yaml's own errors name it alone
     key, values = next(iter(sweep.items())) if sweep else (None, ())
+    paper = raw.get("paper") or {}
+    if paper and (not sweep or not isinstance(paper, dict) or set(paper) - set(values)
+                  or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in paper.values())):
+        raise ConfigError(f"{path}: paper: expected the paper's success % of swept values of {key or 'a sweep'} "
+                          f"({', '.join(map(str, values))}), got {paper!r}")
     profile = Profile(path.stem, str(raw.get("description", "")), tuple(seeds), overrides, key, tuple(values))
+    labels = dict(zip(values, (point for point, _ in profile.points())))
+    profile = Profile(**{**profile.__dict__, "paper": tuple((labels[v], float(x)) for v, x in paper.items())})
     text = yaml.safe_load(Path(params_path).read_text())
     source = f"{params_path} with profile {path}" + (" and --set" if extra else "")
     for _, swept in profile.points():

@@ -21,3 +21,5 @@ params:
       refit_offset: 0
 sweep:
   methods.korol-reference.refit_every: [1, 10, 20, 50, 100, 0]
+# the paper's M ablation table (door, 100 epochs), beside each swept row of the report
+paper: {1: 80.4, 10: 87.2, 20: 96.2, 50: 99.9, 100: 99.9, 0: 0}

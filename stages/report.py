@@ -99,14 +99,20 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
             runs = seeds.experiment_metrics(Path("."), names, Path(tmp), missing_ok=True)
             found |= {names[s] for s in runs}
             for row in seeds.aggregate(runs, p.base.tasks, p.base.methods, p.base.closed_loop):
-                row.method = f"{row.method} ({point})" if point and row.mode != "reference" else row.method
+                # the references and the expert run on the same cases whatever the swept value
+                row.method = f"{row.method} ({point})" if point and row.mode not in ("reference", "expert") else row.method
                 rows.append(row)
+    swept = prof.sweep_key.split(".")[1] if prof.sweep_key and prof.sweep_key.startswith("methods.") else None
+    paper_rows = prof.paper_rows(swept, p.base.tasks[0]) if swept else {}
     if not found:
         raise KorolError(f"{path}: none of its experiments has run here (dvc exp list; korol-stage profile {path} --run)")
     absent = [name for _, _, name, _ in prof.runs() if name not in found]
+    reported = {r.method.split(" (")[0] for r in rows}
+    unrun = [m for m in p.base.methods if m not in reported]  # added to the profile after its runs
     text = (f"### Profile {prof.name}: {demos} training demos, {len(found)} runs"
             + (f" (not run yet: {', '.join(absent)})" if absent else "")
-            + f"\n\n{prof.description}\n\n" + seeds.markdown(_dedupe(rows), demos))
+            + (f"; variants no experiment ran yet: {', '.join(unrun)}" if unrun else "")
+            + f"\n\n{prof.description}\n\n" + seeds.markdown(_dedupe(rows), demos, paper_rows))
     out.mkdir(parents=True, exist_ok=True)
     (out / f"{prof.name}.md").write_text(text)
     seeds.write_csv(rows, out / f"{prof.name}.csv")
@@ -115,7 +121,7 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
 
 
 def _dedupe(rows):
-    """The references run in every swept experiment alike: keep each one's first row."""
+    """The references and the expert run in every swept experiment alike: keep each one's first row."""
     seen, out = set(), []
     for r in rows:
         key = (r.task, r.method, r.mode, r.distribution)

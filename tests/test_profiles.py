@@ -60,7 +60,10 @@ def test_flatten_writes_one_override_per_leaf() -> None:
     ("params: {base: {taskz: [door]}}", "base.taskz"),
     ("params: {methods: {korol-reference: {epoks: 3}}}\n", "methods.korol-reference.epoks: unknown key"),
     ("seeds: [0, -1]\nparams: {}", "seeds"),
-    ("seeds: [0]\n", "the keys description, seeds, params and sweep"),
+    ("seeds: [0]\n", "the keys description, seeds, params, sweep and paper"),
+    ("params: {}\npaper: {1: 80}", "paper: expected the paper's success % of swept values of a sweep"),
+    ("params: {}\nsweep: {methods.korol-reference.refit_every: [1, 10]}\npaper: {2: 80}",
+     "paper: expected the paper's success % of swept values of methods.korol-reference.refit_every"),
     ("params: {}\nsweep: {a.b: [1], c.d: [2]}", "sweep: expected one params key"),
 ])
 def test_a_bad_profile_is_one_line(tmp_path: Path, text: str, message: str) -> None:
@@ -82,3 +85,7 @@ def test_a_sweep_is_one_experiment_per_value_and_seed() -> None:
         p = load_params(REPO / "params.yaml", flags)
         cfg = resolve_variant(p, "korol-reference", "door").settings
         assert (cfg.refit_every, cfg.epochs, cfg.refit_offset) == (m, 100, 0)
+    assert profile.paper_rows("korol-reference", "door") == {
+        "korol-reference (refit_every=1)": {"door": 80.4}, "korol-reference (refit_every=10)": {"door": 87.2},
+        "korol-reference (refit_every=20)": {"door": 96.2}, "korol-reference (refit_every=50)": {"door": 99.9},
+        "korol-reference (refit_every=100)": {"door": 99.9}, "korol-reference (refit_every=0)": {"door": 0.0}}

@@ -35,6 +35,18 @@ def test_rows_show_measured_values_gaps_and_seed_counts(tmp_path: Path) -> None:
     assert measured == "-" and "results.csv not made yet" in how
 
 
+def test_a_sweep_row_has_one_column_per_swept_value(tmp_path: Path) -> None:
+    (tmp_path / "m-ablation.csv").write_text(
+        "task,method,mode,distribution,seed,cases,success_rate\n"
+        "door,korol-reference (refit_every=1),open loop,paper,0,200,0.25\n"
+        "door,korol-reference (refit_every=0),open loop,paper,0,200,0.5\n"
+        "door,mean-plan,reference,paper,0,200,0.3\n")
+    label = "Ablation of the refit period M (door, 100 epochs; M = 1 / 10 / 20 / 50 / 100 / infinity)"
+    _, tasks, paper, measured, gap, _ = _row(reproduced.markdown(tmp_path), label)
+    assert tasks == "door" and paper == "80.4 / 87.2 / 96.2 / 99.9 / 99.9 / 0.0"
+    assert measured == "25.0 / - / - / - / - / 50.0 (1 seed)" and gap == "-55.4 / - / - / - / - / 50.0"
+
+
 def test_readme_holds_the_table_of_the_committed_reports() -> None:
     text = (REPO / "README.md").read_text()
     start = text.index(reproduced.BEGIN) + len(reproduced.BEGIN)

@@ -48,6 +48,32 @@ def test_mean_and_spread_over_seeds(tmp_path: Path) -> None:
         aggregate({**runs, 3: tmp_path / "none"}, ["door"], ["korol-reference"])
 
 
+def test_a_variant_an_experiment_did_not_run_leaves_its_seed_out(tmp_path: Path) -> None:
+    """A profile that gained a variant after seed 0 ran: seed 0's own params.yaml says it did
+    not run it, so that row has seed 1 alone; a variant it ran but has no file of is an error."""
+    import yaml
+
+    for seed, methods in ((0, ["korol-reference"]), (1, ["korol-reference", "ndp-gt"])):
+        _metrics(tmp_path / str(seed) / "metrics", "door", "korol-reference", {"paper": 0.5 + 0.1 * seed})
+        if "ndp-gt" in methods:
+            _metrics(tmp_path / str(seed) / "metrics", "door", "ndp-gt", {"paper": 0.3})
+        (tmp_path / str(seed) / "params.yaml").write_text(yaml.safe_dump({"base": {"methods": methods}}))
+    runs = {s: tmp_path / str(s) / "metrics" for s in (0, 1)}
+    rows = {r.method: r for r in aggregate(runs, ["door"], ["korol-reference", "ndp-gt"])}
+    assert rows["korol-reference"].rates == {0: 0.5, 1: pytest.approx(0.6)} and rows["ndp-gt"].rates == {1: 0.3}
+    (tmp_path / "1" / "metrics" / "door" / "ndp-gt.json").unlink()
+    with pytest.raises(KorolError, match="seed 1: missing metrics files .*ndp-gt.json"):
+        aggregate(runs, ["door"], ["korol-reference", "ndp-gt"])
+
+
+def test_swept_rows_carry_the_papers_value_of_their_point(tmp_path: Path) -> None:
+    _metrics(tmp_path / "0", "door", "korol-reference", {"paper": 0.25})
+    rows = aggregate({0: tmp_path / "0"}, ["door"], ["korol-reference"])
+    rows[0].method = "korol-reference (refit_every=1)"
+    text = markdown(rows, demos=10, paper_rows={"korol-reference (refit_every=1)": {"door": 80.4}})
+    assert "| korol-reference (refit_every=1) | open loop | 25.0 ± 0.0 [25.0-25.0] (paper 80.4) |" in text
+
+
 def test_metrics_come_out_of_real_dvc_experiments(tmp_path: Path) -> None:
     env = {**os.environ, "GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t", "GIT_COMMITTER_NAME": "t",
            "GIT_COMMITTER_EMAIL": "t@t", "DVC_NO_ANALYTICS": "1"}

@@ -40,6 +40,10 @@ class Part:
     paper: dict[str, float] | None
     source: tuple[str, str] | None
     note: str
+    points: tuple[str, ...] = ()  # a sweep's labels: then the cells are these points on tasks[0]
+
+
+M_POINTS = tuple(f"refit_every={m}" for m in (1, 10, 20, 50, 100, 0))
 
 
 def _t1(variant: str, column: int) -> dict[str, float]:
@@ -68,7 +72,9 @@ PARTS: tuple[Part, ...] = (
          ("results", "korol-multi"), "make repro: 4 x 50 demos, 64 px"),
     Part("Multi-task K_multi, ResNet-34 (ResNet-50: 100 / 100 / 81.3 / 85.9)", ADROIT, PAPER_MULTI["resnet34"],
          None, "built (korol-multi-34, korol-multi-50), not run here"),
-    Part("Ablation of the refit period M (door)", ("door",), None, None, "not run yet"),
+    Part("Ablation of the refit period M (door, 100 epochs; M = 1 / 10 / 20 / 50 / 100 / infinity)", ("door",),
+         dict(zip(M_POINTS, (80.4, 87.2, 96.2, 99.9, 99.9, 0.0))), ("m-ablation", "korol-reference"),
+         "profile m-ablation: the reference schedule at 10 demos, 64 px", points=M_POINTS),
     Part("CAM figure (features on the object)", ADROIT, None, None,
          "drawn by export-cam (plots/cam); at 64 px the door CAM lights the floor, not the handle"),
 )
@@ -105,18 +111,26 @@ def markdown(reports: Path) -> str:
     for part in PARTS:
         measured, gap, how = "-", "-", part.note
         path = reports / f"{part.source[0]}.csv" if part.source else None
+        columns = part.points or part.tasks
         if path is not None and path.is_file():
-            rates, seeds = _rates(path, part.source[1])
+            if part.points:  # one sweep point a column, on the part's task
+                rates, seeds = {}, 0
+                for point in part.points:
+                    by_task, n = _rates(path, f"{part.source[1]} ({point})")
+                    if part.tasks[0] in by_task:
+                        rates[point], seeds = by_task[part.tasks[0]], max(seeds, n)
+            else:
+                rates, seeds = _rates(path, part.source[1])
             if rates:
-                measured = _cells(part.tasks, rates)
+                measured = _cells(columns, rates)
                 if part.source[0] != "results":
                     measured += f" ({seeds} seed{'s' if seeds != 1 else ''})"
                 if part.paper:
-                    gap = _cells(part.tasks, {t: rates[t] - part.paper[t] for t in rates if t in part.paper})
+                    gap = _cells(columns, {t: rates[t] - part.paper[t] for t in rates if t in part.paper})
             else:
                 how = f"{how}; not in {path.name} yet"
         elif path is not None:
             how = f"{how}; {path.name} not made yet"
-        lines.append(f"| {part.label} | {', '.join(part.tasks)} | {_cells(part.tasks, part.paper)} | "
+        lines.append(f"| {part.label} | {', '.join(part.tasks)} | {_cells(columns, part.paper)} | "
                      f"{measured} | {gap} | {how} |")
     return "\n".join(lines) + "\n"

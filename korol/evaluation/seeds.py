@@ -58,13 +58,29 @@ class SeedRow:
         return statistics.stdev(self.rates.values()) if len(self.rates) > 1 else 0.0
 
 
+def ran_in(folder: Path, methods: Sequence[str], closed_loop: Sequence[str]) -> tuple[list[str], list[str]]:
+    """Return the variants of ``methods`` and ``closed_loop`` that an experiment ran, by its own
+    ``params.yaml`` beside its ``metrics/`` (a profile may have gained variants since it ran);
+    all of them when that file, or its list, is not there."""
+    import yaml
+
+    params = Path(folder).parent / "params.yaml"
+    if not params.is_file():
+        return list(methods), list(closed_loop)
+    base = (yaml.safe_load(params.read_text()) or {}).get("base") or {}
+    ran = set(base.get("methods", methods))
+    ran_closed = set(base.get("closed_loop", closed_loop))
+    return [m for m in methods if m in ran], [m for m in closed_loop if m in ran_closed]
+
+
 def aggregate(runs: Mapping[int, Path], tasks: Sequence[str], methods: Sequence[str],
               closed_loop: Sequence[str] = ()) -> list[SeedRow]:
     """Return one row per (task, method, mode, distribution) over the seeds of ``runs``; a
-    missing metrics file is an error naming it."""
+    missing metrics file of a variant that the experiment ran is an error naming it (one it did
+    not run, by its own params, leaves its row without that seed)."""
     table: dict[tuple[str, str, str, str], SeedRow] = {}
     for seed, folder in sorted(runs.items()):
-        rows, missing = collect(Path(folder), tasks, methods, closed_loop)
+        rows, missing = collect(Path(folder), tasks, *ran_in(Path(folder), methods, closed_loop))
         if missing:
             raise KorolError(f"seed {seed}: missing metrics files (did its experiment finish?): "
                              + ", ".join(str(m) for m in missing[:3]) + (" ..." if len(missing) > 3 else ""))
@@ -80,10 +96,13 @@ def _pct(v: float) -> str:
     return f"{100 * v:.1f}"
 
 
-def markdown(rows: Sequence[SeedRow], demos: int | None = None) -> str:
+def markdown(rows: Sequence[SeedRow], demos: int | None = None,
+             paper_rows: Mapping[str, Mapping[str, float]] | None = None) -> str:
     """One table per case distribution: methods x tasks, ``mean ± std`` success (%) over the
-    seeds, [min-max], and the paper's Table 1 value at ``demos`` (10 or 200) where it has one."""
+    seeds, [min-max], and the paper's Table 1 value at ``demos`` (10 or 200) where it has one;
+    ``paper_rows`` gives the paper's value of other rows (a profile's swept ones) by label."""
     column = {10: 0, 200: 1}.get(demos) if demos is not None else None
+    paper_rows = paper_rows or {}
     out = io.StringIO()
     tasks = list(dict.fromkeys(r.task for r in rows))
     for dist in dict.fromkeys(r.distribution for r in rows):
@@ -106,6 +125,8 @@ def markdown(rows: Sequence[SeedRow], demos: int | None = None) -> str:
                 paper = PAPER_TABLE_1.get(method, {}).get(task)
                 if paper is not None and column is not None and mode == "open loop":
                     cell += f" (paper {paper[column]:g})"
+                elif mode == "open loop" and task in paper_rows.get(method, {}):
+                    cell += f" (paper {paper_rows[method][task]:g})"
                 cells.append(cell)
             out.write("| " + " | ".join(cells) + " |\n")
         out.write("\n")
@@ -132,8 +153,8 @@ def _git(repo: Path, *args: str) -> str:
 
 def experiment_metrics(repo: Path, names: Mapping[int, str], into: Path, metrics: str = "metrics",
                        missing_ok: bool = False) -> dict[int, Path]:
-    """Extract ``metrics/`` of each seed's DVC experiment (the newest of that name) into
-    ``into/<name>/`` and return ``{seed: folder}``; an experiment not found is an error, or with
+    """Extract ``metrics/`` and ``params.yaml`` of each seed's DVC experiment (the newest of that
+    name) into ``into/<name>/`` and return ``{seed: its metrics folder}``; an experiment not found is an error, or with
     ``missing_ok`` left out."""
     refs: dict[str, tuple[int, str]] = {}
     listing = _git(repo, "for-each-ref", "refs/exps", "--format=%(refname) %(objectname) %(committerdate:unix)")
@@ -152,8 +173,8 @@ def experiment_metrics(repo: Path, names: Mapping[int, str], into: Path, metrics
     for seed, name in names.items():
         folder = into / name
         folder.mkdir(parents=True, exist_ok=True)
-        archive = subprocess.run(["git", "-C", str(repo), "archive", "--format=tar", refs[name][1], metrics],
-                                 capture_output=True)
+        archive = subprocess.run(["git", "-C", str(repo), "archive", "--format=tar", refs[name][1], metrics,
+                                  "params.yaml"], capture_output=True)  # its params: what it ran
         if archive.returncode != 0:
             raise KorolError(f"experiment {name} has no {metrics}/ in its commit")
         with tarfile.open(fileobj=io.BytesIO(archive.stdout)) as tar:
