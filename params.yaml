@@ -68,6 +68,7 @@ methods:
       stages: 4            # 3: stop at the 256-channel stage, as the reference's CAM network does
       head: mlp            # mlp: pooled -> 128 -> ReLU -> feature | linear: one layer (an exact CAM)
       norm: batch          # batch: BatchNorm, as the reference | group: GroupNorm, the same in train and eval
+      precision: float32   # float32 | bfloat16 (bf16 autocast + channels-last on the trunk; see training.md)
     horizon: 40
     batch_size: 8
     epochs: 60

@@ -214,3 +214,25 @@ def test_group_norm_computes_the_same_function_in_train_and_eval_mode() -> None:
             train_out = enc.train()(image)
             eval_out = enc.eval()(image)
         assert torch.allclose(train_out, eval_out, atol=1e-5) == same, norm
+
+
+def test_a_bfloat16_encoder_computes_the_float32_function_to_bf16_precision(tmp_path: Path) -> None:
+    """The same weights under bf16 autocast give float32 features within bf16's rounding; the
+    precision is part of the checkpoint's encoder config, so a loaded model runs as it trained."""
+    image = torch.rand(4, 4, 32, 32)
+    torch.manual_seed(0)
+    full = ObjectEncoder(4, 8, 32, 0, "resnet18").eval()
+    half = ObjectEncoder(4, 8, 32, 0, "resnet18", precision="bfloat16").eval()
+    half.load_state_dict(full.state_dict())
+    with torch.no_grad():
+        a, b = full(image), half(image)
+        maps = full.feature_map(image), half.feature_map(image)
+    assert b.dtype == torch.float32 and maps[1].dtype == torch.float32 and maps[1].is_contiguous()
+    assert not torch.equal(a, b)  # it did run in bf16
+    assert torch.allclose(a, b, rtol=0.05, atol=0.05 * a.abs().max().item())
+    rebuilt = ObjectEncoder(**half.config)
+    assert rebuilt.bf16 and half.config["precision"] == "bfloat16"
+    older = {k: v for k, v in full.config.items() if k != "precision"}  # a checkpoint from before the key
+    assert not ObjectEncoder(**older).bf16
+    with pytest.raises(Exception, match="precision float32 or bfloat16"):
+        ObjectEncoder(4, 8, 32, precision="float16")

@@ -131,6 +131,7 @@ class EncoderSettings(Settings):
     stages: Literal[3, 4]  # 3: stop at the 256-channel stage (the reference's CAM network)
     head: Literal["mlp", "linear"]  # pooled -> 128 -> ReLU -> m | one linear layer (exact CAM)
     norm: Literal["batch", "group"]  # BatchNorm (the reference) | GroupNorm, the same in train and eval
+    precision: Literal["float32", "bfloat16"]  # bfloat16: the trunk under bf16 autocast, channels-last
 
 
 @dataclass

@@ -113,8 +113,11 @@ class ObjectEncoder(nn.Module):
         stages: int = 4,
         head: str = "mlp",
         norm: str = "batch",
+        precision: str = "float32",
     ) -> None:
         super().__init__()
+        if precision not in ("float32", "bfloat16"):
+            raise KorolError(f"encoder: precision float32 or bfloat16, got {precision!r}")
         if backbone not in BACKBONES:
             raise KorolError(f"unknown backbone {backbone!r}; known: {', '.join(BACKBONES)}")
         if in_channels not in (4, 8):
@@ -124,7 +127,8 @@ class ObjectEncoder(nn.Module):
                              f"(got {stages}, {head}, {norm})")
         self.config = {"in_channels": in_channels, "feature_size": feature_size, "image_size": image_size,
                        "goal_dim": goal_dim, "backbone": backbone, "head_hidden": head_hidden,
-                       "stages": stages, "head": head, "norm": norm}
+                       "stages": stages, "head": head, "norm": norm, "precision": precision}
+        self.bf16 = precision == "bfloat16"
         if backbone == "reference":
             self.stem, trunk = _reference_trunk(in_channels, _norm(norm))
         else:
@@ -142,6 +146,9 @@ class ObjectEncoder(nn.Module):
             )
         self.register_buffer("input_mean", torch.zeros(in_channels, image_size, image_size))
         self.register_buffer("input_std", torch.ones(in_channels, image_size, image_size))
+        if self.bf16:  # oneDNN's bf16 convolutions want NHWC
+            self.stem.to(memory_format=torch.channels_last)
+            self.stages.to(memory_format=torch.channels_last)
 
     def set_normalisation(self, mean: torch.Tensor, std: torch.Tensor) -> None:
         """Set the input standardisation, broadcastable to (C, H, W); tiny stds count as 1."""
@@ -151,9 +158,17 @@ class ObjectEncoder(nn.Module):
         self.input_std.copy_(torch.where(std < 1e-6, torch.ones_like(std), std))
 
     def feature_map(self, image: torch.Tensor) -> torch.Tensor:
-        """Return the last convolutional stage's map (B, C_last, h, w)."""
+        """Return the last convolutional stage's map (B, C_last, h, w), in float32.
+
+        With ``precision: bfloat16`` the convolutional trunk runs under bf16 autocast on
+        channels-last tensors (the input standardisation, the head and everything after the
+        encoder, the Koopman fit and rollout included, stay float32 or float64)."""
         x = (image - self.input_mean) / self.input_std
-        return self.stages(self.stem(x))
+        if not self.bf16:
+            return self.stages(self.stem(x))
+        with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16):
+            y = self.stages(self.stem(x.contiguous(memory_format=torch.channels_last)))
+        return y.float().contiguous()
 
     def forward(self, image: torch.Tensor, goal: torch.Tensor | None = None) -> torch.Tensor:
         pooled = self.feature_map(image).mean(dim=(-2, -1))  # (B, C_last)

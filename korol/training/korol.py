@@ -80,7 +80,7 @@ def build_encoder(cfg: EncoderSettings, store: Store) -> ObjectEncoder:
     size = store.array("rgbd").shape[-1]
     goal_dim = store.array("goal").shape[1] if store.has("goal") else 0
     encoder = ObjectEncoder(8 if with_dct else 4, cfg.feature_size, size, goal_dim, cfg.backbone,
-                            stages=cfg.stages, head=cfg.head, norm=cfg.norm)
+                            stages=cfg.stages, head=cfg.head, norm=cfg.norm, precision=cfg.precision)
     rgbd = store.stats("rgbd")
     mean = [torch.as_tensor(rgbd["mean"] / 255.0).view(4, 1, 1).expand(4, size, size)]
     std = [torch.as_tensor(rgbd["std"] / 255.0).view(4, 1, 1).expand(4, size, size)]
