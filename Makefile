@@ -13,7 +13,7 @@ export PYOPENGL_PLATFORM ?= egl
 export KOROL_DAPG_DIR ?= $(firstword $(wildcard $(CURDIR)/../shared/experts/dapg /work/shared/experts/dapg))
 DEBIAN_PACKAGES := libegl1 libgl1 libgl1-mesa-dri libglib2.0-0
 
-.PHONY: help setup sysdeps test test-e2e test-all repro repro-profile repro-paper repro-paper-10 bench bench-ratios bench-koopman bench-demos bench-dataset bench-korol bench-checkpoint clean-venv
+.PHONY: help setup sysdeps test test-e2e test-all repro repro-profile repro-paper repro-paper-10 bench bench-ratios bench-precision bench-koopman bench-demos bench-dataset bench-korol bench-checkpoint clean-venv
 
 help:
 	@echo "make test           run the default test suite (sets everything up first)"
@@ -25,6 +25,7 @@ help:
 	@echo "make test-all       tests including the slow and end-to-end ones"
 	@echo "make bench          every benchmark below (after make repro: they read its data)"
 	@echo "make bench-ratios   each hot path against its limit here: training step / encoder, generation / sim + render, evaluation / sim"
+	@echo "make bench-precision  the encoder in float32 against bf16 autocast + channels-last, 64-256 px"
 	@echo "make bench-koopman  time the Koopman fit at p = 633"
 	@echo "make bench-demos    expert yield, sim and render speed, 50 seeds per ADROIT task"
 	@echo "make bench-dataset  store build and sampler throughput against raw reads"
@@ -81,10 +82,13 @@ repro-paper:
 repro-paper-10:
 	$(MAKE) repro-profile PROFILE=paper-10
 
-bench: bench-ratios bench-koopman bench-dataset bench-korol bench-demos bench-checkpoint
+bench: bench-ratios bench-precision bench-koopman bench-dataset bench-korol bench-demos bench-checkpoint
 
 bench-ratios: setup
 	$(PY) bench/ratios.py
+
+bench-precision: setup
+	$(PY) bench/precision.py
 
 bench-koopman: setup
 	$(PY) bench/koopman.py
