@@ -143,7 +143,7 @@ def fan_out(fn: Callable[..., Any], items: Iterable[tuple[Any, ...]], *, setup: 
     if workers < 1:
         raise KorolError(f"workers {workers}: expected 1 or more")
     if name == "ray":
-        yield from _fan_out_ray(fn, items, setup, setup_args, teardown, workers)
+        yield from _fan_out_ray(fn, items, setup, setup_args, workers)  # teardown: the actors are killed
     elif workers == 1:
         yield from _fan_out_serial(fn, items, setup, setup_args, teardown)
     else:
@@ -202,9 +202,8 @@ def _fan_out_serial(fn, items, setup, setup_args, teardown) -> Iterator[Any]:
 class _RayWorker:
     """One actor: ``setup`` once (its error kept for the first task, as in ``WorkerPool``)."""
 
-    def __init__(self, setup, setup_args, teardown) -> None:
+    def __init__(self, setup, setup_args) -> None:
         self.error: BaseException | None = None
-        self.teardown = teardown
         try:
             _one_thread_setup(setup, setup_args, None)
         except Exception as exc:
@@ -215,9 +214,6 @@ class _RayWorker:
             raise self.error
         return fn(*args)
 
-    def close(self) -> None:
-        if self.teardown is not None and self.error is None:
-            self.teardown()
 
 
 def _start_ray(workers: int) -> None:
@@ -261,21 +257,12 @@ def _ray_result(ref: Any) -> Any:
         raise KorolError(f"a Ray worker died (out of memory, or its node went): {str(err).splitlines()[0]}") from None
 
 
-def _ray_cancel(ref: Any) -> None:
-    import ray
-
-    try:
-        ray.cancel(ref)
-    except Exception:  # already finished, or its actor is gone: the actors are killed next anyway
-        pass
-
-
-def _fan_out_ray(fn, items, setup, setup_args, teardown, workers: int) -> Iterator[Any]:
+def _fan_out_ray(fn, items, setup, setup_args, workers: int) -> Iterator[Any]:
     import ray
 
     _start_ray(workers)
     actor_class = ray.remote(num_cpus=1, max_restarts=0)(_RayWorker)
-    actors = [actor_class.remote(setup, setup_args, teardown) for _ in range(workers)]
+    actors = [actor_class.remote(setup, setup_args) for _ in range(workers)]  # teardown: ray.kill
     idle: deque[Any] = deque(actors)
     busy: dict[Any, Any] = {}  # ObjectRef -> the actor running it
 
@@ -295,11 +282,9 @@ def _fan_out_ray(fn, items, setup, setup_args, teardown, workers: int) -> Iterat
         return value
 
     try:
-        yield from _ordered(submit, result, _ray_cancel, items, workers)
+        # an unfinished task is not cancelled: the actors are killed at the end, whatever they run
+        # (ray.cancel of a running actor task made the next call on that actor wait ~30 s)
+        yield from _ordered(submit, result, lambda ref: None, items, workers)
     finally:
-        try:
-            ray.get([a.close.remote() for a in actors], timeout=60)
-        except Exception:  # a failed worker must not hide the error that ended the run
-            pass
         for actor in actors:
-            ray.kill(actor)
+            ray.kill(actor)  # its process ends: the renderer goes with it, no teardown to run

@@ -55,7 +55,7 @@ def _work(x: int) -> tuple[int, int, int]:
 
 
 @pytest.mark.parametrize(("backend", "workers"), BACKENDS)
-def test_every_backend_gives_the_results_in_order_on_one_thread(backend: str, workers: int) -> None:
+def test_every_backend_gives_the_results_in_order_on_one_thread_and_stops_early(backend: str, workers: int) -> None:
     import torch
 
     threads = torch.get_num_threads()
@@ -70,6 +70,16 @@ def test_every_backend_gives_the_results_in_order_on_one_thread(backend: str, wo
         assert os.getpid() not in pids and len(pids) <= workers
     assert torch.get_num_threads() == threads  # the serial run gives the caller's threads back
 
+    # at most 2 x workers items are in flight: a consumer that stops early (demo generation once
+    # it has enough) leaves the rest of a long queue unstarted and returns at once
+    seen = []
+    for value, _, _ in fan_out(_work, [(i,) for i in range(1000)], setup=_setup, setup_args=(1,),
+                               workers=workers, backend=backend):
+        seen.append(value)
+        if len(seen) == 3:
+            break
+    assert seen == [0, 1, 2]
+
 
 @pytest.mark.parametrize(("backend", "workers"), BACKENDS)
 def test_errors_in_work_and_in_set_up_are_the_serial_runs(backend: str, workers: int) -> None:
@@ -78,18 +88,6 @@ def test_errors_in_work_and_in_set_up_are_the_serial_runs(backend: str, workers:
                      workers=workers, backend=backend))
     with pytest.raises(KorolError, match=r"^factor -1: expected 0 or more$"):
         list(fan_out(_work, [(1,), (2,)], setup=_setup, setup_args=(-1,), workers=workers, backend=backend))
-
-
-@pytest.mark.parametrize(("backend", "workers"), BACKENDS)
-def test_a_consumer_that_stops_early_leaves_the_rest_unstarted(backend: str, workers: int) -> None:
-    """At most 2 x workers items are in flight (demo generation stops once it has enough)."""
-    seen = []
-    for value, _, _ in fan_out(_work, [(i,) for i in range(1000)], setup=_setup, setup_args=(1,),
-                               workers=workers, backend=backend):
-        seen.append(value)
-        if len(seen) == 3:
-            break
-    assert seen == [0, 1, 2]
 
 
 def test_unknown_backends_and_too_many_ray_workers_are_one_line_errors(monkeypatch) -> None:
