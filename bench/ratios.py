@@ -62,11 +62,12 @@ def raw_costs(task: str, image_size: int, seed: int = 0) -> dict[str, float]:
             mujoco.mj_copyData(state, model, data)
             states.append(state)
         env.render()  # the renderer and its GL context first
+        per_step = int(np.median(substeps))
         start = time.perf_counter()
         for state in states:
-            for _ in range(substeps[0]):
+            for _ in range(per_step):
                 mujoco.mj_step(model, state)
-        step_s = (time.perf_counter() - start) / (len(states) * substeps[0])
+        step_s = (time.perf_counter() - start) / (len(states) * per_step)
         sample = states[:: max(1, len(states) // 20)]
         start = time.perf_counter()
         for _ in range(3):
@@ -74,7 +75,7 @@ def raw_costs(task: str, image_size: int, seed: int = 0) -> dict[str, float]:
                 mujoco.mj_copyData(data, model, state)
                 env.render()
         render_s = (time.perf_counter() - start) / (3 * len(sample))
-    return {"step_s": step_s, "substeps": float(np.median(substeps)), "render_s": render_s}
+    return {"step_s": step_s, "substeps": float(per_step), "render_s": render_s}
 
 
 def bench_generation(task: str, demos: int, image_size: int, raw: dict[str, float]) -> str:

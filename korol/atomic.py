@@ -191,6 +191,20 @@ def write_csv(path: str | Path, rows: list[dict[str, Any]], fieldnames: list[str
     write_text(path, text.getvalue())
 
 
+def write_npz(path: str | Path, arrays: dict[str, Any]) -> None:
+    """Write ``arrays`` as a compressed ``.npz`` atomically, synced to disk before the rename."""
+    import io
+
+    import numpy as np
+
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    with atomic_file(path) as tmp, open(tmp, "wb") as f:
+        f.write(buffer.getvalue())
+        f.flush()
+        os.fsync(f.fileno())
+
+
 def write_json(path: str | Path, data: Any, **dumps: Any) -> None:
     """Write ``data`` as JSON (indent 1 unless given) atomically."""
     with atomic_file(path) as tmp:

@@ -22,7 +22,7 @@ by an override against its method's settings on every task, before anything runs
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -132,7 +132,7 @@ def load_profile(path: str | Path, params_path: str | Path = "params.yaml", extr
                           f"({', '.join(map(str, values))}), got {paper!r}")
     profile = Profile(path.stem, str(raw.get("description", "")), tuple(seeds), overrides, key, tuple(values))
     labels = dict(zip(values, (point for point, _ in profile.points())))
-    profile = Profile(**{**profile.__dict__, "paper": tuple((labels[v], float(x)) for v, x in paper.items())})
+    profile = replace(profile, paper=tuple((labels[v], float(x)) for v, x in paper.items()))
     text = yaml.safe_load(Path(params_path).read_text())
     source = f"{params_path} with profile {path}" + (" and --set" if extra else "")
     for _, swept in profile.points():

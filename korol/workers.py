@@ -31,6 +31,7 @@ case, to the bit, whichever backend and worker count ran them.
 from __future__ import annotations
 
 import atexit
+import itertools
 import multiprocessing
 import os
 import signal
@@ -40,7 +41,6 @@ import time
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Future, ProcessPoolExecutor
-from contextlib import contextmanager
 from typing import Any
 
 from korol.errors import KorolError
@@ -83,15 +83,27 @@ def _setup(parent_pid: int, initializer: Callable[..., None], initargs: tuple[An
         _SETUP_ERROR.append(exc)
 
 
-def _one_thread_setup(setup: Callable[..., None], setup_args: tuple[Any, ...],
-                      teardown: Callable[[], None] | None) -> None:
-    """A worker process's set-up: torch and numpy's BLAS on one thread, ``setup``, ``teardown`` at
-    exit (after ``setup`` made its GL context, so that ours runs before the context's own one)."""
+def _pin_one_thread() -> Callable[[], None]:
+    """Put torch and numpy's BLAS on one thread; return what puts the caller's counts back."""
     import torch
     from threadpoolctl import threadpool_limits
 
+    before = torch.get_num_threads()
     torch.set_num_threads(1)
-    threadpool_limits(1)  # for the rest of the process
+    blas = threadpool_limits(1)
+
+    def restore() -> None:
+        blas.restore_original_limits()
+        torch.set_num_threads(before)
+
+    return restore
+
+
+def _one_thread_setup(setup: Callable[..., None], setup_args: tuple[Any, ...],
+                      teardown: Callable[[], None] | None) -> None:
+    """A worker process's set-up: one thread for the rest of the process, ``setup``, ``teardown``
+    at exit (after ``setup`` made its GL context, so that ours runs before the context's own one)."""
+    _pin_one_thread()
     setup(*setup_args)
     if teardown is not None:
         atexit.register(teardown)
@@ -136,8 +148,9 @@ def fan_out(fn: Callable[..., Any], items: Iterable[tuple[Any, ...]], *, setup: 
             workers: int = 1, backend: str | None = None) -> Iterator[Any]:
     """Yield ``fn(*item)`` for each of ``items`` in order; see the module docstring.
 
-    At most ``2 * workers`` items are in flight, so a consumer that stops early (demo generation
-    once it has enough successes) leaves the rest unstarted; closing the generator cancels them.
+    At most ``2 * workers`` items are in flight (``workers`` on Ray), so a consumer that stops
+    early (demo generation once it has enough successes) leaves the rest unstarted; closing the
+    generator drops the queued ones (Ray: kills the actors).
     """
     name = resolve_backend(backend)
     if workers < 1:
@@ -172,23 +185,9 @@ def _ordered(submit: Callable[[Any], Any], result: Callable[[Any], Any], cancel:
             cancel(handle)
 
 
-@contextmanager
-def _one_thread() -> Iterator[None]:
-    """Torch and numpy's BLAS on one thread, as in a worker, then the caller's counts again."""
-    import torch
-    from threadpoolctl import threadpool_limits
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
-        with threadpool_limits(1):
-            yield
-    finally:
-        torch.set_num_threads(before)
-
-
 def _fan_out_serial(fn, items, setup, setup_args, teardown) -> Iterator[Any]:
-    with _one_thread():
+    restore = _pin_one_thread()  # as in a worker, for the duration of the call
+    try:
         setup(*setup_args)
         try:
             for item in items:
@@ -196,6 +195,8 @@ def _fan_out_serial(fn, items, setup, setup_args, teardown) -> Iterator[Any]:
         finally:
             if teardown is not None:
                 teardown()
+    finally:
+        restore()
 
 
 # --- Ray -----------------------------------------------------------------------------------------
@@ -263,28 +264,17 @@ def _fan_out_ray(fn, items, setup, setup_args, workers: int) -> Iterator[Any]:
     _start_ray(workers)
     actor_class = ray.remote(num_cpus=1, max_restarts=0)(_RayWorker)
     actors = [actor_class.remote(setup, setup_args) for _ in range(workers)]  # teardown: ray.kill
-    idle: deque[Any] = deque(actors)
-    busy: dict[Any, Any] = {}  # ObjectRef -> the actor running it
+    # one item in flight per actor, results taken in order: item i's actor is free again once
+    # item i - workers was taken, and that is the same actor, so round robin keeps every actor busy
+    turn = itertools.count()
 
     def submit(item: tuple[Any, ...]) -> Any:
-        if not idle:  # wait for the oldest running task's actor (results are taken in order)
-            ready, _ = ray.wait(list(busy), num_returns=1)
-            idle.append(busy.pop(ready[0]))
-        actor = idle.popleft()
-        ref = actor.run.remote(fn, item)
-        busy[ref] = actor
-        return ref
-
-    def result(ref: Any) -> Any:
-        value = _ray_result(ref)
-        if ref in busy:
-            idle.append(busy.pop(ref))
-        return value
+        return actors[next(turn) % workers].run.remote(fn, item)
 
     try:
         # an unfinished task is not cancelled: the actors are killed at the end, whatever they run
         # (ray.cancel of a running actor task made the next call on that actor wait ~30 s)
-        yield from _ordered(submit, result, lambda ref: None, items, workers)
+        yield from _ordered(submit, _ray_result, lambda ref: None, items, workers)
     finally:
         for actor in actors:
             ray.kill(actor)  # its process ends: the renderer goes with it, no teardown to run

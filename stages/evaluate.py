@@ -72,7 +72,7 @@ def evaluate(
                             "task": task,
                             "method": method, "demo_distribution": p.generate_demos.distribution})
         for distribution in cfg.distributions:
-            drawn = distribution if spec.paper_cases_differ else "env"
+            drawn = spec.drawn(distribution)
             if drawn in ran:  # the same draw under another name (e.g. paper = env for tool)
                 results[distribution] = {**results[ran[drawn]], "distribution": distribution,
                                          "same_cases_as": ran[drawn]}

@@ -43,14 +43,14 @@ def expert_runs(
     with make_tracker(task, "expert-runs", enabled=track, stage="expert-runs") as tracker:
         tracker.log_params({"evaluate": {**cfg.model_dump(), "cases": len(seeds)}, "task": task})
         for distribution in cfg.distributions:
-            drawn = distribution if spec.paper_cases_differ else "env"  # as evaluate draws them
+            drawn = spec.drawn(distribution)  # as evaluate draws them
             if drawn not in runs:
                 runs[drawn] = (seeds, roll_out_experts(task, drawn, seeds, horizon, options,
                                                        workers=workers, backend=backend))
         for distribution in cfg.distributions:  # a name evaluate asks for, drawn as another
-            runs.setdefault(distribution, runs[distribution if spec.paper_cases_differ else "env"])
+            runs.setdefault(distribution, runs[spec.drawn(distribution)])
         write_expert_runs(out, task, horizon, options, runs)
-        rates = {d: sum(r.success for r in cases) / len(cases) for d, (_, cases) in runs.items()}
-        tracker.log_metrics({f"{d}.expert_success_rate": rate for d, rate in rates.items()})
-    summary = ", ".join(f"{d} {sum(r.success for r in cases)}/{len(cases)}" for d, (_, cases) in sorted(runs.items()))
+        wins = {d: sum(r.success for r in cases) for d, (_, cases) in runs.items()}
+        tracker.log_metrics({f"{d}.expert_success_rate": k / len(seeds) for d, k in wins.items()})
+    summary = ", ".join(f"{d} {k}/{len(seeds)}" for d, k in sorted(wins.items()))
     typer.echo(f"{task}: the expert's runs of seeds {seeds[0]}..{seeds[-1]} -> {out} (its success: {summary})")

@@ -21,9 +21,7 @@ spec, env, generator () str (JSON)        task spec, ``env.serialize()``, genera
 
 from __future__ import annotations
 
-import io
 import json
-import os
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from korol.atomic import atomic_file
+from korol.atomic import write_npz
 from korol.errors import KorolError
 
 __all__ = ["DEPTH_SCALE", "Episode", "EpisodeInfo", "episode_path", "read_episode",
@@ -121,12 +119,7 @@ def write_episode(folder: str | Path, episode: Episode) -> Path:
     for key in ("spec", "env", "generator"):
         arrays[key] = np.array(json.dumps(getattr(episode, key), sort_keys=True))
     path = episode_path(folder, episode.seed)
-    buffer = io.BytesIO()
-    np.savez_compressed(buffer, **arrays)
-    with atomic_file(path) as tmp, open(tmp, "wb") as f:
-        f.write(buffer.getvalue())
-        f.flush()
-        os.fsync(f.fileno())
+    write_npz(path, arrays)
     return path
 
 

@@ -15,9 +15,7 @@ state), ``d/success`` and ``d/margin``.
 
 from __future__ import annotations
 
-import io
 import json
-import os
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -25,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from korol.atomic import atomic_file
+from korol.atomic import write_npz
 from korol.errors import KorolError
 from korol.tasks.base import TaskEnv
 from korol.workers import fan_out
@@ -105,12 +103,7 @@ def write_expert_runs(path: str | Path, task: str, horizon: int, expert_options:
         arrays[f"{distribution}/states"] = np.stack([c.states for c in cases])
         arrays[f"{distribution}/success"] = np.array([c.success for c in cases], np.bool_)
         arrays[f"{distribution}/margin"] = np.array([c.margin for c in cases], np.float64)
-    buffer = io.BytesIO()
-    np.savez_compressed(buffer, **arrays)
-    with atomic_file(path) as tmp, open(tmp, "wb") as f:
-        f.write(buffer.getvalue())
-        f.flush()
-        os.fsync(f.fileno())
+    write_npz(path, arrays)
 
 
 def read_expert_runs(path: str | Path, task: str, distribution: str, seeds: list[int],

@@ -63,6 +63,11 @@ class TaskSpec:
     # (``korol.evaluation.execute.run_episode``).
     commanded_dims: tuple[int, ...] = ()
 
+    def drawn(self, distribution: str) -> str:
+        """The distribution whose draw ``distribution``'s cases are (``env`` for ``paper`` where
+        the paper gives no ranges of its own): runs of one draw are shared by both names."""
+        return distribution if self.paper_cases_differ else "env"
+
     def make_env(self, image_size: int = 64, **overrides: Any) -> TaskEnv:
         """Return a new env adapter for this task (imports the simulator now)."""
         module_name, _, class_name = self.adapter.partition(":")
