@@ -88,7 +88,8 @@ methods:
     loss: sum              # sum over steps and dims, mean over windows | reference: its 0.05 * sum of L1 means
     loss_weights: std      # none: the reference's L1 | std: each robot-state dim over its std (insertion 34% -> 58%)
     feature_loss_every: 0  # k > 0: also match K's object part to f_theta's feature every k steps (reference door: 10)
-    validate_every: 1      # epochs between validations (held-out loss and plan error; the last epoch always)
+    validate_every: 5      # epochs between validations (held-out loss and plan error; the last epoch always);
+                           # the curves only with select: last (1: door 0.5 s an epoch of 3.3, same weights)
     select: last           # last: the last epoch; best: the epoch with the lowest val_plan_rms
   # the paper's ablation "no refit of K" (M = infinity): KOROL's settings, K fitted once before
   # training. Not in base.methods (a run costs what korol's does): korol-stage train --task door

@@ -75,6 +75,27 @@ def test_resume_after_a_kill_ends_with_the_same_weights(blob_store, tmp_path: Pa
         assert torch.equal(value, b["encoder"][key]), key
 
 
+@pytest.mark.parametrize(("every_s", "written"), [(0.0, [1, 2, 3]), (1e9, [3])])
+def test_latest_is_written_every_interval_and_after_the_last_epoch(blob_store, tmp_path: Path, monkeypatch,
+                                                                    every_s: float, written: list[int]) -> None:
+    import korol.training.korol as training
+
+    epochs: list[int] = []
+    save = training.save_checkpoint
+
+    def spy(path, payload):
+        if Path(path).name == "latest.pt":
+            epochs.append(payload["state"]["epoch"])
+        save(path, payload)
+
+    monkeypatch.setattr(training, "CHECKPOINT_EVERY_S", every_s)
+    monkeypatch.setattr(training, "save_checkpoint", spy)
+    params = _params(tmp_path, "methods.korol.epochs=3", "methods.korol.refit_every=0",
+                     "methods.korol.iterations_per_epoch=1")
+    train_korol(blob_store, make_run(params, "korol", tmp_path / "k.pt")[1], checkpoint_dir=tmp_path / "c")
+    assert epochs == written
+
+
 def test_planner_reads_a_live_frame_like_a_stored_one(blob_store, tmp_path: Path) -> None:
     from korol.data.dct import model_input
     from korol.tasks import get_task
@@ -122,7 +143,8 @@ def test_first_frame_fraction_sets_how_many_windows_start_at_t0(blob_store, tmp_
 def test_the_saved_model_is_the_selected_epochs(blob_store, tmp_path: Path, select: str) -> None:
     from korol.training.korol import KorolTrainer
 
-    params = _params(tmp_path, "methods.korol.epochs=3", "methods.korol.refit_every=1", f"methods.korol.select={select}")
+    params = _params(tmp_path, "methods.korol.epochs=3", "methods.korol.refit_every=1", f"methods.korol.select={select}",
+                     "methods.korol.validate_every=1")
     metrics = train_korol(blob_store, make_run(params, "korol", tmp_path / "k.pt", curves=tmp_path / "h.csv")[1])
     history = np.genfromtxt(tmp_path / "h.csv", delimiter=",", names=True)
     want = int(np.argmin(history["val_plan_rms"])) if select == "best" else 3

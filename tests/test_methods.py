@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 import yaml
 from typer.testing import CliRunner
 
@@ -174,7 +175,10 @@ def test_bc_learns_the_blob_dynamics_and_declares_what_it_observes(tmp_path: Pat
     planned = agent.act([Observation(robot_state=x[0], object_state=o[0])], len(x) - 1)
     assert planned.shape == x.shape and np.sqrt(np.mean((planned - x) ** 2)) < 0.05  # open loop
 
-    fit_variant(params, "bc-image", store, tmp_path / "image.pt")
+    fitted = fit_variant(params, "bc-image", store, tmp_path / "image.pt")
+    # one encoder pass in train mode a step: x_t's frame (x_t+1's object part is no target)
+    encoder = torch.load(tmp_path / "image.pt", weights_only=True)["encoder"]
+    assert int(encoder["stem.1.num_batches_tracked"]) == fitted["steps"] > 0
     image = load_agent(tmp_path / "image.pt", "bc-image", spec)
     assert image.needs == frozenset({"robot_state", "rgbd", "goal"}) and image.feature_encoder() is not None
     assert image.image.size == 16

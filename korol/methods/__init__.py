@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import difflib
 import importlib
+import importlib.util
 import pkgutil
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -212,8 +213,16 @@ def list_methods() -> list[str]:
 
 
 def get_method(name: str) -> Method:
-    """Return a registered method by name, or raise ``KorolError`` naming the known ones."""
-    _load_builtins()
+    """Return a registered method by name, or raise ``KorolError`` naming the known ones.
+
+    A built-in method whose module is named after it (``mean-plan``: ``mean_plan.py``) is
+    imported alone: a stage of KODex then does not import torchvision (1.4 s of start-up)."""
+    module = name.replace("-", "_")
+    if name not in _REGISTRY and module.isidentifier() and not module.startswith("_") \
+            and importlib.util.find_spec(f"{__name__}.{module}") is not None:
+        importlib.import_module(f"{__name__}.{module}")
+    if name not in _REGISTRY:
+        _load_builtins()
     cls = _REGISTRY.get(name)
     if cls is None:
         raise KorolError(f"unknown method {name!r}; known methods: {', '.join(list_methods())}")

@@ -36,7 +36,7 @@ from korol.data.store import Store
 from korol.methods import EncoderSettings, FitRun, ImageInput, Method, Observation, Settings, register
 from korol.methods._fit import ObjectInputAgent, encoder_payload, fit_inputs
 from korol.methods.korol import image_agent_parts
-from korol.models.encoder import ObjectEncoder
+from korol.models.encoder import ObjectEncoder, encoder_adam
 
 __all__ = ["BcAgent", "BcMethod", "BcSettings", "StateMLP"]
 
@@ -83,10 +83,11 @@ class StateMLP(nn.Module):
         return self.net((s - self.mean) / self.std) * self.std + self.mean
 
     def loss(self, s: torch.Tensor, s_next: torch.Tensor, dims: int) -> torch.Tensor:
-        """MSE of the standardised next state over its first ``dims`` entries."""
-        predicted = self.net((s - self.mean) / self.std)
-        target = (s_next - self.mean) / self.std
-        return ((predicted - target)[:, :dims] ** 2).mean()
+        """MSE of the standardised next state over its first ``dims`` entries (``s_next`` may
+        hold only those)."""
+        predicted = self.net((s - self.mean) / self.std)[:, :dims]
+        target = (s_next[:, :dims] - self.mean[:dims]) / self.std[:dims]
+        return ((predicted - target) ** 2).mean()
 
 
 class BcAgent(ObjectInputAgent):
@@ -138,7 +139,9 @@ class BcMethod(Method):
         mlp.set_normalisation(mean, std)
         mlp.to(device)
         modules = [mlp] + ([encoder] if encoder is not None else [])
-        optimiser = torch.optim.Adam([p for mod in modules for p in mod.parameters()], lr=cfg.lr)
+        params = [p for mod in modules for p in mod.parameters()]
+        optimiser = (torch.optim.Adam(params, lr=cfg.lr) if encoder is None
+                     else encoder_adam(params, cfg.lr, device))
         scheduler = torch.optim.lr_scheduler.StepLR(optimiser, cfg.lr_decay_every, cfg.lr_decay)
         starts, ends = store.episode_starts, store.episode_ends
 
@@ -149,10 +152,12 @@ class BcMethod(Method):
             return torch.cat([x, data.features(frames, train_mode)], dim=1)
 
         def step_loss(frames: np.ndarray, train_mode: bool) -> torch.Tensor:
-            s, s_next = states(frames, train_mode), states(frames + 1, train_mode)
-            if encoder is not None:  # the next state's o part is not a target (reference)
-                return mlp.loss(s, s_next, n)
-            return mlp.loss(s, s_next, n + m)
+            s = states(frames, train_mode)
+            if encoder is not None:  # the next state's o part is not a target (reference): its
+                # frame is not encoded (that doubled the step's time and fed BatchNorm's running
+                # statistics the next frames too)
+                return mlp.loss(s, torch.from_numpy(robot[frames + 1]).to(device), n)
+            return mlp.loss(s, states(frames + 1, train_mode), n + m)
 
         history: list[dict[str, float]] = []
         for epoch in range(1, cfg.epochs + 1):

@@ -177,3 +177,13 @@ class ObjectEncoder(nn.Module):
                 raise KorolError("this encoder was built for a task with a goal: pass the goal")
             pooled = torch.cat([pooled, self.harmonic(goal)], dim=-1)
         return self.head(pooled)
+
+
+def encoder_adam(params, lr: float, device: torch.device) -> torch.optim.Adam:
+    """Adam (betas 0.9, 0.999) for a model with an image encoder: torch's fused kernel where the
+    device has one (CPU, CUDA). It is the same update up to float rounding (a step on 100 k
+    parameters: 0.01% of them differ in the last bit), and on ResNet-18's 11 M parameters it
+    takes 7.3 ms against 27 ms for the per-tensor loop (2-core CPU), a fifth of a KOROL or BC
+    training step at 64 px (``make bench-ratios``)."""
+    fused = device.type in ("cpu", "cuda")
+    return torch.optim.Adam(params, lr=lr, betas=(0.9, 0.999), fused=fused or None)

@@ -31,8 +31,10 @@ the rollout of a Koopman operator K that is refitted on its features every M epo
   ``select = best`` saves the (f_theta, K) pair of the epoch with the lowest one (epoch 0, the
   untrained encoder, included); ``last`` saves the last epoch's.
 
-Every epoch writes ``latest.pt`` (encoder, K, optimiser, epoch, RNG states, resolved
-params, history, with a checksum); a rerun resumes from it only when the store's content
+``latest.pt`` (encoder, K, optimiser, epoch, RNG states, resolved params, history, with a
+checksum) is written after the first epoch that ends ``CHECKPOINT_EVERY_S`` seconds or more after
+the last write, and after the last epoch: a kill loses at most that much training, and a ResNet-18
+run no longer spends 0.65 s an epoch on it (door's 60 epochs: 39 s of 239). A rerun resumes from it only when the store's content
 fingerprint, the train params, seed and device and the training code (``TRAINING_CODE``) all
 match, and then ends with the same weights as an uninterrupted run; otherwise it says which of
 them differs and starts from the beginning.
@@ -55,7 +57,7 @@ from korol.data.sampler import window_index
 from korol.data.store import Store
 from korol.errors import KorolError
 from korol.koopman import FitInfo, fit_operator, lift, object_slice, plan, rollout, spectral_radius, unlift
-from korol.models.encoder import ObjectEncoder
+from korol.models.encoder import ObjectEncoder, encoder_adam
 from korol.training.schedule import Schedule
 
 if TYPE_CHECKING:
@@ -149,7 +151,7 @@ class KorolTrainer:
         self.best: dict[str, Any] = {}  # epoch, val_plan_rms, encoder, K of the lowest val_plan_rms
 
     def new_optimiser(self) -> torch.optim.Adam:
-        return torch.optim.Adam(self.encoder.parameters(), lr=self.cfg.lr, betas=(0.9, 0.999))
+        return encoder_adam(self.encoder.parameters(), self.cfg.lr, self.device)
 
     def record(self, row: dict[str, float]) -> None:
         """Append an epoch's row to the history and, with ``select = best``, consider it."""
@@ -373,13 +375,16 @@ HISTORY_FIELDS = ["epoch", "train_loss", "val_loss", "val_plan_rms", "refit", "s
                   "images_per_s", "lr"]
 
 
+CHECKPOINT_EVERY_S = 30.0  # seconds of training between two writes of latest.pt
+
+
 def train_korol(store: Store, run: FitRun, checkpoint_dir: Path | None = None,
                 stop_after: int | None = None, method: str = "korol",
                 extra: dict[str, Any] | None = None) -> dict[str, float]:
     """Run Algorithm 1 with ``run.settings`` (resuming from ``checkpoint_dir/latest.pt`` when it
     matches) and write ``run.out`` (encoder + K + config) and the curves ``run.curves``; return
     the final metrics. ``stop_after`` ends the run after that many epochs in total without
-    writing ``run.out`` (to test resuming); ``method`` is the one the checkpoint names (its
+    writing ``run.out`` (to test resuming; latest.pt is written at that epoch); ``method`` is the one the checkpoint names (its
     loader), ``extra`` more of what it records (a multi-task model's layout)."""
     cfg, out, tracker, history_csv = run.settings, Path(run.out), run.tracker, run.curves
     device = resolve_device(run.device)
@@ -397,6 +402,7 @@ def train_korol(store: Store, run: FitRun, checkpoint_dir: Path | None = None,
                             True, info, float("nan"), trainer.schedule.lr(0)))
     row = trainer.history[-1]
     tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=int(row["epoch"]))
+    last_write = time.perf_counter()
     while trainer.epoch < cfg.epochs:
         if stop_after is not None and trainer.epoch >= stop_after:
             return {}
@@ -413,7 +419,9 @@ def train_korol(store: Store, run: FitRun, checkpoint_dir: Path | None = None,
         row = _row(trainer.epoch, train_loss, val_loss, val_plan_rms, refit, info, images_per_s, lr)
         trainer.record(row)
         tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=trainer.epoch)
-        save_checkpoint(latest, {"fingerprint": fingerprint, "state": trainer.state()})
+        if (time.perf_counter() - last_write >= CHECKPOINT_EVERY_S or trainer.epoch in (cfg.epochs, stop_after)):
+            save_checkpoint(latest, {"fingerprint": fingerprint, "state": trainer.state()})
+            last_write = time.perf_counter()
     if history_csv is not None:
         write_csv(history_csv, trainer.history, HISTORY_FIELDS)
     if cfg.select == "best":
