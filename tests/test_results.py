@@ -13,7 +13,7 @@ from korol.data.store import open_store
 from korol.errors import KorolError
 from korol.evaluation.evaluate import CaseResult, _plan_errors, summarise
 from korol.evaluation.probe import linear_probe
-from korol.evaluation.report import BEGIN, END, collect, markdown, replace_block
+from korol.evaluation.report import BEGIN, END, collect, curve_points, markdown, replace_block
 from korol.tasks import get_task
 from korol.methods import Observation, fit_variant, load_agent
 from korol.methods._replay import fit_length
@@ -201,3 +201,10 @@ def test_replace_block_needs_both_markers() -> None:
     assert replace_block(f"a\n{BEGIN}\nx\n{END}\n", "new") == f"a\n{BEGIN}\nnew\n{END}\n"
     with pytest.raises(KorolError, match="no '<!-- report:begin -->'"):
         replace_block("no markers", "new")
+
+
+def test_a_curve_leaves_out_the_epochs_without_validation() -> None:
+    # as korol.atomic.write_csv writes a float('nan')
+    table = [{"epoch": "0", "val_loss": "3.0"}, {"epoch": "1", "val_loss": "nan"}, {"epoch": "2", "val_loss": "nan"},
+             {"epoch": "5", "val_loss": "2.5"}]
+    assert curve_points(table, "val_loss") == ([0, 5], [3.0, 2.5])

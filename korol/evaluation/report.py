@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import io
 import json
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -252,6 +253,13 @@ def bar_chart(rows: Sequence[Row], path: Path) -> None:
     plt.close(fig)
 
 
+def curve_points(table: Sequence[Mapping[str, str]], key: str) -> tuple[list[int], list[float]]:
+    """Return the epochs and values of ``key`` in a training-curve table, the empty (NaN) rows
+    left out: validation runs every ``validate_every`` epochs, and a line through NaN is not drawn."""
+    points = [(int(float(r["epoch"])), float(r[key])) for r in table if math.isfinite(float(r[key]))]
+    return [e for e, _ in points], [v for _, v in points]
+
+
 def loss_curves(curves: dict[str, Path], path: Path) -> None:
     """Write a PNG of KOROL's training curves (``plots/train/<task>/korol.csv``): train and
     validation rollout loss per epoch, one panel per task, a dashed line at every refit of K (as
@@ -266,8 +274,8 @@ def loss_curves(curves: dict[str, Path], path: Path) -> None:
         with csv_path.open() as f:
             table = list(csv.DictReader(f))
         epoch = [int(float(r["epoch"])) for r in table]
-        for key, style in (("train_loss", "-"), ("val_loss", "-")):
-            ax.plot(epoch, [float(r[key]) for r in table], style, label=key.replace("_", " "))
+        for key in ("train_loss", "val_loss"):
+            ax.plot(*curve_points(table, key), "-", label=key.replace("_", " "))
         for e, r in zip(epoch, table):
             if float(r["refit"]):
                 ax.axvline(e, color="grey", ls="--", lw=0.8)
