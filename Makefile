@@ -13,11 +13,12 @@ export PYOPENGL_PLATFORM ?= egl
 export KOROL_DAPG_DIR ?= $(firstword $(wildcard $(CURDIR)/../shared/experts/dapg /work/shared/experts/dapg))
 DEBIAN_PACKAGES := libegl1 libgl1 libgl1-mesa-dri libglib2.0-0
 
-.PHONY: help setup sysdeps test test-e2e test-all repro repro-profile repro-paper repro-paper-10 bench bench-ratios bench-precision bench-koopman bench-demos bench-dataset bench-korol bench-checkpoint clean-venv
+.PHONY: help setup sysdeps test test-e2e test-all repro repro-timed repro-profile repro-paper repro-paper-10 bench bench-ratios bench-precision bench-koopman bench-demos bench-dataset bench-korol bench-checkpoint clean-venv
 
 help:
 	@echo "make test           run the default test suite (sets everything up first)"
 	@echo "make repro          run the whole pipeline: dvc repro"
+	@echo "make repro-timed    the same, then every stage's wall time by stage kind and task [TIMES=file.csv]"
 	@echo "make repro-paper    queue the paper profile (profiles/paper.yaml), 5 seeds, as dvc experiments (GPU machine)"
 	@echo "make repro-paper-10 queue Table 1's 10-demo column (profiles/paper-10.yaml), 5 seeds, on this CPU"
 	@echo "make repro-profile PROFILE=name [JOBS=n]   queue any profile of profiles/ (n experiments at once)"
@@ -65,6 +66,11 @@ test-all: setup
 
 repro: setup
 	$(VENV)/bin/dvc repro
+
+# the same, with every stage's wall time summed by stage kind and by task at the end
+# (bench/repro_times.py; TIMES=file.csv also writes them per stage)
+repro-timed: setup
+	$(PY) bench/repro_times.py $(if $(TIMES),--csv $(TIMES)) -- $(VENV)/bin/dvc repro
 
 # Profiles (profiles/<name>.yaml): params overrides and training seeds, one queued DVC experiment
 # per seed (korol-stage profile prints the commands). paper: the paper's scale, for a GPU machine;

@@ -91,6 +91,7 @@ methods:
     validate_every: 5      # epochs between validations (held-out loss and plan error; the last epoch always);
                            # the curves only with select: last (1: door 0.5 s an epoch of 3.3, same weights)
     select: last           # last: the last epoch; best: the epoch with the lowest val_plan_rms
+                           # (best chooses among the validated epochs: set validate_every 1 with it)
   # the paper's ablation "no refit of K" (M = infinity): KOROL's settings, K fitted once before
   # training. Not in base.methods (a run costs what korol's does): korol-stage train --task door
   # --method korol-no-refit, or add it there.
