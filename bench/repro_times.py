@@ -58,15 +58,14 @@ def durations(stamps: list[tuple[float, str]]) -> list[tuple[str, float]]:
 
 
 def _task_of(stage: str, tasks: list[str]) -> str:
-    """``train@toy-relocation-korol`` -> toy-relocation; ``report`` -> (all);
-    ``method_code@korol`` -> (methods): the longest task name the stage's item starts with."""
-    kind, _, item = stage.partition("@")
+    """The longest task name the stage's item is or starts with (``train@toy-relocation-korol``:
+    toy-relocation); ``(methods)`` for an item naming no task (method code, multi-task training),
+    ``(all)`` for a stage without one (the report)."""
+    _, _, item = stage.partition("@")
     if not item:
         return "(all)"
-    if kind in ("method_code", "train_multi"):
-        return "(methods)"
     named = [t for t in tasks if item == t or item.startswith(t + "-")]
-    return max(named, key=len) if named else item
+    return max(named, key=len) if named else "(methods)"
 
 
 def summary(times: list[tuple[str, float]], tasks: list[str]) -> str:
