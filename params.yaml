@@ -5,7 +5,12 @@ base:
   tasks: [door, tool, relocation, reorientation, toy-relocation, pickup, insertion]
   # variants of `methods` below that dvc.yaml trains and evaluates on every task (open loop)
   methods: [kodex, korol, bc-gt, bc-image, ndp-gt, mean-plan, nearest-demo]
-  closed_loop: [kodex, korol, bc-image]   # also evaluated re-planning (evaluate_closed_loop)
+  # also evaluated re-planning (evaluate_closed_loop). None in the default profile: the paper and
+  # the reference run every method open loop, and the three re-planning runs cost 19 of the 110 min
+  # of the 2026-12-17 repro (bc-image, re-encoding every step, 12.2). Their results then (successes
+  # of 50, paper / env draw; docs/results.md): kodex door 29/50, korol door 23/35, tool 50, bc-image
+  # door 20/31, tool 41, reorientation 26; add [kodex, korol, bc-image] to run them again.
+  closed_loop: []
   # multi-task variants (one model on several tasks' stores: train_multi), evaluated on each of
   # multi_tasks with that task's controller
   multi_task: [korol-multi, kodex-multi]
@@ -71,7 +76,8 @@ methods:
       precision: float32   # float32 | bfloat16 (bf16 autocast + channels-last on the trunk; see training.md)
     horizon: 40
     batch_size: 8
-    epochs: 60
+    epochs: 40             # 60 until 2026-12-17: val_plan_rms at epoch 40 was within 6% of epoch 60's on
+                           # every task (door 0.074 / 0.075, insertion 0.133 / 0.131); a third less training
     sampling: windows      # an epoch: iterations_per_epoch batches over all windows | demos: the reference's
     iterations_per_epoch: 20
     passes: 1              # sampling demos only: passes over the demos per epoch, one window each
@@ -204,7 +210,9 @@ methods:
     lr_decay: 0.9
     lr_decay_every: 50
     batch_size: 8
-    epochs: 240            # CPU scale: 1,200 steps = KOROL's 9,600 images (the reference: 1001)
+    epochs: 80             # CPU scale, 400 steps (the reference: 1001). At 240 (2026-12-17) the open-loop
+                           # val_plan_rms at 80 was within 0.5% of 240's on every task (door 0.3012 / 0.2999)
+                           # and open-loop success 0 on 6 of 7 tasks, as the paper's 0%
     validate_every: 40
     closed_loop_replan_every: 1   # closed loop re-encodes every step, as an image policy runs
   # Neural Dynamic Policies as the KOROL reference runs them (korol/methods/ndp.py). ndp-gt, door,

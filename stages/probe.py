@@ -25,6 +25,8 @@ def probe(
     track: TrackOpt = True,
 ) -> None:
     """Ridge-regress the object state on each learned feature; R^2 on held-out episodes."""
+    import json
+
     import torch
 
     from korol.atomic import check_writable, write_json
@@ -47,20 +49,31 @@ def probe(
     results = {"task": task, "ridge": p.evaluate.probe_ridge, "train_episodes": len(store.train_episodes),
                "val_episodes": len(store.val_episodes), "variants": {}}
     lines = []
+    # variants whose encoders start alike (the same settings and seed: korol and bc-image share
+    # &encoder) share the untrained probe, computed once
+    untrained_probes: dict[str, dict] = {}
+
+    def probe_of(encoder: ObjectEncoder, with_dct: bool) -> dict:
+        train_x, train_y = encode_episodes(encoder, store, store.train_episodes, with_dct)
+        val_x, val_y = encode_episodes(encoder, store, store.val_episodes, with_dct)
+        return linear_probe(train_x, train_y, val_x, val_y, p.evaluate.probe_ridge,
+                            names=spec.object_state_names).as_dict()
+
     for name, agent, payload in variants:
         trained, with_dct = agent.feature_encoder()
-        torch.manual_seed(int(payload["seed"]))  # the training run's own initial encoder
+        res = {"method": payload["method"], "trained": probe_of(trained, with_dct)}
         if "multi_task" in payload:  # built for the union of the tasks: its sizes, its input scaling
+            torch.manual_seed(int(payload["seed"]))  # the training run's own initial encoder
             untrained = ObjectEncoder(**payload["encoder_config"])
             untrained.set_normalisation(trained.input_mean.clone(), trained.input_std.clone())
+            res["untrained"] = probe_of(untrained, with_dct)
         else:
-            untrained = build_encoder(EncoderSettings(**payload["settings"]["encoder"]), store)
-        res = {"method": payload["method"]}
-        for label, encoder in (("trained", trained), ("untrained", untrained)):
-            train_x, train_y = encode_episodes(encoder, store, store.train_episodes, with_dct)
-            val_x, val_y = encode_episodes(encoder, store, store.val_episodes, with_dct)
-            res[label] = linear_probe(train_x, train_y, val_x, val_y, p.evaluate.probe_ridge,
-                                      names=spec.object_state_names).as_dict()
+            key = json.dumps([payload["settings"]["encoder"], int(payload["seed"])], sort_keys=True)
+            if key not in untrained_probes:
+                torch.manual_seed(int(payload["seed"]))  # the training run's own initial encoder
+                untrained = build_encoder(EncoderSettings(**payload["settings"]["encoder"]), store)
+                untrained_probes[key] = probe_of(untrained, with_dct)
+            res["untrained"] = untrained_probes[key]
         results["variants"][name] = res
         with make_tracker(task, f"probe-{name}", enabled=track, stage="probe", method=name) as tracker:
             tracker.log_params({"probe_ridge": p.evaluate.probe_ridge, "task": task, "method": name})
