@@ -64,13 +64,19 @@ test-e2e: setup   # the end-to-end dvc repro test (CI runs it after make test)
 test-all: setup
 	$(PY) -m pytest -q -m ""
 
+# Stages spool their MLflow runs (korol/tracking.py; 2.5 s a stage saved) and one process logs
+# them all at the end, also when dvc repro fails; KOROL_TRACKING=on|off in the caller's
+# environment wins.
+TRACKING = KOROL_TRACKING=$${KOROL_TRACKING:-spool}
+FLUSH = status=$$?; $(VENV)/bin/korol-stage flush-runs; exit $$status
+
 repro: setup
-	$(VENV)/bin/dvc repro
+	$(TRACKING) $(VENV)/bin/dvc repro; $(FLUSH)
 
 # the same, with every stage's wall time summed by stage kind and by task at the end
 # (bench/repro_times.py; TIMES=file.csv also writes them per stage)
 repro-timed: setup
-	$(PY) bench/repro_times.py $(if $(TIMES),--csv $(TIMES)) -- $(VENV)/bin/dvc repro
+	$(TRACKING) $(PY) bench/repro_times.py $(if $(TIMES),--csv $(TIMES)) -- $(VENV)/bin/dvc repro; $(FLUSH)
 
 # Profiles (profiles/<name>.yaml): params overrides and training seeds, one queued DVC experiment
 # per seed (korol-stage profile prints the commands). paper: the paper's scale, for a GPU machine;

@@ -4,20 +4,34 @@ One MLflow experiment per task, one run per (stage, method), so ``mlflow ui`` li
 its baselines on the same params names. The store defaults to ``sqlite:///<root>/mlflow.db`` with
 artifacts under ``<root>/mlruns`` (both ignored by git); ``MLFLOW_TRACKING_URI`` overrides it.
 MLflow is imported only when a real run starts.
+
+``$KOROL_TRACKING`` says how a stage logs: ``on`` (the default) to MLflow as it runs; ``off`` not
+at all; ``spool`` to a JSON record per run under ``<root>/mlruns/.spool`` (artifacts copied
+beside it), which ``flush_spool`` (``korol-stage flush-runs``) then logs to MLflow in one process,
+with each run's own start and end times. ``make repro`` spools: importing MLflow and opening its
+sqlite store costs each stage about 2.5 s here (2-core CPU: ``import mlflow`` 1.0 s, the store
+0.7 s), about 6 minutes over the pipeline's stages.
 """
 
 from __future__ import annotations
 
+import json
 import os
+import shutil
 import subprocess
+import time
+import uuid
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Protocol
 
 __all__ = [
-    "MlflowTracker", "NullTracker", "Tracker", "default_tracking_uri", "flatten", "git_commit",
-    "make_tracker",
+    "MODES", "MlflowTracker", "NullTracker", "SpoolTracker", "Tracker", "default_tracking_uri",
+    "flatten", "flush_spool", "git_commit", "make_tracker", "spool_dir", "tracking_mode",
 ]
+
+MODES = ("on", "off", "spool")
+_MODE_ALIASES = {"": "on", "1": "on", "true": "on", "0": "off", "false": "off"}
 
 
 class Tracker(Protocol):
@@ -167,11 +181,124 @@ class MlflowTracker:
             client.set_tag(self.run_id, key, str(value))
 
 
-def make_tracker(experiment: str, run_name: str, enabled: bool = True, **tags: str) -> Tracker:
-    """Return an MLflow tracker for one run, or a ``NullTracker`` when tracking is off.
+def _now_ms() -> int:
+    return int(time.time() * 1000)
 
-    Tracking is off when ``enabled`` is false or ``$KOROL_TRACKING`` is ``off``.
+
+def spool_dir(root: str | Path = ".") -> Path:
+    """Return the folder of the spooled runs under ``root``."""
+    return Path(root) / "mlruns" / ".spool"
+
+
+class SpoolTracker:
+    """Records one run as ``<root>/mlruns/.spool/<start>-<id>.json`` for ``flush_spool`` to log.
+
+    Artifacts are copied into the run's folder when logged (the stage may overwrite the file
+    later); the JSON is written, atomically, when the run ends, so a killed stage leaves no record.
     """
-    if not enabled or os.environ.get("KOROL_TRACKING", "").lower() in {"off", "0", "false"}:
+
+    def __init__(self, experiment: str, run_name: str, tags: Mapping[str, str] | None = None,
+                 root: str | Path = ".") -> None:
+        self.record: dict[str, Any] = {
+            "experiment": experiment, "run_name": run_name,
+            "tags": {"git_commit": git_commit(root), **{k: str(v) for k, v in (tags or {}).items()}},
+            "params": {}, "metrics": [], "artifacts": []}
+        self.spool = spool_dir(root)
+        self.run_id = f"{time.time_ns()}-{uuid.uuid4().hex[:12]}"
+
+    def __enter__(self) -> SpoolTracker:
+        self.record["start_time"] = _now_ms()
+        return self
+
+    def __exit__(self, exc_type: object, *rest: object) -> None:
+        from korol.atomic import write_json
+
+        self.record["end_time"] = _now_ms()
+        self.record["status"] = "FAILED" if exc_type else "FINISHED"
+        self.spool.mkdir(parents=True, exist_ok=True)
+        write_json(self.spool / f"{self.run_id}.json", self.record)
+
+    def log_params(self, params: Mapping[str, Any]) -> None:
+        self.record["params"].update({k: str(v) for k, v in flatten(params).items()})
+
+    def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
+        now = _now_ms()
+        self.record["metrics"].extend([k, float(v), now, step or 0] for k, v in metrics.items())
+
+    def log_artifact(self, path: str | Path, artifact_dir: str | None = None) -> None:
+        path = Path(path)
+        copy = self.spool / self.run_id / (artifact_dir or "") / path.name
+        copy.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(path, copy)
+        self.record["artifacts"].append([str(copy.relative_to(self.spool)), artifact_dir])
+
+    def set_tags(self, tags: Mapping[str, str]) -> None:
+        self.record["tags"].update({k: str(v) for k, v in tags.items()})
+
+
+def flush_spool(root: str | Path = ".", tracking_uri: str | None = None) -> int:
+    """Log every spooled run under ``root`` to MLflow, oldest first, and remove it; return how many.
+
+    A run's folder of artifacts without its JSON (a stage killed mid-run, or one still running)
+    is left alone.
+    """
+    from korol.errors import KorolError
+
+    spool = spool_dir(root)
+    records = sorted(spool.glob("*.json")) if spool.is_dir() else []
+    if not records:
+        return 0
+    from mlflow.entities import Metric, Param
+    from mlflow.tracking import MlflowClient
+
+    uri = tracking_uri or default_tracking_uri(root)
+    client = MlflowClient(tracking_uri=uri)
+    experiments: dict[str, str] = {}
+    for path in records:
+        try:
+            record = json.loads(path.read_text())
+            name = record["experiment"]
+        except (OSError, ValueError, KeyError) as exc:
+            raise KorolError(f"{path}: not a spooled run ({exc}); delete it and flush again") from None
+        if name not in experiments:
+            found = client.get_experiment_by_name(name)
+            experiments[name] = found.experiment_id if found is not None else client.create_experiment(
+                name, artifact_location=(Path(root).resolve() / "mlruns").as_uri()
+                if uri.startswith("sqlite:") else None)
+        run = client.create_run(experiments[name], start_time=record["start_time"],
+                                tags=record["tags"], run_name=record["run_name"])
+        run_id = run.info.run_id
+        params = [Param(k, v) for k, v in record["params"].items()]
+        for start in range(0, len(params), 100):  # MLflow's batch limit is 100 params
+            client.log_batch(run_id, params=params[start : start + 100])
+        metrics = [Metric(k, v, t, step) for k, v, t, step in record["metrics"]]
+        for start in range(0, len(metrics), 1000):
+            client.log_batch(run_id, metrics=metrics[start : start + 1000])
+        for relative, artifact_dir in record["artifacts"]:
+            client.log_artifact(run_id, str(spool / relative), artifact_path=artifact_dir)
+        client.set_terminated(run_id, record["status"], end_time=record["end_time"])
+        path.unlink()
+        shutil.rmtree(spool / path.stem, ignore_errors=True)
+    return len(records)
+
+
+def tracking_mode() -> str:
+    """Return ``$KOROL_TRACKING`` as one of ``MODES``; one-line error if it is none of them."""
+    from korol.errors import KorolError
+
+    raw = os.environ.get("KOROL_TRACKING", "").strip().lower()
+    mode = _MODE_ALIASES.get(raw, raw)
+    if mode not in MODES:
+        raise KorolError(f"KOROL_TRACKING={raw!r}: expected one of {', '.join(MODES)}")
+    return mode
+
+
+def make_tracker(experiment: str, run_name: str, enabled: bool = True, **tags: str) -> Tracker:
+    """Return the tracker ``$KOROL_TRACKING`` asks for (module docstring) for one run, or a
+    ``NullTracker`` when ``enabled`` is false or tracking is ``off``."""
+    mode = tracking_mode()
+    if not enabled or mode == "off":
         return NullTracker()
+    if mode == "spool":
+        return SpoolTracker(experiment, run_name, tags=tags)
     return MlflowTracker(experiment, run_name, tags=tags)

@@ -9,6 +9,7 @@ from stages.evaluate import evaluate
 from stages.export_cam import export_cam
 from stages.export_demos import export_demos
 from stages.expert_runs import expert_runs
+from stages.flush_runs import flush_runs
 from stages.generate_demos import generate_demos
 from stages.import_demos import import_demos
 from stages.method_code import method_code
@@ -41,6 +42,7 @@ for name, command in [
     ("probe", probe),
     ("export-cam", export_cam),
     ("report", report),
+    ("flush-runs", flush_runs),
     ("profile", profile),
     ("view", view),
 ]:

@@ -26,7 +26,7 @@ SetOpt = Annotated[
     typer.Option("--set", help="Override one param, section.key=value (repeatable)."),
 ]
 TrackOpt = Annotated[
-    bool, typer.Option("--track/--no-track", help="Log the run to MLflow ($KOROL_TRACKING=off too).")
+    bool, typer.Option("--track/--no-track", help="Log the run to MLflow ($KOROL_TRACKING=off too; =spool: to mlruns/.spool for korol-stage flush-runs).")
 ]
 MethodOpt = Annotated[str, typer.Option("--method", help="Method name, e.g. korol or kodex.")]
 BackendOpt = Annotated[str | None, typer.Option(

@@ -8,8 +8,7 @@ from pathlib import Path
 
 import yaml
 
-STAGES = ["generate_demos", "build_dataset", "train_controller", "train", "evaluate",
-          "evaluate_closed_loop", "probe", "export_cam"]
+STAGES = ["generate_demos", "build_dataset", "train_controller", "train", "evaluate", "probe", "export_cam"]
 
 
 def test_dvc_lists_every_stage_for_every_task(repo: Path) -> None:
@@ -17,8 +16,12 @@ def test_dvc_lists_every_stage_for_every_task(repo: Path) -> None:
     out = subprocess.run([str(dvc), "stage", "list"], cwd=repo, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     names = {line.split()[0] for line in out.stdout.splitlines() if line.strip()}
-    tasks = yaml.safe_load((repo / "params.yaml").read_text())["base"]["tasks"]
+    base = yaml.safe_load((repo / "params.yaml").read_text())["base"]
+    tasks = base["tasks"]
     assert "report" in names
+    # evaluate_closed_loop: one stage per task and base.closed_loop variant (none in the default)
+    assert sorted(n for n in names if n.startswith("evaluate_closed_loop@")) == sorted(
+        f"evaluate_closed_loop@{t}-{m}" for t in tasks for m in base["closed_loop"])
     for task in tasks:
         for stage in STAGES:
             assert any(n == f"{stage}@{task}" or n.startswith(f"{stage}@{task}-") for n in names), (

@@ -61,7 +61,7 @@ def test_dvc_repro_runs_every_stage_then_does_nothing(repo: Path, tmp_path: Path
     (work / "params.yaml").write_text(yaml.safe_dump(_tiny_params(repo), sort_keys=False))
     bin_dir = Path(sys.executable).parent
     env = {**os.environ, "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}", "MUJOCO_GL": "egl",
-           "KOROL_DAPG_DIR": str(dapg_dir), "KOROL_TRACKING": "on"}
+           "KOROL_DAPG_DIR": str(dapg_dir), "KOROL_TRACKING": "spool"}  # as make repro runs it
     env.pop("MLFLOW_TRACKING_URI", None)  # each stage logs to the copy's own mlflow.db
     dvc = str(bin_dir / "dvc")
     _run([dvc, "init", "--no-scm", "-q"], work, env)
@@ -101,6 +101,13 @@ def test_dvc_repro_runs_every_stage_then_does_nothing(repo: Path, tmp_path: Path
     assert "Running stage" not in again and "up to date" in again, again
     shown = _run([dvc, "metrics", "show"], work, env)
     assert "paper.success_rate" in shown and "metrics/insertion/korol.json" in shown
+
+    assert not (work / "mlflow.db").exists()  # the stages spooled their runs
+    spooled = len(list((work / "mlruns/.spool").glob("*.json")))
+    assert spooled > len(stages) // 2
+    flushed = _run([str(bin_dir / "korol-stage"), "flush-runs"], work, env)
+    assert flushed.startswith(f"{spooled} spooled runs"), flushed
+    assert not list((work / "mlruns/.spool").glob("*.json"))
 
     from mlflow.tracking import MlflowClient
 
