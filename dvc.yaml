@@ -67,26 +67,21 @@ stages:
             y: val_loss
 
   method_code:
-    # what each variant's results depend on (korol/methods/_code.py): its settings and the hashes
-    # of the modules its method imports. Reruns on any change to korol but rewrites the same file
-    # unless this variant's code or settings changed, so only that variant's stages rerun.
-    foreach: ${methods}
-    do:
-      cmd: >-
-        korol-stage method-code --method ${key} --out build/methods/${key}.json
-        --evaluate-out build/methods/${key}.evaluate.json
-      deps:
-        - stages/method_code.py
-        - korol
-      params:
-        - methods.${key}
-      outs:
-        - build/methods/${key}.json:
-            cache: false
-        # how its checkpoint is run (controller_state, closed_loop_replan_every, agent): only
-        # the evaluate stages depend on it
-        - build/methods/${key}.evaluate.json:
-            cache: false
+    # what each variant's results depend on (korol/methods/_code.py), one pair of files per
+    # variant of params.yaml methods: its settings and the hashes of the modules its method
+    # imports, and how its checkpoint is run (controller_state, closed_loop_replan_every, agent:
+    # only the evaluate stages depend on that one). Reruns on any change to korol or methods (one
+    # process, a few seconds) but rewrites the same content unless a variant's code or settings
+    # changed, so only that variant's stages rerun.
+    cmd: korol-stage method-code --all --out-dir build/methods
+    deps:
+      - stages/method_code.py
+      - korol
+    params:
+      - methods
+    outs:
+      - build/methods:
+          cache: false
 
   train:
     matrix:

@@ -84,3 +84,26 @@ def test_a_variants_evaluate_time_settings_re_evaluate_without_retraining(repo: 
         assert evaluated in pipeline[name]["deps"], name
     assert evaluated not in pipeline["train"]["deps"] and "build/methods/${item}.evaluate.json" not in \
         pipeline["train_multi"]["do"]["deps"]
+
+
+def test_method_code_writes_every_variant_and_leaves_unchanged_files_alone(repo: Path, tmp_path: Path) -> None:
+    """dvc.yaml's one method_code stage: two files per variant of params.yaml methods; a rerun
+    keeps the files whose content did not change (their mtime too)."""
+    import os
+
+    from typer.testing import CliRunner
+
+    from stages.cli import app
+
+    args = ["method-code", "--all", "--out-dir", str(tmp_path), "--params", str(repo / "params.yaml")]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    variants = yaml.safe_load((repo / "params.yaml").read_text())["methods"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        f"{v}{suffix}" for v in variants for suffix in (".json", ".evaluate.json"))
+    os.utime(tmp_path / "kodex.json", (1, 1))
+    result = CliRunner().invoke(app, [*args, "--set", "methods.bc-gt.lr=2.0e-4"])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "kodex.json").stat().st_mtime == 1 and (tmp_path / "bc-gt.json").stat().st_mtime > 1
+    both = CliRunner().invoke(app, [*args, "--method", "kodex"])
+    assert both.exit_code == 2 and "name one variant with --method, or pass --all" in both.output

@@ -72,8 +72,7 @@ def test_dvc_repro_runs_every_stage_then_does_nothing(repo: Path, tmp_path: Path
     per_task = 4 + 2 * len(TINY["base"]["methods"]) + len(TINY["base"]["closed_loop"]) + 2
     # train once; evaluate and probe per task
     multi = len(TINY["base"]["multi_task"]) * (1 + 2 * len(TINY["base"]["multi_tasks"]))
-    expected = len(TINY["base"]["tasks"]) * per_task + multi + len(yaml.safe_load(
-        (work / "params.yaml").read_text())["methods"]) + 1  # method_code of every variant, report
+    expected = len(TINY["base"]["tasks"]) * per_task + multi + 2  # method_code (every variant), report
     assert len(stages) == expected and all(f"Running stage '{s}'" in log for s in stages), log[-2000:]
 
     for task in TINY["base"]["tasks"]:
