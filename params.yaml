@@ -78,6 +78,9 @@ methods:
     batch_size: 8
     epochs: 40             # 60 until 2026-12-17: val_plan_rms at epoch 40 was within 6% of epoch 60's on
                            # every task (door 0.074 / 0.075, insertion 0.133 / 0.131); a third less training
+                           # (19.6 -> 12.0 min). Successes of 50, 60 -> 40, seed 0: door 33/48 -> 29/41
+                           # (paper/env), relocation 38 -> 33, reorientation 34 -> 43, pickup 34 -> 32,
+                           # tool, toy-relocation, insertion equal; docs/budgets.md
     sampling: windows      # an epoch: iterations_per_epoch batches over all windows | demos: the reference's
     iterations_per_epoch: 20
     passes: 1              # sampling demos only: passes over the demos per epoch, one window each
