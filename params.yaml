@@ -80,7 +80,8 @@ methods:
                            # every task (door 0.074 / 0.075, insertion 0.133 / 0.131); a third less training
                            # (19.6 -> 12.0 min). Successes of 50, 60 -> 40, seed 0: door 33/48 -> 29/41
                            # (paper/env), relocation 38 -> 33, reorientation 34 -> 43, pickup 34 -> 32,
-                           # tool, toy-relocation, insertion equal; docs/budgets.md
+                           # tool, toy-relocation, insertion equal. Door over seeds: 40 epochs 29/41, 30/42,
+                           # 31/44 (seeds 0-2); 60 epochs 33/48, 28/41 (seeds 0, 1): the seed, not the epochs
     sampling: windows      # an epoch: iterations_per_epoch batches over all windows | demos: the reference's
     iterations_per_epoch: 20
     passes: 1              # sampling demos only: passes over the demos per epoch, one window each
