@@ -32,6 +32,14 @@ def test_default_uri_is_a_repo_local_sqlite_store_unless_overridden(tmp_path: Pa
     assert default_tracking_uri(tmp_path) == "sqlite:////elsewhere.db"
 
 
+def _log_a_run(tracker, artifact: Path) -> None:
+    """The run both trackers' tests log and read back: params, a two-step metric, an artifact."""
+    tracker.log_params({"train": {"epochs": 3, "lr": 1e-4}})
+    tracker.log_metrics({"loss": 2.0}, step=0)
+    tracker.log_metrics({"loss": 1.0}, step=1)
+    tracker.log_artifact(artifact, "notes")
+
+
 def test_mlflow_tracker_logs_a_run_that_reads_back(tmp_path: Path, monkeypatch, repo: Path) -> None:
     from mlflow.tracking import MlflowClient
 
@@ -40,10 +48,7 @@ def test_mlflow_tracker_logs_a_run_that_reads_back(tmp_path: Path, monkeypatch, 
     artifact.write_text("hello")
     tracker = MlflowTracker("door", "kodex", tags={"method": "kodex"}, root=tmp_path)
     with tracker:
-        tracker.log_params({"train": {"epochs": 3, "lr": 1e-4}})
-        tracker.log_metrics({"loss": 2.0}, step=0)
-        tracker.log_metrics({"loss": 1.0}, step=1)
-        tracker.log_artifact(artifact, "notes")
+        _log_a_run(tracker, artifact)
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path.resolve()}/mlflow.db")
     run = client.get_run(tracker.run_id)
     assert run.info.status == "FINISHED" and run.info.run_name == "kodex"
@@ -73,10 +78,7 @@ def test_spooled_runs_flush_to_mlflow_with_their_own_times(tmp_path: Path, monke
     artifact.write_text("hello")
     spooled = SpoolTracker("door", "train-korol", tags={"method": "korol"}, root=tmp_path)
     with spooled:
-        spooled.log_params({"train": {"epochs": 3, "lr": 1e-4}})
-        spooled.log_metrics({"loss": 2.0}, step=0)
-        spooled.log_metrics({"loss": 1.0}, step=1)
-        spooled.log_artifact(artifact, "notes")
+        _log_a_run(spooled, artifact)
         spooled.set_tags({"stage": "train"})
     artifact.write_text("overwritten by a later stage")  # the spool keeps the logged copy
     failing = SpoolTracker("insertion", "evaluate-kodex", root=tmp_path)
