@@ -70,12 +70,14 @@ stages:
     # what each variant's results depend on (korol/methods/_code.py), one pair of files per
     # variant of params.yaml methods: its settings and the hashes of the modules its method
     # imports, and how its checkpoint is run (controller_state, closed_loop_replan_every, agent:
-    # only the evaluate stages depend on that one). Reruns on any change to korol or methods (one
+    # only the evaluate stages depend on that one, and it holds the hashes of the evaluation
+    # harness: korol/methods/_code.py EVALUATION_CODE). Reruns on any change to korol or methods (one
     # process, a few seconds) but rewrites the same content unless a variant's code or settings
     # changed, so only that variant's stages rerun.
     cmd: korol-stage method-code --all --out-dir build/methods
     deps:
       - stages/method_code.py
+      - stages/evaluate.py
       - korol
     params:
       - methods
@@ -135,17 +137,8 @@ stages:
       --expert-runs data/expert_runs/${item.task}.npz
       --out metrics/${item.task}/${item.method}.json --videos plots/rollouts/${item.task}/${item.method}
     deps:
-      - stages/evaluate.py
       - build/methods/${item.method}.json
       - build/methods/${item.method}.evaluate.json
-      - korol/evaluation/evaluate.py
-      - korol/evaluation/execute.py
-      - korol/evaluation/expert_runs.py
-      - korol/training/controller.py
-      - korol/models/controller.py
-      - korol/workers.py
-      - korol/tasks
-      - korol/experts
       - models/${item.task}/${item.method}.pt
       - models/${item.task}/controller.pt
       - data/expert_runs/${item.task}.npz
@@ -171,17 +164,8 @@ stages:
       --out metrics/${item.task}/${item.method}_closed_loop.json
       --videos plots/rollouts/${item.task}/${item.method}_closed_loop
     deps:
-      - stages/evaluate.py
       - build/methods/${item.method}.json
       - build/methods/${item.method}.evaluate.json
-      - korol/evaluation/evaluate.py
-      - korol/evaluation/execute.py
-      - korol/evaluation/expert_runs.py
-      - korol/training/controller.py
-      - korol/models/controller.py
-      - korol/workers.py
-      - korol/tasks
-      - korol/experts
       - models/${item.task}/${item.method}.pt
       - models/${item.task}/controller.pt
     params: *evaluate_params
@@ -226,17 +210,8 @@ stages:
       --out metrics/${item.task}/${item.method}.json --videos plots/rollouts/${item.task}/${item.method}
     deps:
       - data/expert_runs/${item.task}.npz
-      - stages/evaluate.py
       - build/methods/${item.method}.json
       - build/methods/${item.method}.evaluate.json
-      - korol/evaluation/evaluate.py
-      - korol/evaluation/execute.py
-      - korol/evaluation/expert_runs.py
-      - korol/training/controller.py
-      - korol/models/controller.py
-      - korol/workers.py
-      - korol/tasks
-      - korol/experts
       - models/multi/${item.method}.pt
       - models/${item.task}/controller.pt
     params: *evaluate_params

@@ -45,7 +45,8 @@ evaluate:
   controller_state: predicted   # predicted (KOROL's reference) | measured (KODex's)
   replan_every: 0        # 0: open loop (the reference); k: closed loop, re-plan every k steps
   closed_loop_replan_every: 10   # the evaluate_closed_loop stage of dvc.yaml
-  videos: 2
+  videos: 1              # rollout GIFs per draw (the first cases); each costs 2.5 s of CPU on insertion (3.1 s a
+                         # case against 0.65), 2 -> 1 saved about 1.3 s a stage (2026-12-17)
   distributions: [paper, env]   # each gets its own results (metrics/<task>/<method>.json)
   probe_ridge: 1.0e-3    # linear probe: object feature -> ground-truth object state
   horizon: null          # steps per case; null: the task's own (e.g. longer for imported demos)

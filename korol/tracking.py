@@ -25,6 +25,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, Protocol
 
+from korol.errors import KorolError
+
 __all__ = [
     "MODES", "MlflowTracker", "NullTracker", "SpoolTracker", "Tracker", "default_tracking_uri",
     "flatten", "flush_spool", "git_commit", "make_tracker", "spool_dir", "tracking_mode",
@@ -105,6 +107,30 @@ class NullTracker:
         return None
 
 
+def _experiment_id(client: Any, name: str, tracking_uri: str, root: str | Path) -> str:
+    """Return experiment ``name``'s id, creating it (artifacts under ``<root>/mlruns`` with the
+    sqlite store) if it does not exist."""
+    found = client.get_experiment_by_name(name)
+    if found is not None:
+        return found.experiment_id
+    location = (Path(root).resolve() / "mlruns").as_uri() if tracking_uri.startswith("sqlite:") else None
+    return client.create_experiment(name, artifact_location=location)
+
+
+def _log_batches(client: Any, run_id: str, params: Mapping[str, str] | None = None,
+                 metrics: list[tuple[str, float, int, int]] | None = None) -> None:
+    """Log ``params`` (name -> value) and ``metrics`` ((name, value, time ms, step)) in MLflow's
+    batch limits (100 params, 1000 metrics a call)."""
+    from mlflow.entities import Metric, Param
+
+    items = [Param(k, v) for k, v in (params or {}).items()]
+    for start in range(0, len(items), 100):
+        client.log_batch(run_id, params=items[start : start + 100])
+    points = [Metric(k, v, t, step) for k, v, t, step in metrics or ()]
+    for start in range(0, len(points), 1000):
+        client.log_batch(run_id, metrics=points[start : start + 1000])
+
+
 class MlflowTracker:
     """Logs one MLflow run: experiment ``experiment``, run name ``run_name``.
 
@@ -132,14 +158,7 @@ class MlflowTracker:
         from mlflow.tracking import MlflowClient
 
         self._client = MlflowClient(tracking_uri=self.tracking_uri)
-        found = self._client.get_experiment_by_name(self.experiment)
-        if found is not None:
-            experiment_id = found.experiment_id
-        else:
-            location = None
-            if self.tracking_uri.startswith("sqlite:"):
-                location = (self.root.resolve() / "mlruns").as_uri()
-            experiment_id = self._client.create_experiment(self.experiment, artifact_location=location)
+        experiment_id = _experiment_id(self._client, self.experiment, self.tracking_uri, self.root)
         run = self._client.create_run(experiment_id, run_name=self.run_name, tags=self._tags)
         self.run_id = run.info.run_id
         return self
@@ -154,23 +173,12 @@ class MlflowTracker:
         return self._client
 
     def log_params(self, params: Mapping[str, Any]) -> None:
-        from mlflow.entities import Param
-
-        client = self._require_run()
-        items = [Param(k, str(v)) for k, v in flatten(params).items()]
-        for start in range(0, len(items), 100):  # MLflow's batch limit is 100 params
-            client.log_batch(self.run_id, params=items[start : start + 100])
+        _log_batches(self._require_run(), self.run_id, params={k: str(v) for k, v in flatten(params).items()})
 
     def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
-        import time
-
-        from mlflow.entities import Metric
-
-        client = self._require_run()
-        now = int(time.time() * 1000)
-        items = [Metric(k, float(v), now, step or 0) for k, v in metrics.items()]
-        for start in range(0, len(items), 1000):
-            client.log_batch(self.run_id, metrics=items[start : start + 1000])
+        now = _now_ms()
+        _log_batches(self._require_run(), self.run_id,
+                     metrics=[(k, float(v), now, step or 0) for k, v in metrics.items()])
 
     def log_artifact(self, path: str | Path, artifact_dir: str | None = None) -> None:
         self._require_run().log_artifact(self.run_id, str(path), artifact_path=artifact_dir)
@@ -242,13 +250,10 @@ def flush_spool(root: str | Path = ".", tracking_uri: str | None = None) -> int:
     A run's folder of artifacts without its JSON (a stage killed mid-run, or one still running)
     is left alone.
     """
-    from korol.errors import KorolError
-
     spool = spool_dir(root)
     records = sorted(spool.glob("*.json")) if spool.is_dir() else []
     if not records:
         return 0
-    from mlflow.entities import Metric, Param
     from mlflow.tracking import MlflowClient
 
     uri = tracking_uri or default_tracking_uri(root)
@@ -261,19 +266,11 @@ def flush_spool(root: str | Path = ".", tracking_uri: str | None = None) -> int:
         except (OSError, ValueError, KeyError) as exc:
             raise KorolError(f"{path}: not a spooled run ({exc}); delete it and flush again") from None
         if name not in experiments:
-            found = client.get_experiment_by_name(name)
-            experiments[name] = found.experiment_id if found is not None else client.create_experiment(
-                name, artifact_location=(Path(root).resolve() / "mlruns").as_uri()
-                if uri.startswith("sqlite:") else None)
+            experiments[name] = _experiment_id(client, name, uri, root)
         run = client.create_run(experiments[name], start_time=record["start_time"],
                                 tags=record["tags"], run_name=record["run_name"])
         run_id = run.info.run_id
-        params = [Param(k, v) for k, v in record["params"].items()]
-        for start in range(0, len(params), 100):  # MLflow's batch limit is 100 params
-            client.log_batch(run_id, params=params[start : start + 100])
-        metrics = [Metric(k, v, t, step) for k, v, t, step in record["metrics"]]
-        for start in range(0, len(metrics), 1000):
-            client.log_batch(run_id, metrics=metrics[start : start + 1000])
+        _log_batches(client, run_id, params=record["params"], metrics=record["metrics"])
         for relative, artifact_dir in record["artifacts"]:
             client.log_artifact(run_id, str(spool / relative), artifact_path=artifact_dir)
         client.set_terminated(run_id, record["status"], end_time=record["end_time"])
@@ -284,8 +281,6 @@ def flush_spool(root: str | Path = ".", tracking_uri: str | None = None) -> int:
 
 def tracking_mode() -> str:
     """Return ``$KOROL_TRACKING`` as one of ``MODES``; one-line error if it is none of them."""
-    from korol.errors import KorolError
-
     raw = os.environ.get("KOROL_TRACKING", "").strip().lower()
     mode = _MODE_ALIASES.get(raw, raw)
     if mode not in MODES:

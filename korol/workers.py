@@ -18,7 +18,11 @@ numpy's BLAS with one thread in its workers (the serial run too, for the duratio
 sums in another order differ in the last bits, so this is what makes the results equal case by
 case, to the bit, whichever backend and worker count ran them.
 
-``WorkerPool`` wraps a spawn-context ``ProcessPoolExecutor`` so that
+``WorkerPool`` wraps a ``ProcessPoolExecutor`` whose workers are forked on Linux (spawned where
+fork is unsafe: other platforms, or a parent that has made a GL context, whose driver state a
+forked child inherits). A forked worker inherits the parent's imports: an evaluate stage, which opens two
+pools, measured 13.3 s spawned and 8.0 s forked (door, mean-plan, two runs each, 2-core CPU),
+with the same results case by case. The pool also makes sure that
 
 * an error raised while a worker sets itself up (a missing policy file, a bad model) does not
   break the pool with a logged traceback: it is kept and raised by the worker's first task, so
@@ -45,7 +49,7 @@ from typing import Any
 
 from korol.errors import KorolError
 
-__all__ = ["BACKENDS", "WorkerPool", "fan_out", "resolve_backend"]
+__all__ = ["BACKENDS", "WorkerPool", "fan_out", "resolve_backend", "start_method"]
 
 BACKENDS = ("local", "ray")
 # environment variables a Ray actor gets from the caller (rendering, expert policies, tracking)
@@ -115,12 +119,20 @@ def _call(fn: Callable[..., Any], args: tuple[Any, ...]) -> Any:
     return fn(*args)
 
 
+def start_method() -> str:
+    """``fork`` on Linux unless this process has made a GL context (``korol.tasks.render``), else
+    ``spawn``."""
+    render = sys.modules.get("korol.tasks.render")
+    rendered = render is not None and render.made_contexts() > 0
+    return "fork" if sys.platform.startswith("linux") and not rendered else "spawn"
+
+
 class WorkerPool:
     """``with WorkerPool(n, init, args) as pool: pool.submit(fn, *args)``; see the module docstring."""
 
     def __init__(self, workers: int, initializer: Callable[..., None], initargs: tuple[Any, ...]) -> None:
         self._pool = ProcessPoolExecutor(
-            workers, mp_context=multiprocessing.get_context("spawn"), initializer=_setup,
+            workers, mp_context=multiprocessing.get_context(start_method()), initializer=_setup,
             initargs=(os.getpid(), initializer, initargs))
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> Future:
@@ -214,7 +226,6 @@ class _RayWorker:
         if self.error is not None:
             raise self.error
         return fn(*args)
-
 
 
 def _start_ray(workers: int) -> None:

@@ -58,6 +58,7 @@ def test_a_variants_stages_depend_on_its_own_code_and_settings_only(repo: Path) 
     assert "korol.methods.bc" in bc and "korol.methods.bc" not in korol | kodex
     assert {"korol.training.korol", "korol.models.encoder", "korol.koopman"} <= korol
     assert "korol.models.encoder" not in kodex and "korol.tasks" not in korol | bc | kodex
+    assert "korol.tracking" not in korol | bc | kodex  # how runs are logged retrains nothing
     pipeline = yaml.safe_load((repo / "dvc.yaml").read_text())["stages"]
     for name in ("train", "evaluate", "evaluate_closed_loop"):
         assert "build/methods/${item.method}.json" in pipeline[name]["deps"], name
@@ -76,14 +77,22 @@ def test_a_variants_evaluate_time_settings_re_evaluate_without_retraining(repo: 
         assert variant_code(edited, "dp-gt") == variant_code(base, "dp-gt"), change
         assert evaluate_settings(edited, "dp-gt") != evaluate_settings(base, "dp-gt"), change
     assert evaluate_settings(base, "dp-gt")["agent"] == {"sampler": "ddim", "inference_steps": 10}
-    assert evaluate_settings(base, "korol") == {"variant": "korol", "closed_loop_replan_every": None,
-                                                "controller_state": None, "agent": None}
+    settings = evaluate_settings(base, "korol")
+    code = settings.pop("code")
+    assert settings == {"variant": "korol", "closed_loop_replan_every": None, "controller_state": None,
+                        "agent": None}
+    # the evaluation harness's hashes: every task and expert module, the stage, the fan-out
+    for path in ("stages/evaluate.py", "korol/workers.py", "korol/evaluation/execute.py",
+                 "korol/tasks/kinova/envs.py", "korol/tasks/adroit.py", "korol/experts/dapg.py"):
+        assert len(code[path]) == 64, path
+    assert code == evaluate_settings(base, "dp-gt")["code"]
     pipeline = yaml.safe_load((repo / "dvc.yaml").read_text())["stages"]
     evaluated = "build/methods/${item.method}.evaluate.json"
     for name in ("evaluate", "evaluate_closed_loop", "evaluate_multi"):
         assert evaluated in pipeline[name]["deps"], name
     assert evaluated not in pipeline["train"]["deps"] and "build/methods/${item}.evaluate.json" not in \
         pipeline["train_multi"]["do"]["deps"]
+    assert "stages/evaluate.py" in pipeline["method_code"]["deps"]  # hashed into the file above
 
 
 def test_method_code_writes_every_variant_and_leaves_unchanged_files_alone(repo: Path, tmp_path: Path) -> None:

@@ -81,6 +81,34 @@ def test_every_backend_gives_the_results_in_order_on_one_thread_and_stops_early(
     assert seen == [0, 1, 2]
 
 
+_FORK_CHECK = """
+import mujoco
+from korol.tasks.registry import CameraSpec
+from korol.tasks.render import RgbdRenderer, made_contexts
+from korol.workers import fan_out, start_method
+from tests.test_fanout import _setup, _work
+
+def run():
+    return [r[:2] for r in fan_out(_work, [(i,) for i in range(6)], setup=_setup, setup_args=(2,), workers=2)]
+
+before, forked = start_method(), run()
+model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='0.1'/></worldbody></mujoco>")
+RgbdRenderer(model, 16, CameraSpec()).close()
+print(before, made_contexts(), start_method(), forked == run() == [(2 * i, 1) for i in range(6)])
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="workers fork on Linux only")
+def test_workers_fork_until_this_process_has_made_a_gl_context() -> None:
+    """Forked workers skip the imports (an evaluate stage 13.3 -> 8.0 s); once the process has
+    made a GL context (closed or not) they are spawned, with the same results. In a fresh process:
+    this one's earlier tests may have rendered."""
+    out = subprocess.run([sys.executable, "-c", _FORK_CHECK], cwd=REPO, capture_output=True, text=True,
+                         timeout=300, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["fork", "1", "spawn", "True"]
+
+
 @pytest.mark.parametrize(("backend", "workers"), BACKENDS)
 def test_errors_in_work_and_in_set_up_are_the_serial_runs(backend: str, workers: int) -> None:
     with pytest.raises(KorolError, match=r"^item 13: unlucky$"):

@@ -145,7 +145,7 @@ class FitRun:
     seed: int
     device: str
     out: Path
-    tracker: Any
+    tracker: Any  # what ``fit`` logs its curves to: ``log_metrics(metrics, step)`` (korol.tracking)
     curves: Path | None = None
     module: str | None = None  # the variant's ``module:``, recorded so that load finds the method
 
@@ -378,16 +378,23 @@ def agent_from_payload(payload: Mapping[str, Any], spec: Any, agent: Mapping[str
     return loaded
 
 
+class _Untracked:
+    """A run's tracker when none is given. Not ``korol.tracking.NullTracker``: importing that would
+    put korol/tracking.py into every variant's code hash (``_code.import_closure``), so that an
+    edit of how runs are logged would retrain every method."""
+
+    def log_metrics(self, metrics: Any, step: int | None = None) -> None:
+        return None
+
+
 def make_run(params: Any, name: str, out: str | Path, tracker: Any = None,
              curves: str | Path | None = None, task: str | None = None) -> tuple[Variant, FitRun]:
     """Return variant ``name`` of ``params`` (with ``task``'s ``per_task`` settings) and the
     ``FitRun`` that trains it into ``out`` (seed and device from ``base``; no tracking unless a
     tracker is given)."""
-    from korol.tracking import NullTracker
-
     variant = resolve_variant(params, name, task)
     run = FitRun(variant=name, settings=variant.settings, seed=params.base.seed, device=params.base.device,
-                 out=Path(out), tracker=tracker if tracker is not None else NullTracker(),
+                 out=Path(out), tracker=tracker if tracker is not None else _Untracked(),
                  curves=Path(curves) if curves is not None else None,
                  module=params.methods[name].get("module"))
     return variant, run

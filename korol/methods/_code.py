@@ -10,6 +10,10 @@ variant's code or settings changed, so DVC reruns only that variant's stages.
 A variant's evaluate-time settings (``Variant.evaluate_settings``) go to a second file
 (``evaluate_settings``) that only its evaluate stages depend on: changing how a checkpoint is
 run (Diffusion Policy's denoising steps, the controller's state) re-evaluates without retraining.
+That file also holds the sha256 of the evaluation harness (``EVALUATION_CODE``: the stage, the
+rollout, the controller, the fan-out, every task and expert module), which the evaluate stages
+listed in dvc.yaml one by one before: DVC rewrites the whole dvc.lock after every stage, and
+those 9 entries of each of the 57 evaluate stages were a fifth of it.
 """
 
 from __future__ import annotations
@@ -20,7 +24,15 @@ import importlib.util
 from pathlib import Path
 from typing import Any
 
-__all__ = ["evaluate_settings", "import_closure", "variant_code"]
+from korol.errors import KorolError
+
+__all__ = ["EVALUATION_CODE", "evaluate_settings", "evaluation_code", "import_closure", "variant_code"]
+
+# what every evaluate stage runs besides the variant's own method: modules, and packages whose
+# every file counts (the task registry imports its tasks by name, which an import closure misses)
+EVALUATION_CODE = ("stages.evaluate", "korol.evaluation.evaluate", "korol.evaluation.execute",
+                   "korol.evaluation.expert_runs", "korol.training.controller", "korol.models.controller",
+                   "korol.workers", "korol.tasks", "korol.experts")
 
 
 def _source(module: str) -> Path | None:
@@ -79,12 +91,29 @@ def import_closure(module: str, roots: tuple[str, ...] = ("korol",)) -> list[str
     return sorted(seen)
 
 
+def evaluation_code() -> dict[str, str]:
+    """Return the sha256 of every file of ``EVALUATION_CODE``, by its path under its top package."""
+    digests: dict[str, str] = {}
+    for module in EVALUATION_CODE:
+        path = _source(module)
+        if path is None:
+            raise KorolError(f"{module}: no source file to hash (is korol installed with its stages?)")
+        files = sorted(f for f in path.parent.rglob("*") if f.is_file() and "__pycache__" not in f.parts) \
+            if path.name == "__init__.py" else [path]
+        top = _source(module.split(".")[0]).parent
+        for f in files:
+            digests[f"{top.name}/{f.relative_to(top).as_posix()}"] = hashlib.sha256(f.read_bytes()).hexdigest()
+    return digests
+
+
 def evaluate_settings(params: Any, name: str) -> dict[str, Any]:
-    """Return the variant's evaluate-time settings (``Variant.evaluate_settings``)."""
+    """Return the variant's evaluate-time settings (``Variant.evaluate_settings``) and the hashes
+    of the evaluation harness (``evaluation_code``) under ``code``."""
     from korol.methods import resolve_variant
     from korol.tasks import list_tasks
 
-    return {"variant": name, **resolve_variant(params, name, known_tasks=list_tasks()).evaluate_settings()}
+    settings = resolve_variant(params, name, known_tasks=list_tasks()).evaluate_settings()
+    return {"variant": name, **settings, "code": evaluation_code()}
 
 
 def variant_code(params: Any, name: str) -> dict[str, Any]:

@@ -14,7 +14,16 @@ import numpy as np
 
 from korol.tasks.registry import CameraSpec
 
-__all__ = ["RgbdRenderer"]
+__all__ = ["RgbdRenderer", "made_contexts"]
+
+_MADE = [0]  # GL contexts this process made, closed or not
+
+
+def made_contexts() -> int:
+    """How many GL contexts this process has made. ``korol.workers`` forks only at 0: a child
+    forked after one, even a closed one, inherits the GL driver's state (Mesa's EGL display and
+    its threads), and its own first context then hung (the pytest process, 2026-12-17)."""
+    return _MADE[0]
 
 
 class RgbdRenderer:
@@ -29,6 +38,7 @@ class RgbdRenderer:
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, size)
         model.vis.global_.offheight = max(model.vis.global_.offheight, size)
         self.renderer = mujoco.Renderer(model, height=size, width=size)
+        _MADE[0] += 1
         flags = self.renderer.scene.flags
         for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
                      mujoco.mjtRndFlag.mjRND_SKYBOX):
