@@ -117,7 +117,8 @@ methods:
     <<: *korol
     method: korol-multi
     tasks: *multi_tasks
-    iterations_per_epoch: 80
+    iterations_per_epoch: 80   # epochs 30 instead of 40 (2026-12-17): 4.9 min of training, not 7.3, but door
+                               # 32/43 -> 23/32, reorientation 36 -> 23 of 50 (tool 48 -> 46): not taken
   # the reference's multi-task KODex (korol/methods/kodex_multi.py): one K on the four tasks'
   # ground-truth object states, each projected by a fixed random linear map to 8 dims
   kodex-multi:
@@ -217,7 +218,8 @@ methods:
     batch_size: 8
     epochs: 80             # CPU scale, 400 steps (the reference: 1001). At 240 (2026-12-17) the open-loop
                            # val_plan_rms at 80 was within 0.5% of 240's on every task (door 0.3012 / 0.2999)
-                           # and open-loop success 0 on 6 of 7 tasks, as the paper's 0%
+                           # and open-loop success 0 on 6 of 7 tasks, as the paper's 0%; at 40 door and insertion
+                           # are 0/50 again (door plan RMS 0.2985 against 0.2974), too little evidence to cut
     validate_every: 40
     closed_loop_replan_every: 1   # closed loop re-encodes every step, as an image policy runs
   # Neural Dynamic Policies as the KOROL reference runs them (korol/methods/ndp.py). ndp-gt, door,
