@@ -1,90 +1,11 @@
 # The pipeline of ../shared/DESIGN.md "Data flow", one stage per `korol-stage` command.
 # Tasks and method variants come from params.yaml (base.tasks, base.methods, methods).
+# The data stages (generate_demos, build_dataset, train_controller, expert_runs, method_code) are in
+# pipelines/data/dvc.yaml and the probes in pipelines/probe/dvc.yaml, each with its own dvc.lock:
+# DVC rewrites the whole lock file of a stage's dvc.yaml after every stage (2.0-2.5 s at this
+# file's 232 KB when it held them all). The stages here depend on their outputs, so `dvc repro`
+# runs them too.
 stages:
-  generate_demos:
-    foreach: ${base.tasks}
-    do:
-      cmd: korol-stage generate-demos --task ${item} --out data/demos/${item}
-      deps:
-        - stages/generate_demos.py
-        - korol/tasks
-        - korol/experts
-        - korol/data/episodes.py
-        - korol/workers.py
-      params:
-        - generate_demos
-      outs:
-        # persist: a rerun after a kill keeps the finished episodes and rolls out the rest
-        - data/demos/${item}:
-            persist: true
-
-  build_dataset:
-    foreach: ${base.tasks}
-    do:
-      cmd: >-
-        korol-stage build-dataset --task ${item}
-        --demos data/demos/${item} --out data/datasets/${item}.zarr
-      deps:
-        - stages/build_dataset.py
-        - korol/data/store.py
-        - korol/data/dct.py
-        - korol/data/split.py
-        - korol/data/episodes.py
-        - data/demos/${item}
-      params:
-        - base.seed
-        - build_dataset
-      outs:
-        - data/datasets/${item}.zarr
-
-  train_controller:
-    foreach: ${base.tasks}
-    do:
-      cmd: >-
-        korol-stage train-controller --task ${item}
-        --dataset data/datasets/${item}.zarr --out models/${item}/controller.pt
-        --metrics metrics/${item}/controller.json
-      deps:
-        - stages/train_controller.py
-        - korol/training/controller.py
-        - korol/models/controller.py
-        - korol/checkpoint.py
-        - korol/evaluation/execute.py
-        - korol/tasks
-        - data/datasets/${item}.zarr
-      params:
-        - base.seed
-        - train_controller
-      outs:
-        - models/${item}/controller.pt
-      metrics:
-        - metrics/${item}/controller.json:
-            cache: false
-      plots:
-        - metrics/${item}/controller_loss.csv:
-            cache: false
-            x: epoch
-            y: val_loss
-
-  method_code:
-    # what each variant's results depend on (korol/methods/_code.py), one pair of files per
-    # variant of params.yaml methods: its settings and the hashes of the modules its method
-    # imports, and how its checkpoint is run (controller_state, closed_loop_replan_every, agent:
-    # only the evaluate stages depend on that one, and it holds the hashes of the evaluation
-    # harness: korol/methods/_code.py EVALUATION_CODE). Reruns on any change to korol or methods (one
-    # process, a few seconds) but rewrites the same content unless a variant's code or settings
-    # changed, so only that variant's stages rerun.
-    cmd: korol-stage method-code --all --out-dir build/methods
-    deps:
-      - stages/method_code.py
-      - stages/evaluate.py
-      - korol
-    params:
-      - methods
-    outs:
-      - build/methods:
-          cache: false
-
   train:
     matrix:
       task: ${base.tasks}
@@ -108,24 +29,6 @@ stages:
       # per-epoch curves (KOROL: losses, refits, K's spectral radius); report draws them
       - plots/train/${item.task}/${item.method}.csv:
           cache: false
-
-  expert_runs:
-    # the task expert's own rollout of every evaluation case, once per task: each open-loop
-    # evaluate stage reads it for the plan error instead of rolling the expert out again
-    foreach: ${base.tasks}
-    do:
-      cmd: korol-stage expert-runs --task ${item} --out data/expert_runs/${item}.npz
-      deps:
-        - stages/expert_runs.py
-        - korol/evaluation/expert_runs.py
-        - korol/workers.py
-        - korol/tasks
-        - korol/experts
-      params:
-        - evaluate
-        - generate_demos.expert_dir
-      outs:
-        - data/expert_runs/${item}.npz
 
   evaluate:
     matrix:
@@ -220,56 +123,6 @@ stages:
           cache: false
     outs:
       - plots/rollouts/${item.task}/${item.method}
-
-  probe:
-    # linear probe: R^2 of the ground-truth object state from the feature of every variant
-    # whose model has a learned image encoder (held-out episodes)
-    foreach: ${base.tasks}
-    do:
-      cmd: >-
-        korol-stage probe --task ${item} --models models/${item}
-        --dataset data/datasets/${item}.zarr --out metrics/${item}/probe.json
-      deps:
-        - stages/probe.py
-        - stages/common.py
-        - korol/evaluation/probe.py
-        - korol/methods
-        - korol/training/korol.py
-        - korol/models/encoder.py
-        - korol/data/dct.py
-        - models/${item}
-        - data/datasets/${item}.zarr
-      params:
-        - base.methods
-        - evaluate.probe_ridge
-      metrics:
-        - metrics/${item}/probe.json:
-            cache: false
-
-  probe_multi:
-    # the same probe of each multi-task variant's shared encoder, per task of base.multi_tasks (a
-    # variant without an image encoder writes an empty file)
-    matrix:
-      task: ${base.multi_tasks}
-      method: ${base.multi_task}
-    cmd: >-
-      korol-stage probe --task ${item.task} --multi --method ${item.method} --models models/multi
-      --dataset data/datasets/${item.task}.zarr --out metrics/${item.task}/probe_${item.method}.json
-    deps:
-      - stages/probe.py
-      - stages/common.py
-      - korol/evaluation/probe.py
-      - korol/methods
-      - korol/training/korol.py
-      - korol/models/encoder.py
-      - korol/data/dct.py
-      - models/multi/${item.method}.pt
-      - data/datasets/${item.task}.zarr
-    params:
-      - evaluate.probe_ridge
-    metrics:
-      - metrics/${item.task}/probe_${item.method}.json:
-          cache: false
 
   export_cam:
     foreach: ${base.tasks}

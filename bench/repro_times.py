@@ -53,8 +53,11 @@ def read_stamps(path: Path) -> list[tuple[float, str]]:
 
 
 def durations(stamps: list[tuple[float, str]]) -> list[tuple[str, float]]:
-    """Each stage's seconds: from its start to the next stamp."""
-    return [(name, later - when) for (when, name), (later, _) in zip(stamps, stamps[1:]) if name != "END"]
+    """Each stage's seconds: from its start to the next stamp. A stage of a pipeline file other
+    than the root's is named without its file (``pipelines/data/dvc.yaml:generate_demos@door``:
+    ``generate_demos@door``), so that runs before and after a stage moved compare."""
+    return [(name.rpartition(":")[2], later - when) for (when, name), (later, _) in zip(stamps, stamps[1:])
+            if name != "END"]
 
 
 def _task_of(stage: str, tasks: list[str]) -> str:

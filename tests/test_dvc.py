@@ -9,13 +9,26 @@ from pathlib import Path
 import yaml
 
 STAGES = ["generate_demos", "build_dataset", "train_controller", "train", "evaluate", "probe", "export_cam"]
+# the pipeline's files: the root's and the parts in files of their own (a smaller dvc.lock each)
+PIPELINES = ("dvc.yaml", "pipelines/data/dvc.yaml", "pipelines/probe/dvc.yaml")
+
+
+def _stages(repo: Path) -> dict:
+    """Every stage definition of the pipeline's files, by name (names are unique across them)."""
+    stages: dict = {}
+    for path in PIPELINES:
+        part = yaml.safe_load((repo / path).read_text())["stages"]
+        assert not stages.keys() & part.keys(), path
+        stages.update(part)
+    return stages
 
 
 def test_dvc_lists_every_stage_for_every_task(repo: Path) -> None:
     dvc = Path(sys.executable).parent / "dvc"
-    out = subprocess.run([str(dvc), "stage", "list"], cwd=repo, capture_output=True, text=True, timeout=120)
+    out = subprocess.run([str(dvc), "stage", "list", "--all"], cwd=repo, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
-    names = {line.split()[0] for line in out.stdout.splitlines() if line.strip()}
+    # a stage of another file than the root's is named with it: pipelines/data/dvc.yaml:generate_demos@door
+    names = {line.split()[0].rpartition(":")[2] for line in out.stdout.splitlines() if line.strip()}
     base = yaml.safe_load((repo / "params.yaml").read_text())["base"]
     tasks = base["tasks"]
     assert "report" in names
@@ -29,15 +42,37 @@ def test_dvc_lists_every_stage_for_every_task(repo: Path) -> None:
             )
 
 
+
+def test_a_plain_dvc_repro_reaches_the_stages_of_every_pipeline_file(repo: Path) -> None:
+    """The parts in pipelines/ run from the root with the root's params.yaml, and each of their
+    stages is upstream of a root stage: `dvc repro` (which runs the root's stages and what they
+    depend on) runs them all."""
+    import networkx as nx
+    from dvc.repo import Repo
+
+    found = sorted(str(p.relative_to(repo)) for p in (repo / "pipelines").rglob("dvc.yaml"))
+    assert ["dvc.yaml", *found] == list(PIPELINES)
+    for path in PIPELINES[1:]:
+        part = yaml.safe_load((repo / path).read_text())
+        assert part["vars"] == ["../../params.yaml"], path
+        for name, stage in part["stages"].items():
+            assert (stage.get("do") or stage)["wdir"] == "../..", (path, name)
+    with Repo(str(repo)) as dvc_repo:
+        graph, stages = dvc_repo.index.graph, list(dvc_repo.index.stages)
+        roots = [s for s in stages if s.dvcfile.relpath == "dvc.yaml"]
+        reached = set(roots).union(*(nx.descendants(graph, s) for s in roots))  # edges point upstream
+        assert {s.dvcfile.relpath for s in stages} == set(PIPELINES)
+        assert [s.addressing for s in stages if s not in reached] == []
+
 def test_metrics_and_plots_are_declared(repo: Path) -> None:
-    pipeline = yaml.safe_load((repo / "dvc.yaml").read_text())
-    assert "metrics" in pipeline["stages"]["evaluate"]
-    assert "plots" in pipeline["stages"]["train_controller"]["do"]
+    pipeline = _stages(repo)
+    assert "metrics" in pipeline["evaluate"]
+    assert "plots" in pipeline["train_controller"]["do"]
 
 
 def test_editing_the_viz_code_reruns_export_cam_only(repo: Path) -> None:
     """Exact deps: korol/viz is a dependency of export_cam and of no training stage."""
-    pipeline = yaml.safe_load((repo / "dvc.yaml").read_text())["stages"]
+    pipeline = _stages(repo)
     for name, stage in pipeline.items():
         deps = (stage.get("do") or stage)["deps"]
         assert ("korol/viz" in deps) == (name == "export_cam"), name
@@ -59,7 +94,7 @@ def test_a_variants_stages_depend_on_its_own_code_and_settings_only(repo: Path) 
     assert {"korol.training.korol", "korol.models.encoder", "korol.koopman"} <= korol
     assert "korol.models.encoder" not in kodex and "korol.tasks" not in korol | bc | kodex
     assert "korol.tracking" not in korol | bc | kodex  # how runs are logged retrains nothing
-    pipeline = yaml.safe_load((repo / "dvc.yaml").read_text())["stages"]
+    pipeline = _stages(repo)
     for name in ("train", "evaluate", "evaluate_closed_loop"):
         assert "build/methods/${item.method}.json" in pipeline[name]["deps"], name
 
@@ -86,7 +121,7 @@ def test_a_variants_evaluate_time_settings_re_evaluate_without_retraining(repo: 
                  "korol/tasks/kinova/envs.py", "korol/tasks/adroit.py", "korol/experts/dapg.py"):
         assert len(code[path]) == 64, path
     assert code == evaluate_settings(base, "dp-gt")["code"]
-    pipeline = yaml.safe_load((repo / "dvc.yaml").read_text())["stages"]
+    pipeline = _stages(repo)
     evaluated = "build/methods/${item.method}.evaluate.json"
     for name in ("evaluate", "evaluate_closed_loop", "evaluate_multi"):
         assert evaluated in pipeline[name]["deps"], name

@@ -58,6 +58,7 @@ def test_dvc_repro_runs_every_stage_then_does_nothing(repo: Path, tmp_path: Path
     for folder in ("korol", "stages"):
         shutil.copytree(repo / folder, work / folder, ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copy(repo / "dvc.yaml", work / "dvc.yaml")
+    shutil.copytree(repo / "pipelines", work / "pipelines", ignore=shutil.ignore_patterns("dvc.lock"))
     (work / "params.yaml").write_text(yaml.safe_dump(_tiny_params(repo), sort_keys=False))
     bin_dir = Path(sys.executable).parent
     env = {**os.environ, "PATH": f"{bin_dir}{os.pathsep}{os.environ['PATH']}", "MUJOCO_GL": "egl",
@@ -67,7 +68,7 @@ def test_dvc_repro_runs_every_stage_then_does_nothing(repo: Path, tmp_path: Path
     _run([dvc, "init", "--no-scm", "-q"], work, env)
 
     log = _run([dvc, "repro"], work, env)
-    stages = _run([dvc, "stage", "list", "--name-only"], work, env).split()
+    stages = _run([dvc, "stage", "list", "--all", "--name-only"], work, env).split()
     # demos, store, controller, the expert's runs; train and evaluate per variant; closed loop; probe, CAM
     per_task = 4 + 2 * len(TINY["base"]["methods"]) + len(TINY["base"]["closed_loop"]) + 2
     # train once; evaluate and probe per task
