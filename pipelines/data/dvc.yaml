@@ -4,12 +4,12 @@
 # `dvc repro pipelines/data/dvc.yaml:generate_demos@door`; a plain `dvc repro` at the root runs them,
 # as the root's stages depend on their outputs.
 vars:
-  - ../../params.yaml   # the same params.yaml as the root's stages (base.tasks, ...)
+  - ../../params.yaml   # the root's params.yaml; every stage has wdir: ../.. (paths, params and commands from the root)
 stages:
   generate_demos:
     foreach: ${base.tasks}
     do:
-      wdir: ../..  # paths, params.yaml and the command run from the repository root
+      wdir: ../..
       cmd: korol-stage generate-demos --task ${item} --out data/demos/${item}
       deps:
         - stages/generate_demos.py
@@ -27,7 +27,7 @@ stages:
   build_dataset:
     foreach: ${base.tasks}
     do:
-      wdir: ../..  # paths, params.yaml and the command run from the repository root
+      wdir: ../..
       cmd: >-
         korol-stage build-dataset --task ${item}
         --demos data/demos/${item} --out data/datasets/${item}.zarr
@@ -47,7 +47,7 @@ stages:
   train_controller:
     foreach: ${base.tasks}
     do:
-      wdir: ../..  # paths, params.yaml and the command run from the repository root
+      wdir: ../..
       cmd: >-
         korol-stage train-controller --task ${item}
         --dataset data/datasets/${item}.zarr --out models/${item}/controller.pt
@@ -79,7 +79,7 @@ stages:
     # evaluate stage reads it for the plan error instead of rolling the expert out again
     foreach: ${base.tasks}
     do:
-      wdir: ../..  # paths, params.yaml and the command run from the repository root
+      wdir: ../..
       cmd: korol-stage expert-runs --task ${item} --out data/expert_runs/${item}.npz
       deps:
         - stages/expert_runs.py
@@ -94,7 +94,7 @@ stages:
         - data/expert_runs/${item}.npz
 
   method_code:
-    wdir: ../..  # paths, params.yaml and the command run from the repository root
+    wdir: ../..
     # what each variant's results depend on (korol/methods/_code.py), one pair of files per
     # variant of params.yaml methods: its settings and the hashes of the modules its method
     # imports, and how its checkpoint is run (controller_state, closed_loop_replan_every, agent:

@@ -4,14 +4,14 @@
 # `dvc repro pipelines/probe/dvc.yaml:probe@door`; a plain `dvc repro` at the root runs them,
 # as the root's stages depend on their outputs.
 vars:
-  - ../../params.yaml   # the same params.yaml as the root's stages (base.tasks, ...)
+  - ../../params.yaml   # the root's params.yaml; every stage has wdir: ../.. (paths, params and commands from the root)
 stages:
   probe:
     # linear probe: R^2 of the ground-truth object state from the feature of every variant
     # whose model has a learned image encoder (held-out episodes)
     foreach: ${base.tasks}
     do:
-      wdir: ../..  # paths, params.yaml and the command run from the repository root
+      wdir: ../..
       cmd: >-
         korol-stage probe --task ${item} --models models/${item}
         --dataset data/datasets/${item}.zarr --out metrics/${item}/probe.json
@@ -33,7 +33,7 @@ stages:
             cache: false
 
   probe_multi:
-    wdir: ../..  # paths, params.yaml and the command run from the repository root
+    wdir: ../..
     # the same probe of each multi-task variant's shared encoder, per task of base.multi_tasks (a
     # variant without an image encoder writes an empty file)
     matrix:
