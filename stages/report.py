@@ -84,6 +84,7 @@ def _rewrite_blocks(path: Path, results: str, reports: Path) -> None:
 def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] = ()) -> None:
     import tempfile
 
+    from korol import atomic
     from korol.config import load_params
     from korol.errors import KorolError
     from korol.evaluation import seeds
@@ -102,22 +103,45 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
                 # the references and the expert run on the same cases whatever the swept value
                 row.method = f"{row.method} ({point})" if point and row.mode not in ("reference", "expert") else row.method
                 rows.append(row)
+    rows = _dedupe(rows)
+    # Seeds whose experiments are not here (DVC keeps experiments as local git refs: a new clone
+    # has none) keep their results from the committed report instead of losing them.
+    labels = [point for point, _ in prof.points()]
+    recorded_csv = out / f"{prof.name}.csv"
+
+    def point_of(row) -> str:
+        label = row.method.rpartition(" (")[2].rstrip(")") if row.method.endswith(")") else ""
+        return label if label in labels else labels[0]
+
+    def keep(row, seed: int) -> bool:
+        name = prof.experiment_name(seed, point_of(row))
+        return (seed in prof.seeds and name not in found and row.task in p.base.tasks
+                and row.method.split(" (")[0] in (*p.base.methods, *p.base.closed_loop, "expert"))
+
+    kept = set()
+    if recorded_csv.is_file():
+        recorded = seeds.read_csv(recorded_csv)
+        kept = {prof.experiment_name(s, point_of(r)) for r in recorded for s in r.rates if keep(r, s)}
+        rows = seeds.fill_in(rows, recorded, keep)
     swept = prof.sweep_key.split(".")[1] if prof.sweep_key and prof.sweep_key.startswith("methods.") else None
     paper_rows = prof.paper_rows(swept, p.base.tasks[0]) if swept else {}
-    if not found:
+    if not found and not kept:
         raise KorolError(f"{path}: none of its experiments has run here (dvc exp list; korol-stage profile {path} --run)")
-    absent = [name for _, _, name, _ in prof.runs() if name not in found]
+    absent = [name for _, _, name, _ in prof.runs() if name not in found | kept]
     reported = {r.method.split(" (")[0] for r in rows}
     unrun = [m for m in p.base.methods if m not in reported]  # added to the profile after its runs
-    text = (f"### Profile {prof.name}: {demos} training demos, {len(found)} runs"
+    text = (f"### Profile {prof.name}: {demos} training demos, {len(found | kept)} runs"
             + (f" (not run yet: {', '.join(absent)})" if absent else "")
             + (f"; variants no experiment ran yet: {', '.join(unrun)}" if unrun else "")
-            + f"\n\n{prof.description}\n\n" + seeds.markdown(_dedupe(rows), demos, paper_rows))
+            + (f"; {len(kept)} of them from the committed {recorded_csv} (their experiments are not in this "
+               "repository)" if kept else "")
+            + f"\n\n{prof.description}\n\n" + seeds.markdown(rows, demos, paper_rows))
     out.mkdir(parents=True, exist_ok=True)
-    (out / f"{prof.name}.md").write_text(text)
+    atomic.write_text(out / f"{prof.name}.md", text)
     seeds.write_csv(rows, out / f"{prof.name}.csv")
-    typer.echo(f"{prof.name}: {len(rows)} rows from {len(found)} experiments -> "
-               f"{out / (prof.name + '.md')}, {out / (prof.name + '.csv')}")
+    typer.echo(f"{prof.name}: {len(rows)} rows from {len(found)} experiments"
+               + (f" and {len(kept)} kept from {recorded_csv}" if kept else "")
+               + f" -> {out / (prof.name + '.md')}, {out / (prof.name + '.csv')}")
 
 
 def _dedupe(rows):

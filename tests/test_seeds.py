@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -13,7 +14,8 @@ from pathlib import Path
 import pytest
 
 from korol.errors import KorolError
-from korol.evaluation.seeds import aggregate, experiment_metrics, markdown
+from korol.evaluation.seeds import (CSV_COLUMNS, SeedRow, aggregate, experiment_metrics, fill_in, markdown, read_csv,
+                                   write_csv)
 
 WRITER = """import json, sys, yaml
 from pathlib import Path
@@ -30,6 +32,13 @@ def _metrics(folder: Path, task: str, method: str, rates: dict[str, float]) -> N
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({"task": task, "method": method, "reference": False, "distributions": list(rates),
                                 **{d: {"cases": 200, "success_rate": r, "replan_every": 0} for d, r in rates.items()}}))
+
+
+def _seed_folder(tmp: Path, seed: int, name: str | None = None) -> Path:
+    """A metrics folder of door korol-reference at success 0.1 (seed + 1) / 0.5 + 0.1 seed."""
+    folder = tmp / f"seed{name or seed}"
+    _metrics(folder, "door", "korol-reference", {"paper": 0.1 * (seed + 1), "env": 0.5 + 0.1 * seed})
+    return folder
 
 
 def test_mean_and_spread_over_seeds(tmp_path: Path) -> None:
@@ -99,3 +108,63 @@ def test_metrics_come_out_of_real_dvc_experiments(tmp_path: Path) -> None:
     with pytest.raises(KorolError, match="no DVC experiment named p-seed7"):
         experiment_metrics(tmp_path, {7: "p-seed7"}, tmp_path / "out2")
     assert list(experiment_metrics(tmp_path, {0: "p-seed0", 7: "p-seed7"}, tmp_path / "out3", missing_ok=True)) == [0]
+
+
+def test_a_report_csv_reads_back_as_it_was_written(tmp_path: Path) -> None:
+    rows = aggregate({s: _seed_folder(tmp_path, s) for s in (0, 1)}, ["door"], ["korol-reference"])
+    write_csv(rows, tmp_path / "r.csv")
+    back = read_csv(tmp_path / "r.csv")
+    assert [(r.task, r.method, r.mode, r.distribution, r.rates, r.cases) for r in back] == \
+        [(r.task, r.method, r.mode, r.distribution, r.rates, r.cases) for r in rows]
+    (tmp_path / "bad.csv").write_text("task,method\ndoor,korol\n")
+    with pytest.raises(KorolError, match="not a seeds report"):
+        read_csv(tmp_path / "bad.csv")
+    (tmp_path / "bad.csv").write_text(",".join(CSV_COLUMNS) + "\ndoor,korol,open loop,paper,one,200,0.5\n")
+    with pytest.raises(KorolError, match="line 2: expected an integer seed"):
+        read_csv(tmp_path / "bad.csv")
+
+
+def test_fill_in_adds_the_recorded_seeds_it_is_told_to_keep_and_never_overrides(tmp_path: Path) -> None:
+    """Seed 0 ran earlier (its experiment gone: only the committed CSV has it), seed 1 ran now:
+    the row holds both; a rate measured now is never replaced by a recorded one, and a recorded
+    row that ``keep`` refuses (a task the profile no longer runs) stays out."""
+    now = aggregate({1: _seed_folder(tmp_path, 1)}, ["door"], ["korol-reference"])
+    recorded = aggregate({0: _seed_folder(tmp_path, 0), 1: _seed_folder(tmp_path, 5, name="1b")}, ["door"],
+                         ["korol-reference"])
+    recorded += [SeedRow("tool", "korol-reference", "open loop", "paper", {0: 0.9}, 200)]
+    rows = fill_in(now, recorded, lambda row, seed: row.task == "door")
+    assert [(r.task, r.distribution, r.rates) for r in rows] == [
+        ("door", "paper", {0: pytest.approx(0.1), 1: pytest.approx(0.2)}),
+        ("door", "env", {0: pytest.approx(0.5), 1: pytest.approx(0.6)})]
+
+
+def test_a_regenerated_profile_report_keeps_the_committed_seeds_whose_experiments_are_gone(
+        repo: Path, tmp_path: Path) -> None:
+    """A new clone has no DVC experiments (local git refs): the profile's report regenerated there
+    keeps every seed of the committed CSV, table and CSV unchanged, and says so."""
+    from typer.testing import CliRunner
+
+    from stages.cli import app
+
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    shutil.copytree(repo / "profiles", tmp_path / "profiles")
+    shutil.copy(repo / "params.yaml", tmp_path / "params.yaml")
+    (tmp_path / "reports").mkdir()
+    shutil.copy(repo / "reports" / "paper-10.csv", tmp_path / "reports" / "paper-10.csv")
+    before = read_csv(tmp_path / "reports" / "paper-10.csv")
+    cwd = os.getcwd()
+    try:
+        os.chdir(tmp_path)
+        result = CliRunner().invoke(app, ["report", "--profile", "profiles/paper-10.yaml", "--params", "params.yaml",
+                                          "--out", "reports"])
+    finally:
+        os.chdir(cwd)
+    assert result.exit_code == 0, result.output
+    after = read_csv(tmp_path / "reports" / "paper-10.csv")
+    assert [(r.task, r.method, r.distribution, r.rates) for r in after] == \
+        [(r.task, r.method, r.distribution, r.rates) for r in before]
+    text = (tmp_path / "reports" / "paper-10.md").read_text()
+    seeds = sorted({s for r in before for s in r.rates})
+    assert f"{len(seeds)} of them from the committed reports/paper-10.csv" in text
+    kodex = next(r for r in before if (r.task, r.method, r.distribution) == ("door", "kodex", "paper"))
+    assert f"| kodex | open loop | {100 * kodex.mean:.1f} ± " in text

@@ -21,7 +21,10 @@ from pathlib import Path
 from korol.errors import KorolError
 from korol.evaluation.report import collect
 
-__all__ = ["PAPER_TABLE_1", "SeedRow", "aggregate", "experiment_metrics", "markdown", "write_csv"]
+__all__ = ["PAPER_TABLE_1", "SeedRow", "aggregate", "experiment_metrics", "fill_in", "markdown", "read_csv",
+           "write_csv"]
+
+CSV_COLUMNS = ["task", "method", "mode", "distribution", "seed", "cases", "success_rate"]
 
 # The paper's Table 1 (success %, 200 unseen cases, mean of 5 seeds), (10 demos, 200 demos),
 # by the variant that runs each row here (../shared/notes/baselines.md has the whole table).
@@ -135,13 +138,50 @@ def markdown(rows: Sequence[SeedRow], demos: int | None = None,
 
 def write_csv(rows: Sequence[SeedRow], path: Path) -> None:
     """Long form: one line per task, method, mode, distribution and seed."""
+    from korol.atomic import atomic_file
+
     path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as f:
+    with atomic_file(path) as tmp, tmp.open("w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["task", "method", "mode", "distribution", "seed", "cases", "success_rate"])
+        writer.writerow(CSV_COLUMNS)
         for r in rows:
             for seed, rate in sorted(r.rates.items()):
                 writer.writerow([r.task, r.method, r.mode, r.distribution, seed, r.cases, rate])
+
+
+def read_csv(path: Path) -> list[SeedRow]:
+    """The rows of a CSV that ``write_csv`` wrote (a report committed earlier), in its order."""
+    table: dict[tuple[str, str, str, str], SeedRow] = {}
+    with Path(path).open(newline="") as f:
+        reader = csv.DictReader(f)
+        if reader.fieldnames != CSV_COLUMNS:
+            raise KorolError(f"{path}: not a seeds report (columns {reader.fieldnames}, expected {CSV_COLUMNS}); "
+                             "move it away to write a new one")
+        for n, line in enumerate(reader, start=2):
+            try:
+                key = (line["task"], line["method"], line["mode"], line["distribution"])
+                row = table.setdefault(key, SeedRow(*key, {}, int(line["cases"]) if line["cases"] else None))
+                row.rates[int(line["seed"])] = float(line["success_rate"])
+            except (TypeError, ValueError):
+                raise KorolError(f"{path}, line {n}: expected an integer seed and a success rate, got "
+                                 f"{line['seed']!r}, {line['success_rate']!r}") from None
+    return list(table.values())
+
+
+def fill_in(rows: Sequence[SeedRow], recorded: Sequence[SeedRow], keep) -> list[SeedRow]:
+    """``rows`` with the seeds of ``recorded`` (a committed report's rows) added where a row has no
+    rate of that seed and ``keep(row, seed)`` says so: a report regenerated where some of its
+    experiments are gone (DVC keeps them as local git refs) keeps their results instead of
+    dropping them. Rows only ``recorded`` has are appended, when ``keep`` allows any seed of theirs."""
+    out = {(r.task, r.method, r.mode, r.distribution): r for r in rows}
+    for old in recorded:
+        key = (old.task, old.method, old.mode, old.distribution)
+        for seed, rate in old.rates.items():
+            if keep(old, seed) and seed not in (out[key].rates if key in out else {}):
+                out.setdefault(key, SeedRow(*key, {}, old.cases)).rates[seed] = rate
+    for r in out.values():
+        r.rates = dict(sorted(r.rates.items()))
+    return list(out.values())
 
 
 def _git(repo: Path, *args: str) -> str:
