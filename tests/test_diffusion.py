@@ -58,7 +58,7 @@ def test_ddpm_denoises_a_toy_conditional_distribution() -> None:
     sched = DDPMScheduler(num_train_timesteps=50, beta_schedule="squaredcos_cap_v2", clip_sample=True,
                           prediction_type="epsilon")
     opt = torch.optim.AdamW(net.parameters(), lr=3e-3)
-    for _ in range(400):
+    for _ in range(200):  # the sampled means land within 0.07 of +-0.5 (seeds 0-2; 400 steps: 0.03)
         c = torch.randint(0, 2, (64, 1)).float() * 2 - 1
         x = (0.5 * c)[:, None, :].expand(64, 8, 1)
         noise = torch.randn_like(x)
