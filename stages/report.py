@@ -22,6 +22,10 @@ def report(
              "what is reproduced (reproduced:begin, from reports/*.csv); repeatable.")] = None,
     profile: Annotated[Path | None, typer.Option(
         help="Aggregate this profile's DVC experiments over its seeds instead (reports/<profile>.md, .csv).")] = None,
+    run: Annotated[list[str] | None, typer.Option(
+        help="With --profile: SEED=FOLDER, the metrics folder of a run of the profile made without "
+             "dvc exp (a dvc repro in a copy on another machine; its params.yaml beside the folder); "
+             "its tasks that are not all evaluated yet are left out. Repeatable.")] = None,
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
 ) -> None:
@@ -33,8 +37,10 @@ def report(
     from korol.tasks import get_task
 
     if profile is not None:
-        _profile_report(profile, params, out, set_ or ())
+        _profile_report(profile, params, out, set_ or (), run or ())
         return
+    if run:
+        raise KorolError("--run goes with --profile (the runs of a profile's seeds)")
     p = read_params(params, set_)
     tasks = list(p.base.tasks)
     rules = {t: get_task(t).margin_rule for t in tasks}
@@ -81,7 +87,42 @@ def _rewrite_blocks(path: Path, results: str, reports: Path) -> None:
     path.write_text(text)
 
 
-def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] = ()) -> None:
+def _folder_runs(specs, prof, p) -> tuple[dict[int, Path], dict[int, list[str]]]:
+    """``{seed: metrics folder}`` of ``--run SEED=FOLDER`` and ``{seed: its tasks}``: those whose
+    every variant (by the run's own params.yaml) has a metrics file that the run's dvc.lock says
+    this run made (``seeds.current_outputs``), not one left from an earlier checkout."""
+    import yaml
+
+    from korol.errors import KorolError
+    from korol.evaluation import seeds
+
+    if prof.sweep_key:
+        raise KorolError(f"--run: profile {prof.name} sweeps {prof.sweep_key}; give its runs as DVC experiments")
+    runs, tasks = {}, {}
+    for spec in specs:
+        seed, sep, folder = spec.partition("=")
+        if not sep or not seed.isdigit() or not folder:
+            raise KorolError(f"--run {spec!r}: expected SEED=FOLDER, e.g. --run 1=../p10-seed1/metrics")
+        seed, folder = int(seed), Path(folder)
+        if seed not in prof.seeds:
+            raise KorolError(f"--run {spec}: seed {seed} is not one of the profile's seeds {list(prof.seeds)}")
+        ran = folder.parent / "params.yaml"
+        if not folder.is_dir() or not ran.is_file():
+            raise KorolError(f"--run {spec}: expected a metrics folder with the params.yaml it ran beside it")
+        ran_seed = ((yaml.safe_load(ran.read_text()) or {}).get("base") or {}).get("seed")
+        if ran_seed != seed:
+            raise KorolError(f"--run {spec}: {ran} has base.seed {ran_seed}, not {seed}; name the run's own seed")
+        methods, closed = seeds.ran_in(folder, p.base.methods, p.base.closed_loop)
+        current = seeds.current_outputs(folder.parent)  # made by this run, by its dvc.lock
+        runs[seed] = folder
+        tasks[seed] = [t for t in p.base.tasks if all(
+            (folder / t / f"{m}{suffix}.json").resolve() in {c.resolve() for c in current}
+            for m in methods for suffix in ("", *(("_closed_loop",) if m in closed else ())))]
+    return runs, tasks
+
+
+def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] = (),
+                    run_specs: tuple[str, ...] = ()) -> None:
     import tempfile
 
     from korol import atomic
@@ -94,12 +135,15 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
     p = load_params(params, prof.overrides)
     demos = p.generate_demos.num_demos - round(p.build_dataset.val_fraction * p.generate_demos.num_demos)
     rows, found = [], set()
+    folders, folder_tasks = _folder_runs(run_specs, prof, p) if run_specs else ({}, {})
     with tempfile.TemporaryDirectory() as tmp:
         for point, _ in prof.points():
             names = {seed: name for p_, seed, name, _ in prof.runs() if p_ == point}
             runs = seeds.experiment_metrics(Path("."), names, Path(tmp), missing_ok=True)
             found |= {names[s] for s in runs}
-            for row in seeds.aggregate(runs, p.base.tasks, p.base.methods, p.base.closed_loop):
+            runs.update(folders)  # a seed's --run folder stands for its experiment
+            found |= {names[s] for s in folders if folder_tasks[s]}
+            for row in seeds.aggregate(runs, p.base.tasks, p.base.methods, p.base.closed_loop, only=folder_tasks):
                 # the references and the expert run on the same cases whatever the swept value
                 row.method = f"{row.method} ({point})" if point and row.mode not in ("reference", "expert") else row.method
                 rows.append(row)
@@ -115,7 +159,8 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
 
     def keep(row, seed: int) -> bool:
         name = prof.experiment_name(seed, point_of(row))
-        return (seed in prof.seeds and name not in found and row.task in p.base.tasks
+        not_here = name not in found or (seed in folders and row.task not in folder_tasks[seed])
+        return (seed in prof.seeds and not_here and row.task in p.base.tasks
                 and row.method.split(" (")[0] in (*p.base.methods, *p.base.closed_loop, "expert"))
 
     kept = set()
@@ -125,6 +170,9 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
         rows = seeds.fill_in(rows, recorded, keep)
     swept = prof.sweep_key.split(".")[1] if prof.sweep_key and prof.sweep_key.startswith("methods.") else None
     paper_rows = prof.paper_rows(swept, p.base.tasks[0]) if swept else {}
+    if not rows:
+        raise KorolError(f"{path}: no results to tabulate yet (none of its runs has finished a task); "
+                         f"nothing written to {out}")
     if not found and not kept:
         raise KorolError(f"{path}: none of its experiments has run here (dvc exp list; korol-stage profile {path} --run)")
     absent = [name for _, _, name, _ in prof.runs() if name not in found | kept]
@@ -135,6 +183,8 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
             + (f"; variants no experiment ran yet: {', '.join(unrun)}" if unrun else "")
             + (f"; {len(kept)} of them from the committed {recorded_csv} (their experiments are not in this "
                "repository)" if kept else "")
+            + "".join(f"; seed {seed} ({folders[seed]}) has reached {', '.join(t) or 'none'} of the "
+                      f"{len(p.base.tasks)} tasks" for seed, t in folder_tasks.items() if len(t) < len(p.base.tasks))
             + f"\n\n{prof.description}\n\n" + seeds.markdown(rows, demos, paper_rows))
     out.mkdir(parents=True, exist_ok=True)
     atomic.write_text(out / f"{prof.name}.md", text)

@@ -33,6 +33,10 @@ def test_rows_show_measured_values_gaps_and_seed_counts(tmp_path: Path) -> None:
     assert measured == "-" and "not in paper-10.csv yet" in how
     _, _, _, measured, _, how = _row(table, "50 demos, default profile: KOROL (paper: 200 demos)")
     assert measured == "-" and "results.csv not made yet" in how
+    with (tmp_path / "paper-10.csv").open("a") as f:  # a third seed that has reached door only
+        f.write("door,korol-reference,open loop,paper,2,200,0.6\n")
+    _, _, _, measured, _, _ = _row(reproduced.markdown(tmp_path), "Table 1, 10 demos: KOROL")
+    assert measured == "60.0 / 90.0 / - / - (seeds: 3 / 2 / - / -)"
 
 
 def test_a_sweep_row_has_one_column_per_swept_value(tmp_path: Path) -> None:

@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 
 from korol.errors import KorolError
-from korol.evaluation.seeds import (CSV_COLUMNS, SeedRow, aggregate, experiment_metrics, fill_in, markdown, read_csv,
-                                   write_csv)
+from korol.evaluation.seeds import (CSV_COLUMNS, SeedRow, aggregate, current_outputs, experiment_metrics, fill_in,
+                                   markdown, read_csv, write_csv)
 
 WRITER = """import json, sys, yaml
 from pathlib import Path
@@ -168,3 +168,91 @@ def test_a_regenerated_profile_report_keeps_the_committed_seeds_whose_experiment
     assert f"{len(seeds)} of them from the committed reports/paper-10.csv" in text
     kodex = next(r for r in before if (r.task, r.method, r.distribution) == ("door", "kodex", "paper"))
     assert f"| kodex | open loop | {100 * kodex.mean:.1f} ± " in text
+
+
+def test_current_outputs_are_the_files_a_real_dvc_repro_made_for_these_params(tmp_path: Path) -> None:
+    """A metrics file counts as the run's when the run's dvc.lock vouches for it: made by
+    ``dvc repro`` with these params; a file left by hand, or one whose params changed since, does not."""
+    env = {**os.environ, "DVC_NO_ANALYTICS": "1"}
+    dvc = [sys.executable, "-m", "dvc"]
+
+    def run(*cmd: str) -> None:
+        subprocess.run(cmd, cwd=tmp_path, env=env, check=True, capture_output=True)
+
+    run("git", "init", "-q")
+    run(*dvc, "init", "-q")
+    (tmp_path / "params.yaml").write_text("base:\n  seed: 1\n")
+    (tmp_path / "write.py").write_text(WRITER)
+    (tmp_path / "dvc.yaml").write_text("stages:\n  evaluate:\n    cmd: python write.py\n    deps: [write.py]\n"
+                                       "    params: [base.seed]\n    metrics:\n      - metrics/door/korol.json:\n"
+                                       "          cache: false\n")
+    _metrics(tmp_path / "metrics", "tool", "korol", {"paper": 0.9})  # left from another checkout
+    run(*dvc, "repro", "-q")
+    door, tool = tmp_path / "metrics/door/korol.json", tmp_path / "metrics/tool/korol.json"
+    assert door in current_outputs(tmp_path) and tool not in current_outputs(tmp_path)
+    (tmp_path / "params.yaml").write_text("base:\n  seed: 2\n")  # not reproduced since
+    assert door not in current_outputs(tmp_path)
+    (tmp_path / "params.yaml").write_text("base:\n  seed: 1\n")
+    (tmp_path / "write.py").write_text(WRITER + "\n")  # a dep changed since
+    assert door not in current_outputs(tmp_path)
+
+
+def _lock_for(root: Path, files: list[str]) -> None:
+    """A dvc.lock that vouches for ``files`` under ``root`` (what dvc repro writes after a stage)."""
+    import hashlib
+
+    import yaml
+
+    stages = {f"evaluate@{n}": {"cmd": "korol-stage evaluate", "params": {"params.yaml": {"base.seed": 1}},
+                                "outs": [{"path": f, "hash": "md5", "md5": hashlib.md5((root / f).read_bytes()).hexdigest()}]}
+              for n, f in enumerate(files)}
+    (root / "dvc.lock").write_text(yaml.safe_dump({"schema": "2.0", "stages": stages}))
+
+
+def test_a_run_folder_of_a_seed_adds_the_tasks_it_has_finished(repo: Path, tmp_path: Path) -> None:
+    """``report --profile --run 1=FOLDER``: seed 1's run (a dvc repro in a copy) has finished door,
+    and its tool files are stale (no lock entry): door's cells average seeds 0 and 1, tool's keep
+    the committed seed 0 and say so; bad --run values are one-line errors."""
+    import yaml
+    from typer.testing import CliRunner
+
+    from stages.cli import app
+
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    shutil.copytree(repo / "profiles", tmp_path / "profiles")
+    shutil.copy(repo / "params.yaml", tmp_path / "params.yaml")
+    (tmp_path / "reports").mkdir()
+    shutil.copy(repo / "reports" / "paper-10.csv", tmp_path / "reports" / "paper-10.csv")
+    seed0 = {(r.task, r.method, r.distribution): r for r in read_csv(tmp_path / "reports" / "paper-10.csv")}
+    assert set(next(iter(seed0.values())).rates) == {0}, "the committed paper-10 has more seeds: update this test"
+    run = tmp_path / "seed1"
+    methods = ["kodex", "korol-reference", "mean-plan", "nearest-demo"]
+    (run / "params.yaml").parent.mkdir()
+    (run / "params.yaml").write_text(yaml.safe_dump({"base": {"seed": 1, "methods": methods}}))
+    for task in ("door", "tool"):
+        for m in methods:
+            _metrics(run / "metrics", task, m, {"paper": 0.5, "env": 0.25})
+    _lock_for(run, [f"metrics/door/{m}.json" for m in methods])
+
+    def report(*extra: str):
+        cwd = os.getcwd()
+        try:
+            os.chdir(tmp_path)
+            return CliRunner().invoke(app, ["report", "--profile", "profiles/paper-10.yaml", "--params", "params.yaml",
+                                            "--out", "reports", *extra])
+        finally:
+            os.chdir(cwd)
+
+    result = report("--run", f"1={run / 'metrics'}")
+    assert result.exit_code == 0, result.output
+    rows = {(r.task, r.method, r.distribution): r for r in read_csv(tmp_path / "reports" / "paper-10.csv")}
+    door = rows[("door", "korol-reference", "paper")]
+    assert door.rates == {0: seed0[("door", "korol-reference", "paper")].rates[0], 1: 0.5}
+    assert rows[("tool", "korol-reference", "paper")].rates == seed0[("tool", "korol-reference", "paper")].rates
+    text = (tmp_path / "reports" / "paper-10.md").read_text()
+    assert "has reached door of the 4 tasks" in text and " seeds 0 (paper 94.3)" in text
+    for bad, message in ((f"one={run / 'metrics'}", "expected SEED=FOLDER"), (f"7={run / 'metrics'}", "not one of"),
+                         (f"2={run / 'metrics'}", "has base.seed 1, not 2"),
+                         (f"1={tmp_path / 'none'}", "expected a metrics folder")):
+        result = report("--run", bad)
+        assert result.exit_code != 0 and message in result.output, (bad, result.output)

@@ -80,17 +80,23 @@ PARTS: tuple[Part, ...] = (
 )
 
 
-def _rates(path: Path, variant: str, distribution: str = "paper") -> tuple[dict[str, float], int]:
-    """Return ``{task: mean success %}`` of ``variant`` (open loop) in a report CSV, and the
-    number of seeds it averages (1 for the default profile's CSV)."""
+def _rates(path: Path, variant: str, distribution: str = "paper") -> tuple[dict[str, float], dict[str, int]]:
+    """Return ``{task: mean success %}`` of ``variant`` (open loop) in a report CSV, and
+    ``{task: the number of seeds it averages}`` (1 for the default profile's CSV)."""
     by_task: dict[str, list[float]] = defaultdict(list)
-    seeds: set[str] = set()
     with path.open(newline="") as f:
         for row in csv.DictReader(f):
             if row["method"] == variant and row["mode"] == "open loop" and row["distribution"] == distribution:
                 by_task[row["task"]].append(100 * float(row["success_rate"]))
-                seeds.add(row.get("seed", "0"))
-    return {t: statistics.fmean(v) for t, v in by_task.items()}, len(seeds)
+    return {t: statistics.fmean(v) for t, v in by_task.items()}, {t: len(v) for t, v in by_task.items()}
+
+
+def _seed_count(columns: tuple[str, ...], seeds: dict[str, int]) -> str:
+    """`` (2 seeds)``, or the count of each column where they differ (a run part-way through)."""
+    counts = [seeds[c] for c in columns if c in seeds]
+    if len(set(counts)) == 1:
+        return f" ({counts[0]} seed{'s' if counts[0] != 1 else ''})"
+    return " (seeds: " + " / ".join(str(seeds[c]) if c in seeds else "-" for c in columns) + ")"
 
 
 def _cells(tasks: tuple[str, ...], values: dict[str, float] | None) -> str:
@@ -114,17 +120,17 @@ def markdown(reports: Path) -> str:
         columns = part.points or part.tasks
         if path is not None and path.is_file():
             if part.points:  # one sweep point a column, on the part's task
-                rates, seeds = {}, 0
+                rates, seeds = {}, {}
                 for point in part.points:
                     by_task, n = _rates(path, f"{part.source[1]} ({point})")
                     if part.tasks[0] in by_task:
-                        rates[point], seeds = by_task[part.tasks[0]], max(seeds, n)
+                        rates[point], seeds[point] = by_task[part.tasks[0]], n[part.tasks[0]]
             else:
                 rates, seeds = _rates(path, part.source[1])
             if rates:
                 measured = _cells(columns, rates)
                 if part.source[0] != "results":
-                    measured += f" ({seeds} seed{'s' if seeds != 1 else ''})"
+                    measured += _seed_count(columns, seeds)
                 if part.paper:
                     gap = _cells(columns, {t: rates[t] - part.paper[t] for t in rates if t in part.paper})
             else:

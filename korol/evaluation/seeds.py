@@ -15,14 +15,15 @@ import statistics
 import subprocess
 import tarfile
 from collections.abc import Mapping, Sequence
+from typing import Any
 from dataclasses import dataclass
 from pathlib import Path
 
 from korol.errors import KorolError
 from korol.evaluation.report import collect
 
-__all__ = ["PAPER_TABLE_1", "SeedRow", "aggregate", "experiment_metrics", "fill_in", "markdown", "read_csv",
-           "write_csv"]
+__all__ = ["PAPER_TABLE_1", "SeedRow", "aggregate", "current_outputs", "experiment_metrics", "fill_in", "markdown",
+           "read_csv", "write_csv"]
 
 CSV_COLUMNS = ["task", "method", "mode", "distribution", "seed", "cases", "success_rate"]
 
@@ -77,13 +78,15 @@ def ran_in(folder: Path, methods: Sequence[str], closed_loop: Sequence[str]) -> 
 
 
 def aggregate(runs: Mapping[int, Path], tasks: Sequence[str], methods: Sequence[str],
-              closed_loop: Sequence[str] = ()) -> list[SeedRow]:
+              closed_loop: Sequence[str] = (), only: Mapping[int, Sequence[str]] | None = None) -> list[SeedRow]:
     """Return one row per (task, method, mode, distribution) over the seeds of ``runs``; a
     missing metrics file of a variant that the experiment ran is an error naming it (one it did
-    not run, by its own params, leaves its row without that seed)."""
+    not run, by its own params, leaves its row without that seed). ``only`` restricts a seed to
+    some of the tasks (a run part-way through)."""
     table: dict[tuple[str, str, str, str], SeedRow] = {}
     for seed, folder in sorted(runs.items()):
-        rows, missing = collect(Path(folder), tasks, *ran_in(Path(folder), methods, closed_loop))
+        seed_tasks = [t for t in tasks if t in (only or {}).get(seed, tasks)]
+        rows, missing = collect(Path(folder), seed_tasks, *ran_in(Path(folder), methods, closed_loop))
         if missing:
             raise KorolError(f"seed {seed}: missing metrics files (did its experiment finish?): "
                              + ", ".join(str(m) for m in missing[:3]) + (" ..." if len(missing) > 3 else ""))
@@ -125,6 +128,8 @@ def markdown(rows: Sequence[SeedRow], demos: int | None = None,
                     continue
                 lo, hi = min(row.rates.values()), max(row.rates.values())
                 cell = f"{_pct(row.mean)} ± {_pct(row.std)} [{_pct(lo)}-{_pct(hi)}]"
+                if sorted(row.rates) != seeds:  # a run that has not reached this task yet
+                    cell += f" seeds {','.join(map(str, sorted(row.rates)))}"
                 paper = PAPER_TABLE_1.get(method, {}).get(task)
                 if paper is not None and column is not None and mode == "open loop":
                     cell += f" (paper {paper[column]:g})"
@@ -182,6 +187,60 @@ def fill_in(rows: Sequence[SeedRow], recorded: Sequence[SeedRow], keep) -> list[
     for r in out.values():
         r.rates = dict(sorted(r.rates.items()))
     return list(out.values())
+
+
+def _md5(path: Path) -> str:
+    import hashlib
+
+    digest = hashlib.md5()
+    with path.open("rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _param(tree: Any, dotted: str) -> Any:
+    for part in dotted.split("."):
+        if not isinstance(tree, dict) or part not in tree:
+            return _ABSENT
+        tree = tree[part]
+    return tree
+
+
+_ABSENT = object()
+
+
+def current_outputs(root: Path) -> set[Path]:
+    """The output files of ``root``'s DVC pipeline (a copy of the repository that ran a profile
+    with ``dvc repro``) that their stage's lock entry vouches for: the file has the locked hash,
+    the stage's params in the lock equal ``root/params.yaml``'s, and each of its file deps has
+    its locked hash. A metrics file left from an earlier checkout (another seed, the default
+    profile's committed files) fails one of these; folder deps (code) are not hashed here."""
+    import yaml
+
+    root = Path(root)
+    params = yaml.safe_load((root / "params.yaml").read_text()) or {}
+    hashes: dict[Path, str | None] = {}
+
+    def same(path: str, md5: str) -> bool:
+        file = root / path
+        if file not in hashes:
+            hashes[file] = _md5(file) if file.is_file() else None
+        return hashes[file] == md5
+
+    current: set[Path] = set()
+    for lock in [root / "dvc.lock", *sorted((root / "pipelines").glob("*/dvc.lock"))]:
+        if not lock.is_file():
+            continue
+        for entry in ((yaml.safe_load(lock.read_text()) or {}).get("stages") or {}).values():
+            locked = (entry.get("params") or {}).get("params.yaml") or {}
+            if any(_param(params, key) != value for key, value in locked.items()):
+                continue
+            deps = [d for d in entry.get("deps") or () if not str(d.get("md5", "")).endswith(".dir")]
+            if all(same(d["path"], d["md5"]) for d in deps):
+                current |= {root / o["path"] for o in entry.get("outs") or ()
+                            if not str(o.get("md5", "")).endswith(".dir") and same(o["path"], o["md5"])}
+    return current
 
 
 def _git(repo: Path, *args: str) -> str:
