@@ -113,10 +113,10 @@ def _folder_runs(specs, prof, p) -> tuple[dict[int, Path], dict[int, list[str]]]
         if ran_seed != seed:
             raise KorolError(f"--run {spec}: {ran} has base.seed {ran_seed}, not {seed}; name the run's own seed")
         methods, closed = seeds.ran_in(folder, p.base.methods, p.base.closed_loop)
-        current = seeds.current_outputs(folder.parent)  # made by this run, by its dvc.lock
+        current = {c.resolve() for c in seeds.current_outputs(folder.parent)}  # made by this run, by its dvc.lock
         runs[seed] = folder
         tasks[seed] = [t for t in p.base.tasks if all(
-            (folder / t / f"{m}{suffix}.json").resolve() in {c.resolve() for c in current}
+            (folder / t / f"{m}{suffix}.json").resolve() in current
             for m in methods for suffix in ("", *(("_closed_loop",) if m in closed else ())))]
     return runs, tasks
 
