@@ -37,8 +37,8 @@ class RgbdRenderer:
         model.vis.quality.offsamples = 0  # read when the GL context is made: set it first
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, size)
         model.vis.global_.offheight = max(model.vis.global_.offheight, size)
+        _MADE[0] += 1  # before: a Renderer that fails part-way may have made its context
         self.renderer = mujoco.Renderer(model, height=size, width=size)
-        _MADE[0] += 1
         flags = self.renderer.scene.flags
         for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION,
                      mujoco.mjtRndFlag.mjRND_SKYBOX):
