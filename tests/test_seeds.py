@@ -70,6 +70,16 @@ def test_a_variant_an_experiment_did_not_run_leaves_its_seed_out(tmp_path: Path)
     runs = {s: tmp_path / str(s) / "metrics" for s in (0, 1)}
     rows = {r.method: r for r in aggregate(runs, ["door"], ["korol-reference", "ndp-gt"])}
     assert rows["korol-reference"].rates == {0: 0.5, 1: pytest.approx(0.6)} and rows["ndp-gt"].rates == {1: 0.3}
+    # seeds that ran door only (a first try with --set base.tasks=[door]): no tool row, no error
+    for seed, methods in ((0, ["korol-reference"]), (1, ["korol-reference", "ndp-gt"])):
+        (tmp_path / str(seed) / "params.yaml").write_text(yaml.safe_dump({"base": {"methods": methods,
+                                                                                   "tasks": ["door"]}}))
+    rows = aggregate(runs, ["door", "tool"], ["korol-reference", "ndp-gt"])
+    assert {(r.task, r.method): r.rates for r in rows}[("door", "ndp-gt")] == {1: 0.3}
+    (tmp_path / "0" / "params.yaml").write_text(yaml.safe_dump({"base": {"methods": ["korol-reference"]}}))
+    with pytest.raises(KorolError, match="seed 0: missing metrics files .*tool"):  # seed 0 ran every task
+        aggregate(runs, ["door", "tool"], ["korol-reference", "ndp-gt"])
+    (tmp_path / "1" / "params.yaml").write_text(yaml.safe_dump({"base": {"methods": ["korol-reference", "ndp-gt"]}}))
     (tmp_path / "1" / "metrics" / "door" / "ndp-gt.json").unlink()
     with pytest.raises(KorolError, match="seed 1: missing metrics files .*ndp-gt.json"):
         aggregate(runs, ["door"], ["korol-reference", "ndp-gt"])

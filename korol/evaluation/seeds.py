@@ -77,6 +77,19 @@ def ran_in(folder: Path, methods: Sequence[str], closed_loop: Sequence[str]) -> 
     return [m for m in methods if m in ran], [m for m in closed_loop if m in ran_closed]
 
 
+def ran_tasks(folder: Path, tasks: Sequence[str]) -> list[str]:
+    """The ``tasks`` an experiment ran, by its own ``params.yaml`` beside ``metrics/`` (a first
+    try of a profile on fewer tasks: ``korol-stage profile --set base.tasks=[door]``); all of
+    them when that file, or its list, is not there."""
+    import yaml
+
+    params = Path(folder).parent / "params.yaml"
+    if not params.is_file():
+        return list(tasks)
+    ran = set(((yaml.safe_load(params.read_text()) or {}).get("base") or {}).get("tasks", tasks))
+    return [t for t in tasks if t in ran]
+
+
 def aggregate(runs: Mapping[int, Path], tasks: Sequence[str], methods: Sequence[str],
               closed_loop: Sequence[str] = (), only: Mapping[int, Sequence[str]] | None = None) -> list[SeedRow]:
     """Return one row per (task, method, mode, distribution) over the seeds of ``runs``; a
@@ -85,7 +98,7 @@ def aggregate(runs: Mapping[int, Path], tasks: Sequence[str], methods: Sequence[
     some of the tasks (a run part-way through)."""
     table: dict[tuple[str, str, str, str], SeedRow] = {}
     for seed, folder in sorted(runs.items()):
-        seed_tasks = [t for t in tasks if t in (only or {}).get(seed, tasks)]
+        seed_tasks = [t for t in ran_tasks(Path(folder), tasks) if t in (only or {}).get(seed, tasks)]
         rows, missing = collect(Path(folder), seed_tasks, *ran_in(Path(folder), methods, closed_loop))
         if missing:
             raise KorolError(f"seed {seed}: missing metrics files (did its experiment finish?): "
