@@ -87,10 +87,10 @@ def _rewrite_blocks(path: Path, results: str, reports: Path) -> None:
     path.write_text(text)
 
 
-def _folder_runs(specs, prof, p) -> tuple[dict[int, Path], dict[int, list[str]]]:
-    """``{seed: metrics folder}`` of ``--run SEED=FOLDER`` and ``{seed: its tasks}``: those whose
-    every variant (by the run's own params.yaml) has a metrics file that the run's dvc.lock says
-    this run made (``seeds.current_outputs``), not one left from an earlier checkout."""
+def _folder_runs(specs, prof, p) -> tuple[dict[int, Path], dict[int, dict[str, list[str]]]]:
+    """``{seed: metrics folder}`` of ``--run SEED=FOLDER`` and ``{seed: {task: variants}}``: the
+    variants (of those the run's own params.yaml names) whose metrics files the run's dvc.lock
+    says this run made (``seeds.current_outputs``), not ones left from an earlier checkout."""
     import yaml
 
     from korol.errors import KorolError
@@ -115,10 +115,18 @@ def _folder_runs(specs, prof, p) -> tuple[dict[int, Path], dict[int, list[str]]]
         methods, closed = seeds.ran_in(folder, p.base.methods, p.base.closed_loop)
         current = {c.resolve() for c in seeds.current_outputs(folder.parent)}  # made by this run, by its dvc.lock
         runs[seed] = folder
-        tasks[seed] = [t for t in p.base.tasks if all(
-            (folder / t / f"{m}{suffix}.json").resolve() in current
-            for m in methods for suffix in ("", *(("_closed_loop",) if m in closed else ())))]
+        done = {t: [m for m in methods if all((folder / t / f"{m}{suffix}.json").resolve() in current
+                                              for suffix in ("", *(("_closed_loop",) if m in closed else ())))]
+                for t in seeds.ran_tasks(folder, p.base.tasks)}
+        tasks[seed] = {t: done_t for t, done_t in done.items() if done_t}
     return runs, tasks
+
+
+def _unfinished(done: dict[str, list[str]], folder: Path, p) -> bool:
+    from korol.evaluation import seeds
+
+    methods, _ = seeds.ran_in(folder, p.base.methods, p.base.closed_loop)
+    return any(set(done.get(t, ())) != set(methods) for t in seeds.ran_tasks(folder, p.base.tasks))
 
 
 def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] = (),
@@ -159,7 +167,8 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
 
     def keep(row, seed: int) -> bool:
         name = prof.experiment_name(seed, point_of(row))
-        not_here = name not in found or (seed in folders and row.task not in folder_tasks[seed])
+        not_here = name not in found or (seed in folders and row.method.split(" (")[0] not in
+                                          folder_tasks[seed].get(row.task, ()))
         return (seed in prof.seeds and not_here and row.task in p.base.tasks
                 and row.method.split(" (")[0] in (*p.base.methods, *p.base.closed_loop, "expert"))
 
@@ -183,8 +192,9 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
             + (f"; variants no experiment ran yet: {', '.join(unrun)}" if unrun else "")
             + (f"; {len(kept)} of them from the committed {recorded_csv} (their experiments are not in this "
                "repository)" if kept else "")
-            + "".join(f"; seed {seed} ({folders[seed]}) has reached {', '.join(t) or 'none'} of the "
-                      f"{len(p.base.tasks)} tasks" for seed, t in folder_tasks.items() if len(t) < len(p.base.tasks))
+            + "".join(f"; seed {seed} ({folders[seed]}) has finished "
+                      + ("; ".join(f"{t}: {', '.join(v)}" for t, v in done.items()) or "nothing yet")
+                      for seed, done in folder_tasks.items() if _unfinished(done, folders[seed], p))
             + f"\n\n{prof.description}\n\n" + seeds.markdown(rows, demos, paper_rows))
     out.mkdir(parents=True, exist_ok=True)
     atomic.write_text(out / f"{prof.name}.md", text)

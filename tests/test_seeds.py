@@ -220,9 +220,9 @@ def _lock_for(root: Path, files: list[str]) -> None:
 
 
 def test_a_run_folder_of_a_seed_adds_the_tasks_it_has_finished(repo: Path, tmp_path: Path) -> None:
-    """``report --profile --run 1=FOLDER``: seed 1's run (a dvc repro in a copy) has finished door,
-    and its tool files are stale (no lock entry): door's cells average seeds 0 and 1, tool's keep
-    the committed seed 0 and say so; bad --run values are one-line errors."""
+    """``report --profile --run 1=FOLDER``: seed 1's run (a dvc repro in a copy) has evaluated door
+    and tool's kodex, and its other tool files are stale (no lock entry): those cells average
+    seeds 0 and 1, the rest keep the committed seed 0 and say so; bad --run values are one-line errors."""
     import yaml
     from typer.testing import CliRunner
 
@@ -242,7 +242,7 @@ def test_a_run_folder_of_a_seed_adds_the_tasks_it_has_finished(repo: Path, tmp_p
     for task in ("door", "tool"):
         for m in methods:
             _metrics(run / "metrics", task, m, {"paper": 0.5, "env": 0.25})
-    _lock_for(run, [f"metrics/door/{m}.json" for m in methods])
+    _lock_for(run, [f"metrics/door/{m}.json" for m in methods] + ["metrics/tool/kodex.json"])
 
     def report(*extra: str):
         cwd = os.getcwd()
@@ -259,8 +259,10 @@ def test_a_run_folder_of_a_seed_adds_the_tasks_it_has_finished(repo: Path, tmp_p
     door = rows[("door", "korol-reference", "paper")]
     assert door.rates == {0: seed0[("door", "korol-reference", "paper")].rates[0], 1: 0.5}
     assert rows[("tool", "korol-reference", "paper")].rates == seed0[("tool", "korol-reference", "paper")].rates
+    assert rows[("tool", "kodex", "paper")].rates == {**seed0[("tool", "kodex", "paper")].rates, 1: 0.5}
     text = (tmp_path / "reports" / "paper-10.md").read_text()
-    assert "has reached door of the 4 tasks" in text and " seeds 0 (paper 94.3)" in text
+    assert "has finished door: kodex, korol-reference, mean-plan, nearest-demo; tool: kodex" in text
+    assert " seeds 0 (paper 94.3)" in text  # tool's korol-reference: seed 1 has not evaluated it
     for bad, message in ((f"one={run / 'metrics'}", "expected SEED=FOLDER"), (f"7={run / 'metrics'}", "not one of"),
                          (f"2={run / 'metrics'}", "has base.seed 1, not 2"),
                          (f"1={tmp_path / 'none'}", "expected a metrics folder")):

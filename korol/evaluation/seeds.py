@@ -91,23 +91,29 @@ def ran_tasks(folder: Path, tasks: Sequence[str]) -> list[str]:
 
 
 def aggregate(runs: Mapping[int, Path], tasks: Sequence[str], methods: Sequence[str],
-              closed_loop: Sequence[str] = (), only: Mapping[int, Sequence[str]] | None = None) -> list[SeedRow]:
+              closed_loop: Sequence[str] = (),
+              only: Mapping[int, Mapping[str, Sequence[str]]] | None = None) -> list[SeedRow]:
     """Return one row per (task, method, mode, distribution) over the seeds of ``runs``; a
     missing metrics file of a variant that the experiment ran is an error naming it (one it did
     not run, by its own params, leaves its row without that seed). ``only`` restricts a seed to
-    some of the tasks (a run part-way through)."""
+    ``{task: variants}`` (a run part-way through)."""
+    only = only or {}
     table: dict[tuple[str, str, str, str], SeedRow] = {}
     for seed, folder in sorted(runs.items()):
-        seed_tasks = [t for t in ran_tasks(Path(folder), tasks) if t in (only or {}).get(seed, tasks)]
-        rows, missing = collect(Path(folder), seed_tasks, *ran_in(Path(folder), methods, closed_loop))
-        if missing:
-            raise KorolError(f"seed {seed}: missing metrics files (did its experiment finish?): "
-                             + ", ".join(str(m) for m in missing[:3]) + (" ..." if len(missing) > 3 else ""))
-        for r in rows:
-            for dist, s in r.by_distribution.items():
-                key = (r.task, r.method, r.mode, dist)
-                row = table.setdefault(key, SeedRow(r.task, r.method, r.mode, dist, {}, s.get("cases")))
-                row.rates[seed] = float(s["success_rate"])
+        ran, ran_closed = ran_in(Path(folder), methods, closed_loop)
+        for task in ran_tasks(Path(folder), tasks):
+            if seed in only and task not in only[seed]:
+                continue
+            variants = [m for m in ran if seed not in only or m in only[seed][task]]
+            rows, missing = collect(Path(folder), [task], variants, [m for m in ran_closed if m in variants])
+            if missing:
+                raise KorolError(f"seed {seed}: missing metrics files (did its experiment finish?): "
+                                 + ", ".join(str(m) for m in missing[:3]) + (" ..." if len(missing) > 3 else ""))
+            for r in rows:
+                for dist, s in r.by_distribution.items():
+                    key = (r.task, r.method, r.mode, dist)
+                    row = table.setdefault(key, SeedRow(r.task, r.method, r.mode, dist, {}, s.get("cases")))
+                    row.rates[seed] = float(s["success_rate"])
     return list(table.values())
 
 
