@@ -180,7 +180,7 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
     swept = prof.sweep_key.split(".")[1] if prof.sweep_key and prof.sweep_key.startswith("methods.") else None
     paper_rows = prof.paper_rows(swept, p.base.tasks[0]) if swept else {}
     if not rows:
-        raise KorolError(f"{path}: no results to tabulate yet (none of its runs has finished a task); "
+        raise KorolError(f"{path}: no results to tabulate yet (none of its runs has finished an evaluation); "
                          f"nothing written to {out}")
     if not found and not kept:
         raise KorolError(f"{path}: none of its experiments has run here (dvc exp list; korol-stage profile {path} --run)")
