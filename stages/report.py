@@ -192,7 +192,7 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
             + (f"; variants no experiment ran yet: {', '.join(unrun)}" if unrun else "")
             + (f"; {len(kept)} of them from the committed {recorded_csv} (their experiments are not in this "
                "repository)" if kept else "")
-            + "".join(f"; seed {seed} ({folders[seed]}) has finished "
+            + "".join(f"; seed {seed} (a --run folder) has finished "
                       + ("; ".join(f"{t}: {', '.join(v)}" for t, v in done.items()) or "nothing yet")
                       for seed, done in folder_tasks.items() if _unfinished(done, folders[seed], p))
             + f"\n\n{prof.description}\n\n" + seeds.markdown(rows, demos, paper_rows))

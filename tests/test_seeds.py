@@ -232,9 +232,11 @@ def test_a_run_folder_of_a_seed_adds_the_tasks_it_has_finished(repo: Path, tmp_p
     shutil.copytree(repo / "profiles", tmp_path / "profiles")
     shutil.copy(repo / "params.yaml", tmp_path / "params.yaml")
     (tmp_path / "reports").mkdir()
-    shutil.copy(repo / "reports" / "paper-10.csv", tmp_path / "reports" / "paper-10.csv")
-    seed0 = {(r.task, r.method, r.distribution): r for r in read_csv(tmp_path / "reports" / "paper-10.csv")}
-    assert set(next(iter(seed0.values())).rates) == {0}, "the committed paper-10 has more seeds: update this test"
+    committed = [r for r in read_csv(repo / "reports" / "paper-10.csv") if 0 in r.rates]
+    for r in committed:  # the committed seed 0 alone
+        r.rates = {0: r.rates[0]}
+    write_csv(committed, tmp_path / "reports" / "paper-10.csv")
+    seed0 = {(r.task, r.method, r.distribution): r for r in committed}
     run = tmp_path / "seed1"
     methods = ["kodex", "korol-reference", "mean-plan", "nearest-demo"]
     (run / "params.yaml").parent.mkdir()
