@@ -41,6 +41,26 @@ def _seed_folder(tmp: Path, seed: int, name: str | None = None) -> Path:
     return folder
 
 
+def _dvc_repo(root: Path, seed: int):
+    """A git + DVC repository at ``root`` with one evaluate stage (``WRITER``) that depends on
+    ``base.seed``; returns a function that runs a command there."""
+    env = {**os.environ, "GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t", "GIT_COMMITTER_NAME": "t",
+           "GIT_COMMITTER_EMAIL": "t@t", "DVC_NO_ANALYTICS": "1"}
+
+    def run(*cmd: str) -> None:
+        cmd = (sys.executable, "-m", *cmd) if cmd[0] == "dvc" else cmd
+        subprocess.run(cmd, cwd=root, env=env, check=True, capture_output=True)
+
+    run("git", "init", "-q")
+    run("dvc", "init", "-q")
+    (root / "params.yaml").write_text(f"base:\n  seed: {seed}\n")
+    (root / "write.py").write_text(WRITER)
+    (root / "dvc.yaml").write_text("stages:\n  evaluate:\n    cmd: python write.py\n    deps: [write.py]\n"
+                                   "    params: [base.seed]\n    metrics:\n      - metrics/door/korol.json:\n"
+                                   "          cache: false\n")
+    return run
+
+
 def test_mean_and_spread_over_seeds(tmp_path: Path) -> None:
     rates = {0: (0.9, 0.5), 1: (0.8, 0.7), 2: (1.0, 0.6)}
     runs = {}
@@ -94,24 +114,11 @@ def test_swept_rows_carry_the_papers_value_of_their_point(tmp_path: Path) -> Non
 
 
 def test_metrics_come_out_of_real_dvc_experiments(tmp_path: Path) -> None:
-    env = {**os.environ, "GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t", "GIT_COMMITTER_NAME": "t",
-           "GIT_COMMITTER_EMAIL": "t@t", "DVC_NO_ANALYTICS": "1"}
-    dvc = [sys.executable, "-m", "dvc"]
-
-    def run(*cmd: str) -> None:
-        subprocess.run(cmd, cwd=tmp_path, env=env, check=True, capture_output=True)
-
-    run("git", "init", "-q")
-    run(*dvc, "init", "-q")
-    (tmp_path / "params.yaml").write_text("base:\n  seed: 0\n")
-    (tmp_path / "write.py").write_text(WRITER)
-    (tmp_path / "dvc.yaml").write_text("stages:\n  evaluate:\n    cmd: python write.py\n    deps: [write.py]\n"
-                                       "    params: [base.seed]\n    metrics:\n      - metrics/door/korol.json:\n"
-                                       "          cache: false\n")
+    run = _dvc_repo(tmp_path, seed=0)
     run("git", "add", "-A")
     run("git", "commit", "-qm", "init")
     for seed in (0, 1):
-        run(*dvc, "exp", "run", "-n", f"p-seed{seed}", "-S", f"base.seed={seed}")
+        run("dvc", "exp", "run", "-n", f"p-seed{seed}", "-S", f"base.seed={seed}")
     runs = experiment_metrics(tmp_path, {0: "p-seed0", 1: "p-seed1"}, tmp_path / "out")
     rows = aggregate(runs, ["door"], ["korol"])
     assert rows[0].rates == {0: pytest.approx(0.1), 1: pytest.approx(0.2)}
@@ -183,21 +190,9 @@ def test_a_regenerated_profile_report_keeps_the_committed_seeds_whose_experiment
 def test_current_outputs_are_the_files_a_real_dvc_repro_made_for_these_params(tmp_path: Path) -> None:
     """A metrics file counts as the run's when the run's dvc.lock vouches for it: made by
     ``dvc repro`` with these params; a file left by hand, or one whose params changed since, does not."""
-    env = {**os.environ, "DVC_NO_ANALYTICS": "1"}
-    dvc = [sys.executable, "-m", "dvc"]
-
-    def run(*cmd: str) -> None:
-        subprocess.run(cmd, cwd=tmp_path, env=env, check=True, capture_output=True)
-
-    run("git", "init", "-q")
-    run(*dvc, "init", "-q")
-    (tmp_path / "params.yaml").write_text("base:\n  seed: 1\n")
-    (tmp_path / "write.py").write_text(WRITER)
-    (tmp_path / "dvc.yaml").write_text("stages:\n  evaluate:\n    cmd: python write.py\n    deps: [write.py]\n"
-                                       "    params: [base.seed]\n    metrics:\n      - metrics/door/korol.json:\n"
-                                       "          cache: false\n")
+    run = _dvc_repo(tmp_path, seed=1)
     _metrics(tmp_path / "metrics", "tool", "korol", {"paper": 0.9})  # left from another checkout
-    run(*dvc, "repro", "-q")
+    run("dvc", "repro", "-q")
     door, tool = tmp_path / "metrics/door/korol.json", tmp_path / "metrics/tool/korol.json"
     assert door in current_outputs(tmp_path) and tool not in current_outputs(tmp_path)
     (tmp_path / "params.yaml").write_text("base:\n  seed: 2\n")  # not reproduced since
