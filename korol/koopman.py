@@ -185,7 +185,7 @@ def fit_operator(
     z_t: Any,
     z_next: Any | None = None,
     ridge: float = 0.0,
-    rcond: float = 1e-15,
+    rcond: float | None = None,
     return_info: bool = False,
 ) -> np.ndarray | tuple[np.ndarray, FitInfo]:
     """Return the least-squares Koopman operator K ``(p, p)`` with ``z_next ~= K z_t``.
@@ -200,6 +200,13 @@ def fit_operator(
     (the reference's fit; ``ridge=0`` reproduces it). A rank-deficient G is fine: the
     pseudo-inverse gives the minimum-norm solution, and ``FitInfo`` reports the condition number
     and rank. With ``return_info=True`` returns ``(K, FitInfo)``.
+
+    The pseudo-inverse drops the singular values below ``rcond`` times the largest; ``None`` is
+    ``scipy.linalg.pinv``'s default, ``p * eps`` (float64), which the reference calls (its
+    ``train_koopman``, Korol/utils/Koopman_evaluation.py, and Koopman_gt_operator_training.py:
+    "do not use np.linalg.pinv"). NumPy's default, 1e-15, keeps about p times more of G's
+    near-null directions: with ridge 0 at 10 demos that made KOROL-reference's K unstable on
+    tool (spectral radius 1.24, plan error 0.88 rad, 26% success against 100% with this cutoff).
     """
     if ridge < 0:
         raise ValueError(f"fit_operator: ridge must be >= 0, got {ridge}")
@@ -224,7 +231,8 @@ def fit_operator(
     G_reg = G + ridge * np.eye(p) if ridge > 0 else G
     # G is symmetric PSD: its SVD gives both the pseudo-inverse and the condition number.
     u, s, vt = np.linalg.svd(G_reg, hermitian=True)
-    keep = s > rcond * s[0] if s[0] > 0 else np.zeros_like(s, dtype=bool)
+    cutoff = p * np.finfo(np.float64).eps if rcond is None else rcond
+    keep = s > cutoff * s[0] if s[0] > 0 else np.zeros_like(s, dtype=bool)
     s_inv = np.where(keep, 1.0 / np.where(keep, s, 1.0), 0.0)
     K = (A @ vt.T) * s_inv @ u.T
     if not return_info:

@@ -134,6 +134,27 @@ def test_fit_agrees_with_numpy_lstsq_on_random_data() -> None:
     np.testing.assert_allclose(K, K_ls, atol=1e-8)
 
 
+def test_the_pseudo_inverse_cuts_where_scipy_linalg_pinv_does_as_the_reference() -> None:
+    """The reference fits K = A scipy.linalg.pinv(G) (and says not to use np.linalg.pinv): G's
+    singular values below p * eps of the largest are dropped. Data whose G has singular values
+    between NumPy's cutoff (1e-15) and SciPy's (p * eps, 2.2e-14 at p = 100) tell the two apart."""
+    import scipy.linalg
+
+    rng = np.random.default_rng(11)
+    p = 100
+    basis = np.linalg.qr(rng.normal(size=(p, p)))[0]
+    sigma = np.concatenate([np.logspace(0, -6, 90), np.full(10, 5e-15)])  # G's singular values
+    z_t = np.sqrt(sigma)[:, None] * basis.T  # z_t^T z_t = basis diag(sigma) basis^T
+    z_next = rng.normal(size=(p, p))
+    A, G = z_next.T @ z_t, z_t.T @ z_t
+    K = fit_operator(z_t, z_next)
+    np.testing.assert_allclose(K, A @ scipy.linalg.pinv(G), rtol=1e-6, atol=1e-9)
+    numpy_default = A @ np.linalg.pinv(G)  # what korol computed before 2026-12-17
+    assert np.abs(K - numpy_default).max() > 1e-3
+    assert fit_operator(z_t, z_next, return_info=True)[1].rank == 90  # the 10 near-null directions dropped
+    assert fit_operator(z_t, z_next, rcond=1e-15, return_info=True)[1].rank == 100  # NumPy's cutoff keeps them
+
+
 def test_trajectories_pairs_blocks_and_generators_give_the_same_fit() -> None:
     rng = np.random.default_rng(5)
     trajs = [rng.normal(size=(int(rng.integers(5, 15)), 6)) for _ in range(8)]
