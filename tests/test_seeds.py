@@ -227,13 +227,14 @@ def test_a_run_folder_of_a_seed_adds_the_tasks_it_has_finished(repo: Path, tmp_p
     shutil.copytree(repo / "profiles", tmp_path / "profiles")
     shutil.copy(repo / "params.yaml", tmp_path / "params.yaml")
     (tmp_path / "reports").mkdir()
-    committed = [r for r in read_csv(repo / "reports" / "paper-10.csv") if 0 in r.rates]
-    for r in committed:  # the committed seed 0 alone
-        r.rates = {0: r.rates[0]}
+    methods = ["kodex", "korol-reference", "mean-plan", "nearest-demo"]
+    modes = {"mean-plan": "reference", "nearest-demo": "reference"}
+    committed = [SeedRow(t, m, modes.get(m, "open loop"), d, {0: 0.1 + 0.05 * i}, 200)  # seed 0, as committed
+                 for i, (t, m, d) in enumerate((t, m, d) for t in ("door", "tool") for m in methods
+                                               for d in ("paper", "env"))]
     write_csv(committed, tmp_path / "reports" / "paper-10.csv")
     seed0 = {(r.task, r.method, r.distribution): r for r in committed}
     run = tmp_path / "seed1"
-    methods = ["kodex", "korol-reference", "mean-plan", "nearest-demo"]
     (run / "params.yaml").parent.mkdir()
     (run / "params.yaml").write_text(yaml.safe_dump({"base": {"seed": 1, "methods": methods}}))
     for task in ("door", "tool"):
