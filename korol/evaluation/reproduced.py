@@ -61,7 +61,7 @@ PARTS: tuple[Part, ...] = (
     Part("Table 1, 10 demos: BC w GT, BC, NDP and Diffusion Policy on images", ADROIT, None, None,
          "not run yet: paper-10 leaves BC out, and the image variants have no CPU scale"),
     Part("Table 1, 200 demos: KOROL", ("door", "tool"), {t: _t1("korol", 1)[t] for t in ("door", "tool")},
-         ("paper-200", "korol-reference"), "profile paper-200: the reference schedule at 64 px (training: door about 4 h here, tool 1 h)"),
+         ("paper-200", "korol-reference"), "profile paper-200: the reference schedule at 64 px (training: door about 3 h here, tool 1 h)"),
     Part("Table 1, 200 demos: KODex", ("door", "tool"), {t: _t1("kodex", 1)[t] for t in ("door", "tool")},
          ("paper-200", "kodex"), "profile paper-200"),
     Part("Table 1, 200 demos: every row, every task", ADROIT, _t1("korol", 1), None,
