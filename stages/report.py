@@ -87,18 +87,17 @@ def _rewrite_blocks(path: Path, results: str, reports: Path) -> None:
     path.write_text(text)
 
 
-def _folder_runs(specs, prof, p) -> tuple[dict[int, Path], dict[int, dict[str, list[str]]]]:
-    """``{seed: metrics folder}`` of ``--run SEED=FOLDER`` and ``{seed: {task: variants}}``: the
+def _folder_runs(specs, prof, p) -> tuple[dict[int, Path], dict[int, dict[str, list[str]]], set[int]]:
+    """``{seed: metrics folder}`` of ``--run SEED=FOLDER``, ``{seed: {task: variants}}``: the
     variants (of those the run's own params.yaml names) whose metrics files the run's dvc.lock
-    says this run made (``seeds.current_outputs``), not ones left from an earlier checkout."""
-    import yaml
-
+    says this run made (``seeds.current_outputs``), not ones left from an earlier checkout, and
+    the seeds whose run has not evaluated all of its own."""
     from korol.errors import KorolError
     from korol.evaluation import seeds
 
     if prof.sweep_key:
         raise KorolError(f"--run: profile {prof.name} sweeps {prof.sweep_key}; give its runs as DVC experiments")
-    runs, tasks = {}, {}
+    runs, tasks, unfinished = {}, {}, set()
     for spec in specs:
         seed, sep, folder = spec.partition("=")
         if not sep or not seed.isdigit() or not folder:
@@ -106,27 +105,27 @@ def _folder_runs(specs, prof, p) -> tuple[dict[int, Path], dict[int, dict[str, l
         seed, folder = int(seed), Path(folder)
         if seed not in prof.seeds:
             raise KorolError(f"--run {spec}: seed {seed} is not one of the profile's seeds {list(prof.seeds)}")
-        ran = folder.parent / "params.yaml"
-        if not folder.is_dir() or not ran.is_file():
+        base = seeds.run_base(folder) if folder.is_dir() else None
+        if base is None:
             raise KorolError(f"--run {spec}: expected a metrics folder with the params.yaml it ran beside it")
-        ran_seed = ((yaml.safe_load(ran.read_text()) or {}).get("base") or {}).get("seed")
-        if ran_seed != seed:
-            raise KorolError(f"--run {spec}: {ran} has base.seed {ran_seed}, not {seed}; name the run's own seed")
+        if base.get("seed") != seed:
+            raise KorolError(f"--run {spec}: {folder.parent / 'params.yaml'} has base.seed {base.get('seed')}, "
+                             f"not {seed}; name the run's own seed")
         methods, closed = seeds.ran_in(folder, p.base.methods, p.base.closed_loop)
-        current = {c.resolve() for c in seeds.current_outputs(folder.parent)}  # made by this run, by its dvc.lock
+        current = {c.resolve() for c in seeds.current_outputs(folder.parent)}  # by its dvc.lock
         runs[seed] = folder
         done = {t: [m for m in methods if all((folder / t / f"{m}{suffix}.json").resolve() in current
                                               for suffix in ("", *(("_closed_loop",) if m in closed else ())))]
                 for t in seeds.ran_tasks(folder, p.base.tasks)}
         tasks[seed] = {t: done_t for t, done_t in done.items() if done_t}
-    return runs, tasks
+        if any(len(done_t) < len(methods) for done_t in done.values()):
+            unfinished.add(seed)
+    return runs, tasks, unfinished
 
 
-def _unfinished(done: dict[str, list[str]], folder: Path, p) -> bool:
-    from korol.evaluation import seeds
-
-    methods, _ = seeds.ran_in(folder, p.base.methods, p.base.closed_loop)
-    return any(set(done.get(t, ())) != set(methods) for t in seeds.ran_tasks(folder, p.base.tasks))
+def _variant(label: str) -> str:
+    """The variant of a report row's method label (``korol-reference (refit_every=1)``: a swept one)."""
+    return label.split(" (")[0]
 
 
 def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] = (),
@@ -143,7 +142,7 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
     p = load_params(params, prof.overrides)
     demos = p.generate_demos.num_demos - round(p.build_dataset.val_fraction * p.generate_demos.num_demos)
     rows, found = [], set()
-    folders, folder_tasks = _folder_runs(run_specs, prof, p) if run_specs else ({}, {})
+    folders, folder_tasks, unfinished = _folder_runs(run_specs, prof, p) if run_specs else ({}, {}, set())
     with tempfile.TemporaryDirectory() as tmp:
         for point, _ in prof.points():
             names = {seed: name for p_, seed, name, _ in prof.runs() if p_ == point}
@@ -167,10 +166,10 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
 
     def keep(row, seed: int) -> bool:
         name = prof.experiment_name(seed, point_of(row))
-        not_here = name not in found or (seed in folders and row.method.split(" (")[0] not in
+        not_here = name not in found or (seed in folders and _variant(row.method) not in
                                           folder_tasks[seed].get(row.task, ()))
         return (seed in prof.seeds and not_here and row.task in p.base.tasks
-                and row.method.split(" (")[0] in (*p.base.methods, *p.base.closed_loop, "expert"))
+                and _variant(row.method) in (*p.base.methods, *p.base.closed_loop, "expert"))
 
     kept = set()
     if recorded_csv.is_file():
@@ -185,7 +184,7 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
     if not found and not kept:
         raise KorolError(f"{path}: none of its experiments has run here (dvc exp list; korol-stage profile {path} --run)")
     absent = [name for _, _, name, _ in prof.runs() if name not in found | kept]
-    reported = {r.method.split(" (")[0] for r in rows}
+    reported = {_variant(r.method) for r in rows}
     unrun = [m for m in p.base.methods if m not in reported]  # added to the profile after its runs
     text = (f"### Profile {prof.name}: {demos} training demos, {len(found | kept)} runs"
             + (f" (not run yet: {', '.join(absent)})" if absent else "")
@@ -194,10 +193,9 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
                "repository)" if kept else "")
             + "".join(f"; seed {seed} (a --run folder) has finished "
                       + ("; ".join(f"{t}: {', '.join(v)}" for t, v in done.items()) or "nothing yet")
-                      for seed, done in folder_tasks.items() if _unfinished(done, folders[seed], p))
+                      for seed, done in folder_tasks.items() if seed in unfinished)
             + f"\n\n{prof.description}\n\n" + seeds.markdown(rows, demos, paper_rows))
-    out.mkdir(parents=True, exist_ok=True)
-    atomic.write_text(out / f"{prof.name}.md", text)
+    atomic.write_text(out / f"{prof.name}.md", text)  # makes the folder
     seeds.write_csv(rows, out / f"{prof.name}.csv")
     typer.echo(f"{prof.name}: {len(rows)} rows from {len(found)} experiments"
                + (f" and {len(kept)} kept from {recorded_csv}" if kept else "")

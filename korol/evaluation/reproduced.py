@@ -46,8 +46,8 @@ class Part:
 M_POINTS = tuple(f"refit_every={m}" for m in (1, 10, 20, 50, 100, 0))
 
 
-def _t1(variant: str, column: int) -> dict[str, float]:
-    return {t: v[column] for t, v in PAPER_TABLE_1[variant].items()}
+def _t1(variant: str, column: int, tasks: tuple[str, ...] = ADROIT) -> dict[str, float]:
+    return {t: v[column] for t, v in PAPER_TABLE_1[variant].items() if t in tasks}
 
 
 PARTS: tuple[Part, ...] = (
@@ -60,9 +60,9 @@ PARTS: tuple[Part, ...] = (
          "profile paper-10; Diffusion Policy at its CPU scale"),
     Part("Table 1, 10 demos: BC w GT, BC, NDP and Diffusion Policy on images", ADROIT, None, None,
          "not run yet: paper-10 leaves BC out, and the image variants have no CPU scale"),
-    Part("Table 1, 200 demos: KOROL", ("door", "tool"), {t: _t1("korol", 1)[t] for t in ("door", "tool")},
+    Part("Table 1, 200 demos: KOROL", ("door", "tool"), _t1("korol", 1, ("door", "tool")),
          ("paper-200", "korol-reference"), "profile paper-200: the reference schedule at 64 px (training: door about 3 h here, tool 1 h)"),
-    Part("Table 1, 200 demos: KODex", ("door", "tool"), {t: _t1("kodex", 1)[t] for t in ("door", "tool")},
+    Part("Table 1, 200 demos: KODex", ("door", "tool"), _t1("kodex", 1, ("door", "tool")),
          ("paper-200", "kodex"), "profile paper-200"),
     Part("Table 1, 200 demos: every row, every task", ADROIT, _t1("korol", 1), None,
          "not run here (profile paper: 256 px, 200 demos, a GPU machine)"),

@@ -15,9 +15,9 @@ import statistics
 import subprocess
 import tarfile
 from collections.abc import Mapping, Sequence
-from typing import Any
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from korol.errors import KorolError
 from korol.evaluation.report import collect
@@ -62,16 +62,22 @@ class SeedRow:
         return statistics.stdev(self.rates.values()) if len(self.rates) > 1 else 0.0
 
 
-def ran_in(folder: Path, methods: Sequence[str], closed_loop: Sequence[str]) -> tuple[list[str], list[str]]:
-    """Return the variants of ``methods`` and ``closed_loop`` that an experiment ran, by its own
-    ``params.yaml`` beside its ``metrics/`` (a profile may have gained variants since it ran);
-    all of them when that file, or its list, is not there."""
+def run_base(folder: Path) -> dict[str, Any] | None:
+    """The ``base`` section of the ``params.yaml`` an experiment ran, beside its ``metrics/``
+    folder; None when that file is not there."""
     import yaml
 
     params = Path(folder).parent / "params.yaml"
     if not params.is_file():
-        return list(methods), list(closed_loop)
-    base = (yaml.safe_load(params.read_text()) or {}).get("base") or {}
+        return None
+    return (yaml.safe_load(params.read_text()) or {}).get("base") or {}
+
+
+def ran_in(folder: Path, methods: Sequence[str], closed_loop: Sequence[str]) -> tuple[list[str], list[str]]:
+    """Return the variants of ``methods`` and ``closed_loop`` that an experiment ran, by its own
+    ``params.yaml`` beside its ``metrics/`` (a profile may have gained variants since it ran);
+    all of them when that file, or its list, is not there."""
+    base = run_base(folder) or {}
     ran = set(base.get("methods", methods))
     ran_closed = set(base.get("closed_loop", closed_loop))
     return [m for m in methods if m in ran], [m for m in closed_loop if m in ran_closed]
@@ -81,12 +87,7 @@ def ran_tasks(folder: Path, tasks: Sequence[str]) -> list[str]:
     """The ``tasks`` an experiment ran, by its own ``params.yaml`` beside ``metrics/`` (a first
     try of a profile on fewer tasks: ``korol-stage profile --set base.tasks=[door]``); all of
     them when that file, or its list, is not there."""
-    import yaml
-
-    params = Path(folder).parent / "params.yaml"
-    if not params.is_file():
-        return list(tasks)
-    ran = set(((yaml.safe_load(params.read_text()) or {}).get("base") or {}).get("tasks", tasks))
+    ran = set((run_base(folder) or {}).get("tasks", tasks))
     return [t for t in tasks if t in ran]
 
 
@@ -161,16 +162,11 @@ def markdown(rows: Sequence[SeedRow], demos: int | None = None,
 
 
 def write_csv(rows: Sequence[SeedRow], path: Path) -> None:
-    """Long form: one line per task, method, mode, distribution and seed."""
-    from korol.atomic import atomic_file
+    """Long form: one line per task, method, mode, distribution and seed (written atomically)."""
+    from korol import atomic
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_file(path) as tmp, tmp.open("w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(CSV_COLUMNS)
-        for r in rows:
-            for seed, rate in sorted(r.rates.items()):
-                writer.writerow([r.task, r.method, r.mode, r.distribution, seed, r.cases, rate])
+    atomic.write_csv(path, [dict(zip(CSV_COLUMNS, (r.task, r.method, r.mode, r.distribution, seed, r.cases, rate)))
+                            for r in rows for seed, rate in sorted(r.rates.items())], CSV_COLUMNS)
 
 
 def read_csv(path: Path) -> list[SeedRow]:
@@ -208,25 +204,16 @@ def fill_in(rows: Sequence[SeedRow], recorded: Sequence[SeedRow], keep) -> list[
     return list(out.values())
 
 
-def _md5(path: Path) -> str:
-    import hashlib
-
-    digest = hashlib.md5()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
+_ABSENT = object()
 
 
 def _param(tree: Any, dotted: str) -> Any:
+    """``tree``'s value at a dotted key as dvc.lock names params (``evaluate.cases``), or ``_ABSENT``."""
     for part in dotted.split("."):
         if not isinstance(tree, dict) or part not in tree:
             return _ABSENT
         tree = tree[part]
     return tree
-
-
-_ABSENT = object()
 
 
 def current_outputs(root: Path) -> set[Path]:
@@ -236,6 +223,7 @@ def current_outputs(root: Path) -> set[Path]:
     its locked hash. A metrics file left from an earlier checkout (another seed, the default
     profile's committed files) fails one of these; folder deps (code) are not hashed here."""
     import yaml
+    from dvc_data.hashfile.hash import file_md5  # DVC's own hash, what it writes into dvc.lock
 
     root = Path(root)
     params = yaml.safe_load((root / "params.yaml").read_text()) or {}
@@ -244,7 +232,7 @@ def current_outputs(root: Path) -> set[Path]:
     def same(path: str, md5: str) -> bool:
         file = root / path
         if file not in hashes:
-            hashes[file] = _md5(file) if file.is_file() else None
+            hashes[file] = file_md5(str(file)) if file.is_file() else None
         return hashes[file] == md5
 
     current: set[Path] = set()
@@ -252,13 +240,13 @@ def current_outputs(root: Path) -> set[Path]:
         if not lock.is_file():
             continue
         for entry in ((yaml.safe_load(lock.read_text()) or {}).get("stages") or {}).values():
+            outs = [o for o in entry.get("outs") or () if not str(o.get("md5", "")).endswith(".dir")]
             locked = (entry.get("params") or {}).get("params.yaml") or {}
-            if any(_param(params, key) != value for key, value in locked.items()):
+            if not outs or any(_param(params, key) != value for key, value in locked.items()):
                 continue
             deps = [d for d in entry.get("deps") or () if not str(d.get("md5", "")).endswith(".dir")]
             if all(same(d["path"], d["md5"]) for d in deps):
-                current |= {root / o["path"] for o in entry.get("outs") or ()
-                            if not str(o.get("md5", "")).endswith(".dir") and same(o["path"], o["md5"])}
+                current |= {root / o["path"] for o in outs if same(o["path"], o["md5"])}
     return current
 
 
