@@ -142,13 +142,18 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
     p = load_params(params, prof.overrides)
     demos = p.generate_demos.num_demos - round(p.build_dataset.val_fraction * p.generate_demos.num_demos)
     rows, found = [], set()
+    ran: dict[str, dict[str, list[str]]] = {}  # each run found: {task: the variants it evaluated}
     folders, folder_tasks, unfinished = _folder_runs(run_specs, prof, p) if run_specs else ({}, {}, set())
     with tempfile.TemporaryDirectory() as tmp:
         for point, _ in prof.points():
             names = {seed: name for p_, seed, name, _ in prof.runs() if p_ == point}
             runs = seeds.experiment_metrics(Path("."), names, Path(tmp), missing_ok=True)
+            for seed, folder in runs.items():  # by its own params: a run of fewer tasks or variants
+                methods, closed = seeds.ran_in(folder, p.base.methods, p.base.closed_loop)
+                ran[names[seed]] = {t: [*methods, *closed] for t in seeds.ran_tasks(folder, p.base.tasks)}
             found |= {names[s] for s in runs}
             runs.update(folders)  # a seed's --run folder stands for its experiment
+            ran.update({names[s]: folder_tasks[s] for s in folders})
             found |= {names[s] for s in folders if folder_tasks[s]}
             for row in seeds.aggregate(runs, p.base.tasks, p.base.methods, p.base.closed_loop, only=folder_tasks):
                 # the references and the expert run on the same cases whatever the swept value
@@ -165,9 +170,8 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
         return label if label in labels else labels[0]
 
     def keep(row, seed: int) -> bool:
-        name = prof.experiment_name(seed, point_of(row))
-        not_here = name not in found or (seed in folders and _variant(row.method) not in
-                                          folder_tasks[seed].get(row.task, ()))
+        name = prof.experiment_name(seed, point_of(row))  # a run found keeps what it did not run
+        not_here = name not in found or _variant(row.method) not in ran[name].get(row.task, ())
         return (seed in prof.seeds and not_here and row.task in p.base.tasks
                 and _variant(row.method) in (*p.base.methods, *p.base.closed_loop, "expert"))
 

@@ -266,3 +266,39 @@ def test_a_run_folder_of_a_seed_adds_the_tasks_it_has_finished(repo: Path, tmp_p
                          (f"1={tmp_path / 'none'}", "expected a metrics folder")):
         result = report("--run", bad)
         assert result.exit_code != 0 and message in result.output, (bad, result.output)
+
+
+def test_an_experiment_of_fewer_variants_keeps_the_committed_seed_of_the_rest(repo: Path, tmp_path: Path) -> None:
+    """A real DVC experiment of seed 1 that ran door's kodex only (``-S base.tasks=[door] -S
+    base.methods=[kodex]``, e.g. a rerun of one variant): that cell takes the experiment's rate,
+    and the committed CSV's seed-1 rates of every variant and task it did not run stay."""
+    from typer.testing import CliRunner
+
+    from stages.cli import app
+
+    run = _dvc_repo(tmp_path, seed=0)
+    shutil.copytree(repo / "profiles", tmp_path / "profiles")
+    shutil.copy(repo / "params.yaml", tmp_path / "params.yaml")
+    (tmp_path / "write.py").write_text(WRITER.replace("korol.json", "kodex.json").replace('"korol"', '"kodex"'))
+    dvc_yaml = (tmp_path / "dvc.yaml").read_text().replace("metrics/door/korol.json", "metrics/door/kodex.json")
+    (tmp_path / "dvc.yaml").write_text(dvc_yaml)
+    (tmp_path / "reports").mkdir()
+    committed = [SeedRow(t, m, "open loop", "paper", {0: 0.9, 1: 0.8}, 200)
+                 for t, m in (("door", "kodex"), ("door", "ndp-gt"), ("tool", "kodex"))]
+    write_csv(committed, tmp_path / "reports" / "paper-10.csv")
+    run("git", "add", "-A")
+    run("git", "commit", "-qm", "init")
+    run("dvc", "exp", "run", "-n", "paper-10-seed1", "-S", "base.seed=1", "-S", "base.tasks=[door]",
+        "-S", "base.methods=[kodex]", "-S", "base.multi_task=[]", "-S", "base.multi_tasks=[]")
+    cwd = os.getcwd()
+    try:
+        os.chdir(tmp_path)
+        result = CliRunner().invoke(app, ["report", "--profile", "profiles/paper-10.yaml", "--params", "params.yaml",
+                                          "--out", "reports"])
+    finally:
+        os.chdir(cwd)
+    assert result.exit_code == 0, result.output
+    rows = {(r.task, r.method): r.rates for r in read_csv(tmp_path / "reports" / "paper-10.csv")
+            if r.distribution == "paper"}
+    assert rows[("door", "kodex")] == {0: 0.9, 1: pytest.approx(0.2)}  # WRITER: 0.1 (seed + 1)
+    assert rows[("door", "ndp-gt")] == {0: 0.9, 1: 0.8} and rows[("tool", "kodex")] == {0: 0.9, 1: 0.8}
