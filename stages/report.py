@@ -180,6 +180,12 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
         recorded = seeds.read_csv(recorded_csv)
         kept = {prof.experiment_name(s, point_of(r)) for r in recorded for s in r.rates if keep(r, s)}
         rows = seeds.fill_in(rows, recorded, keep)
+    # the profile's order (tasks, then variants, swept values, distributions), whichever run came first
+    variants = [*p.base.methods, *p.base.closed_loop, "expert"]
+    dists = list(dict.fromkeys(r.distribution for r in rows))
+    rows.sort(key=lambda r: (p.base.tasks.index(r.task) if r.task in p.base.tasks else len(p.base.tasks),
+                             variants.index(_variant(r.method)) if _variant(r.method) in variants else len(variants),
+                             labels.index(point_of(r)), r.mode, dists.index(r.distribution)))
     swept = prof.sweep_key.split(".")[1] if prof.sweep_key and prof.sweep_key.startswith("methods.") else None
     paper_rows = prof.paper_rows(swept, p.base.tasks[0]) if swept else {}
     if not rows:
