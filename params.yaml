@@ -63,8 +63,11 @@ methods:
     method: kodex
     ridge: 1.0e-3          # K = A pinv(G + ridge I); the reference: 0
   # The default KOROL departs from the reference where that was measured to matter on this
-  # budget (README, "KOROL training"); the paper profile (Makefile) sets the reference's values
+  # budget (docs/training.md); korol-reference and profiles/paper.yaml set the reference's values
   # back: lr 1e-4, ridge 0, first_frame_fraction 0, loss_weights none, channels rgbd+dct.
+  # Against the reference's whole recipe (korol-reference) at 10 demos, on paper-10 seed 0's
+  # stores and 200 cases (docs/training.md, 2026-12-19): door 56 / 76% against 35 / 44%,
+  # relocation 45.5 against 25, reorientation 53 against 37, tool 100 both.
   korol: &korol
     method: korol
     encoder: &encoder      # shared by the image methods (korol/methods/__init__.py EncoderSettings)
