@@ -1,13 +1,13 @@
 description: >-
   Table 1's 10-demo column on a CPU: the four ADROIT tasks, KOROL on the reference code's schedule
-  (methods.korol-reference) at 64x64, KODex, NDP and Diffusion Policy with ground truth (at their
-  CPU scales) and the trivial references on the same 200 unseen cases of each case distribution,
-  5 training seeds.
+  (methods.korol-reference) at 64x64, the default's CPU recipe (methods.korol) beside it, KODex,
+  NDP and Diffusion Policy with ground truth (at their CPU scales) and the trivial references on
+  the same 200 unseen cases of each case distribution, 5 training seeds.
 seeds: [0, 1, 2, 3, 4]
 params:
   base:
     tasks: [door, tool, relocation, reorientation]
-    methods: [kodex, korol-reference, ndp-gt, dp-gt, mean-plan, nearest-demo]
+    methods: [kodex, korol-reference, korol, ndp-gt, dp-gt, mean-plan, nearest-demo]
     closed_loop: []
     multi_task: []
     multi_tasks: []

@@ -53,6 +53,8 @@ def _t1(variant: str, column: int, tasks: tuple[str, ...] = ADROIT) -> dict[str,
 PARTS: tuple[Part, ...] = (
     Part("Table 1, 10 demos: KOROL", ADROIT, _t1("korol", 0), ("paper-10", "korol-reference"),
          "profile paper-10: the reference schedule at 64 px"),
+    Part("Table 1, 10 demos: KOROL, the default's CPU recipe", ADROIT, _t1("korol", 0), ("paper-10", "korol"),
+         "profile paper-10: methods.korol at 64 px (its schedule and departures, docs/training.md)"),
     Part("Table 1, 10 demos: KODex", ADROIT, _t1("kodex", 0), ("paper-10", "kodex"), "profile paper-10"),
     Part("Table 1, 10 demos: NDP w GT", ADROIT, _t1("ndp-gt", 0), ("paper-10", "ndp-gt"),
          "profile paper-10; NDP at its CPU scale"),
