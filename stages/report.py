@@ -171,7 +171,8 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
 
     def keep(row, seed: int) -> bool:
         name = prof.experiment_name(seed, point_of(row))  # a run found keeps what it did not run
-        not_here = name not in found or _variant(row.method) not in ran[name].get(row.task, ())
+        done = ran[name].get(row.task, ()) if name in found else ()  # the expert runs with any of them
+        not_here = not done or (_variant(row.method) not in done and row.mode != "expert")
         return (seed in prof.seeds and not_here and row.task in p.base.tasks
                 and _variant(row.method) in (*p.base.methods, *p.base.closed_loop, "expert"))
 

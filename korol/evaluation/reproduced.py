@@ -84,8 +84,8 @@ PARTS: tuple[Part, ...] = (
          None, "built (korol-multi-34, korol-multi-50), not run here"),
     Part("Ablation of the refit period M (door, 100 epochs; M = 1 / 10 / 20 / 50 / 100 / infinity)", ("door",),
          dict(zip(M_POINTS, (80.4, 87.2, 96.2, 99.9, 99.9, 0.0))), ("m-ablation", "korol-reference"),
-         "profile m-ablation: the reference schedule at 10 demos, 64 px; its first run used NumPy's pinv "
-         "cutoff (reports/superseded/), to be run again", points=M_POINTS),
+         "profile m-ablation: the reference schedule at 10 demos, 64 px, one seed; every M within one "
+         "95% interval of mean-plan (docs/training.md)", points=M_POINTS),
     Part("CAM figure (features on the object)", ADROIT, None, None,
          "drawn by export-cam (plots/cam); at 64 px the door CAM lights the floor, not the handle"),
 )
