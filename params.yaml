@@ -67,7 +67,8 @@ methods:
   # back: lr 1e-4, ridge 0, first_frame_fraction 0, loss_weights none, channels rgbd+dct.
   # Against the reference's whole recipe (korol-reference) at 10 demos, on paper-10 seed 0's
   # stores and 200 cases (docs/training.md, 2026-12-19): door 56 / 76% against 35 / 44%,
-  # relocation 45.5 against 25, reorientation 53 against 37, tool 100 both.
+  # relocation 45.5 against 25, reorientation 53 against 37, tool 100 both (seed 1: door 51.5 /
+  # 63 against 31.5 / 53, relocation 40 against 23.5, reorientation 49.5 against 48).
   korol: &korol
     method: korol
     encoder: &encoder      # shared by the image methods (korol/methods/__init__.py EncoderSettings)
