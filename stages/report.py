@@ -149,8 +149,8 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
             names = {seed: name for p_, seed, name, _ in prof.runs() if p_ == point}
             runs = seeds.experiment_metrics(Path("."), names, Path(tmp), missing_ok=True)
             for seed, folder in runs.items():  # by its own params: a run of fewer tasks or variants
-                methods, closed = seeds.ran_in(folder, p.base.methods, p.base.closed_loop)
-                ran[names[seed]] = {t: [*methods, *closed] for t in seeds.ran_tasks(folder, p.base.tasks)}
+                methods, _ = seeds.ran_in(folder, p.base.methods, p.base.closed_loop)  # closed_loop: of methods
+                ran[names[seed]] = {t: methods for t in seeds.ran_tasks(folder, p.base.tasks)}
             found |= {names[s] for s in runs}
             runs.update(folders)  # a seed's --run folder stands for its experiment
             ran.update({names[s]: folder_tasks[s] for s in folders})
@@ -170,9 +170,8 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
         return label if label in labels else labels[0]
 
     def keep(row, seed: int) -> bool:
-        name = prof.experiment_name(seed, point_of(row))  # a run found keeps what it did not run
-        done = ran[name].get(row.task, ()) if name in found else ()  # the expert runs with any of them
-        not_here = not done or (_variant(row.method) not in done and row.mode != "expert")
+        done = ran.get(prof.experiment_name(seed, point_of(row)), {}).get(row.task, ())  # what that run evaluated
+        not_here = not done or (_variant(row.method) not in done and row.mode != "expert")  # the expert: with any
         return (seed in prof.seeds and not_here and row.task in p.base.tasks
                 and _variant(row.method) in (*p.base.methods, *p.base.closed_loop, "expert"))
 
@@ -184,8 +183,7 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
     # the profile's order (tasks, then variants, swept values, distributions), whichever run came first
     variants = [*p.base.methods, *p.base.closed_loop, "expert"]
     dists = list(dict.fromkeys(r.distribution for r in rows))
-    rows.sort(key=lambda r: (p.base.tasks.index(r.task) if r.task in p.base.tasks else len(p.base.tasks),
-                             variants.index(_variant(r.method)) if _variant(r.method) in variants else len(variants),
+    rows.sort(key=lambda r: (p.base.tasks.index(r.task), variants.index(_variant(r.method)),
                              labels.index(point_of(r)), r.mode, dists.index(r.distribution)))
     swept = prof.sweep_key.split(".")[1] if prof.sweep_key and prof.sweep_key.startswith("methods.") else None
     paper_rows = prof.paper_rows(swept, p.base.tasks[0]) if swept else {}

@@ -20,11 +20,27 @@ from korol.evaluation.seeds import (CSV_COLUMNS, SeedRow, aggregate, current_out
 WRITER = """import json, sys, yaml
 from pathlib import Path
 seed = yaml.safe_load(open("params.yaml"))["base"]["seed"]
-out = Path("metrics/door/korol.json"); out.parent.mkdir(parents=True, exist_ok=True)
+method = sys.argv[1] if len(sys.argv) > 1 else "korol"
+out = Path(f"metrics/door/{method}.json"); out.parent.mkdir(parents=True, exist_ok=True)
 rate = {"cases": 200, "successes": 20 * (seed + 1), "success_rate": 0.1 * (seed + 1), "replan_every": 0}
-out.write_text(json.dumps({"task": "door", "method": "korol", "reference": False,
+out.write_text(json.dumps({"task": "door", "method": method, "reference": False,
                            "distributions": ["paper"], "paper": rate}))
 """
+
+
+def _report(root: Path, *args: str):
+    """``korol-stage report --profile profiles/paper-10.yaml`` run in ``root`` (its CLI result)."""
+    from typer.testing import CliRunner
+
+    from stages.cli import app
+
+    cwd = os.getcwd()
+    try:
+        os.chdir(root)
+        return CliRunner().invoke(app, ["report", "--profile", "profiles/paper-10.yaml", "--params", "params.yaml",
+                                        "--out", "reports", *args])
+    finally:
+        os.chdir(cwd)
 
 
 def _metrics(folder: Path, task: str, method: str, rates: dict[str, float]) -> None:
@@ -41,9 +57,9 @@ def _seed_folder(tmp: Path, seed: int, name: str | None = None) -> Path:
     return folder
 
 
-def _dvc_repo(root: Path, seed: int):
-    """A git + DVC repository at ``root`` with one evaluate stage (``WRITER``) that depends on
-    ``base.seed``; returns a function that runs a command there."""
+def _dvc_repo(root: Path, seed: int, method: str = "korol"):
+    """A git + DVC repository at ``root`` with one evaluate stage (``WRITER``, door's ``method``)
+    that depends on ``base.seed``; returns a function that runs a command there."""
     env = {**os.environ, "GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t", "GIT_COMMITTER_NAME": "t",
            "GIT_COMMITTER_EMAIL": "t@t", "DVC_NO_ANALYTICS": "1"}
 
@@ -55,8 +71,8 @@ def _dvc_repo(root: Path, seed: int):
     run("dvc", "init", "-q")
     (root / "params.yaml").write_text(f"base:\n  seed: {seed}\n")
     (root / "write.py").write_text(WRITER)
-    (root / "dvc.yaml").write_text("stages:\n  evaluate:\n    cmd: python write.py\n    deps: [write.py]\n"
-                                   "    params: [base.seed]\n    metrics:\n      - metrics/door/korol.json:\n"
+    (root / "dvc.yaml").write_text(f"stages:\n  evaluate:\n    cmd: python write.py {method}\n    deps: [write.py]\n"
+                                   f"    params: [base.seed]\n    metrics:\n      - metrics/door/{method}.json:\n"
                                    "          cache: false\n")
     return run
 
@@ -159,23 +175,13 @@ def test_a_regenerated_profile_report_keeps_the_committed_seeds_whose_experiment
         repo: Path, tmp_path: Path) -> None:
     """A new clone has no DVC experiments (local git refs): the profile's report regenerated there
     keeps every seed of the committed CSV, table and CSV unchanged, and says so."""
-    from typer.testing import CliRunner
-
-    from stages.cli import app
-
     subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
     shutil.copytree(repo / "profiles", tmp_path / "profiles")
     shutil.copy(repo / "params.yaml", tmp_path / "params.yaml")
     (tmp_path / "reports").mkdir()
     shutil.copy(repo / "reports" / "paper-10.csv", tmp_path / "reports" / "paper-10.csv")
     before = read_csv(tmp_path / "reports" / "paper-10.csv")
-    cwd = os.getcwd()
-    try:
-        os.chdir(tmp_path)
-        result = CliRunner().invoke(app, ["report", "--profile", "profiles/paper-10.yaml", "--params", "params.yaml",
-                                          "--out", "reports"])
-    finally:
-        os.chdir(cwd)
+    result = _report(tmp_path)
     assert result.exit_code == 0, result.output
     after = read_csv(tmp_path / "reports" / "paper-10.csv")
     assert [(r.task, r.method, r.distribution, r.rates) for r in after] == \
@@ -219,10 +225,6 @@ def test_a_run_folder_of_a_seed_adds_the_tasks_it_has_finished(repo: Path, tmp_p
     and tool's kodex, and its other tool files are stale (no lock entry): those cells average
     seeds 0 and 1, the rest keep the committed seed 0 and say so; bad --run values are one-line errors."""
     import yaml
-    from typer.testing import CliRunner
-
-    from stages.cli import app
-
     subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
     shutil.copytree(repo / "profiles", tmp_path / "profiles")
     shutil.copy(repo / "params.yaml", tmp_path / "params.yaml")
@@ -242,16 +244,7 @@ def test_a_run_folder_of_a_seed_adds_the_tasks_it_has_finished(repo: Path, tmp_p
             _metrics(run / "metrics", task, m, {"paper": 0.5, "env": 0.25})
     _lock_for(run, [f"metrics/door/{m}.json" for m in methods] + ["metrics/tool/kodex.json"])
 
-    def report(*extra: str):
-        cwd = os.getcwd()
-        try:
-            os.chdir(tmp_path)
-            return CliRunner().invoke(app, ["report", "--profile", "profiles/paper-10.yaml", "--params", "params.yaml",
-                                            "--out", "reports", *extra])
-        finally:
-            os.chdir(cwd)
-
-    result = report("--run", f"1={run / 'metrics'}")
+    result = _report(tmp_path, "--run", f"1={run / 'metrics'}")
     assert result.exit_code == 0, result.output
     rows = {(r.task, r.method, r.distribution): r for r in read_csv(tmp_path / "reports" / "paper-10.csv")}
     door = rows[("door", "korol-reference", "paper")]
@@ -264,7 +257,7 @@ def test_a_run_folder_of_a_seed_adds_the_tasks_it_has_finished(repo: Path, tmp_p
     for bad, message in ((f"one={run / 'metrics'}", "expected SEED=FOLDER"), (f"7={run / 'metrics'}", "not one of"),
                          (f"2={run / 'metrics'}", "has base.seed 1, not 2"),
                          (f"1={tmp_path / 'none'}", "expected a metrics folder")):
-        result = report("--run", bad)
+        result = _report(tmp_path, "--run", bad)
         assert result.exit_code != 0 and message in result.output, (bad, result.output)
 
 
@@ -272,16 +265,9 @@ def test_an_experiment_of_fewer_variants_keeps_the_committed_seed_of_the_rest(re
     """A real DVC experiment of seed 1 that ran door's kodex only (``-S base.tasks=[door] -S
     base.methods=[kodex]``, e.g. a rerun of one variant): that cell takes the experiment's rate,
     and the committed CSV's seed-1 rates of every variant and task it did not run stay."""
-    from typer.testing import CliRunner
-
-    from stages.cli import app
-
-    run = _dvc_repo(tmp_path, seed=0)
+    run = _dvc_repo(tmp_path, seed=0, method="kodex")
     shutil.copytree(repo / "profiles", tmp_path / "profiles")
     shutil.copy(repo / "params.yaml", tmp_path / "params.yaml")
-    (tmp_path / "write.py").write_text(WRITER.replace("korol.json", "kodex.json").replace('"korol"', '"kodex"'))
-    dvc_yaml = (tmp_path / "dvc.yaml").read_text().replace("metrics/door/korol.json", "metrics/door/kodex.json")
-    (tmp_path / "dvc.yaml").write_text(dvc_yaml)
     (tmp_path / "reports").mkdir()
     committed = [SeedRow(t, m, "open loop", "paper", {0: 0.9, 1: 0.8}, 200)
                  for t, m in (("door", "kodex"), ("door", "ndp-gt"), ("tool", "kodex"))]
@@ -290,13 +276,7 @@ def test_an_experiment_of_fewer_variants_keeps_the_committed_seed_of_the_rest(re
     run("git", "commit", "-qm", "init")
     run("dvc", "exp", "run", "-n", "paper-10-seed1", "-S", "base.seed=1", "-S", "base.tasks=[door]",
         "-S", "base.methods=[kodex]", "-S", "base.multi_task=[]", "-S", "base.multi_tasks=[]")
-    cwd = os.getcwd()
-    try:
-        os.chdir(tmp_path)
-        result = CliRunner().invoke(app, ["report", "--profile", "profiles/paper-10.yaml", "--params", "params.yaml",
-                                          "--out", "reports"])
-    finally:
-        os.chdir(cwd)
+    result = _report(tmp_path)
     assert result.exit_code == 0, result.output
     rows = {(r.task, r.method): r.rates for r in read_csv(tmp_path / "reports" / "paper-10.csv")
             if r.distribution == "paper"}
