@@ -16,5 +16,8 @@ params:
   evaluate:
     cases: 200
   methods:
+    ndp-gt:                # NDP's CPU scale at 10 demos (params.yaml, ndp-gt, says what each bought)
+      epochs: 3000         # 6,000 steps at 10 demos (the reference's 1000 epochs: 2,000 here, 25,000 at 200)
+      basis: 60            # the reference: 30
     dp-gt:
       epochs: 667          # 2,001 steps at 10 demos: what was measured (params.yaml, dp-gt)
