@@ -57,7 +57,7 @@ PARTS: tuple[Part, ...] = (
          "profile paper-10: methods.korol at 64 px (its schedule and departures, docs/training.md)"),
     Part("Table 1, 10 demos: KODex", ADROIT, _t1("kodex", 0), ("paper-10", "kodex"), "profile paper-10"),
     Part("Table 1, 10 demos: NDP w GT", ADROIT, _t1("ndp-gt", 0), ("paper-10", "ndp-gt"),
-         "profile paper-10; NDP at its CPU scale"),
+         "profile paper-10; NDP at its CPU scale (3000 epochs, 60 bases; the reference: 1000, 30)"),
     Part("Table 1, 10 demos: Diffusion Policy w GT", ADROIT, _t1("dp-gt", 0), ("paper-10", "dp-gt"),
          "profile paper-10; Diffusion Policy at its CPU scale"),
     Part("Table 1, 10 demos: BC w GT, BC, NDP and Diffusion Policy on images", ADROIT, None, None,
