@@ -16,7 +16,7 @@ params:
   evaluate:
     cases: 200
   methods:
-    ndp-gt:                # NDP's CPU scale at 10 demos (params.yaml, ndp-gt, says what each bought)
+    ndp-gt:                # NDP's CPU scale at 10 demos (docs/methods.md has what each setting bought)
       epochs: 3000         # 6,000 steps at 10 demos (the reference's 1000 epochs: 2,000 here, 25,000 at 200)
       basis: 60            # the reference: 30
     dp-gt:
