@@ -232,10 +232,11 @@ methods:
   # 10 demos (profile paper-10's store), 50 cases: 4% paper / 8% env ranges (the paper: 5.2%);
   # 36 s of training here. ndp-image has no CPU scale yet (3001 epochs: 120 k images a task).
   # At 10 demos 1000 epochs are 2,000 steps (25,000 at the reference's 200): profile paper-10 sets
-  # epochs 3000 and basis 60, which took ndp-gt above mean-plan on all four tasks and three seeds
-  # (mean of seeds 0-2: door 41.5 / 65.3 against 31.5 / 41.8, tool 84.0 against 59.7, relocation
-  # 72.7 / 5.5 against 10.3 / 0.7, reorientation 59.8 against 23.8; docs/methods.md, "NDP's CPU
-  # scale at 10 demos", has each setting alone). At 50 demos (this profile) 1000 epochs are 7,000.
+  # epochs 3000 and basis 60, which took ndp-gt above mean-plan on all four tasks and five seeds
+  # (mean of seeds 0-4, 200 cases: door 43.1 / 69.8 against 32.3 / 39.5, tool 82.3 against 58.1,
+  # relocation 76.3 / 5.7 against 10.2 / 0.4, reorientation 56.5 against 24.7; docs/methods.md,
+  # "NDP's CPU scale at 10 demos", has each setting alone). At 50 demos (this profile) 1000 epochs
+  # are 7,000 steps.
   ndp-gt: &ndp
     method: ndp
     observation: gt
