@@ -111,14 +111,14 @@ def _folder_runs(specs, prof, p) -> tuple[dict[int, Path], dict[int, dict[str, l
         if base.get("seed") != seed:
             raise KorolError(f"--run {spec}: {folder.parent / 'params.yaml'} has base.seed {base.get('seed')}, "
                              f"not {seed}; name the run's own seed")
-        methods, closed = seeds.ran_in(folder, p.base.methods, p.base.closed_loop)
+        evaluated, closed = seeds.ran(folder, p.base.tasks, p.base.methods, p.base.closed_loop)
         current = {c.resolve() for c in seeds.current_outputs(folder.parent)}  # by its dvc.lock
         runs[seed] = folder
         done = {t: [m for m in methods if all((folder / t / f"{m}{suffix}.json").resolve() in current
                                               for suffix in ("", *(("_closed_loop",) if m in closed else ())))]
-                for t in seeds.ran_tasks(folder, p.base.tasks)}
+                for t, methods in evaluated.items()}
         tasks[seed] = {t: done_t for t, done_t in done.items() if done_t}
-        if any(len(done_t) < len(methods) for done_t in done.values()):
+        if any(len(done_t) < len(evaluated[t]) for t, done_t in done.items()):
             unfinished.add(seed)
     return runs, tasks, unfinished
 
@@ -149,8 +149,7 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
             names = {seed: name for p_, seed, name, _ in prof.runs() if p_ == point}
             runs = seeds.experiment_metrics(Path("."), names, Path(tmp), missing_ok=True)
             for seed, folder in runs.items():  # by its own params: a run of fewer tasks or variants
-                methods, _ = seeds.ran_in(folder, p.base.methods, p.base.closed_loop)  # closed_loop: of methods
-                ran[names[seed]] = {t: methods for t in seeds.ran_tasks(folder, p.base.tasks)}
+                ran[names[seed]] = seeds.ran(folder, p.base.tasks, p.base.methods)[0]  # closed loop: of methods
             found |= {names[s] for s in runs}
             runs.update(folders)  # a seed's --run folder stands for its experiment
             ran.update({names[s]: folder_tasks[s] for s in folders})

@@ -73,22 +73,17 @@ def run_base(folder: Path) -> dict[str, Any] | None:
     return (yaml.safe_load(params.read_text()) or {}).get("base") or {}
 
 
-def ran_in(folder: Path, methods: Sequence[str], closed_loop: Sequence[str]) -> tuple[list[str], list[str]]:
-    """Return the variants of ``methods`` and ``closed_loop`` that an experiment ran, by its own
-    ``params.yaml`` beside its ``metrics/`` (a profile may have gained variants since it ran);
-    all of them when that file, or its list, is not there."""
+def ran(folder: Path, tasks: Sequence[str], methods: Sequence[str],
+        closed_loop: Sequence[str] = ()) -> tuple[dict[str, list[str]], list[str]]:
+    """Return ``{task: variants of methods}`` that an experiment evaluated, and the variants of
+    ``closed_loop`` it also ran re-planning, by its own ``params.yaml`` beside its ``metrics/`` (a
+    profile may have gained tasks or variants since it ran: a first try with ``--set
+    base.tasks=[door]``); all of them when that file, or its list, is not there."""
     base = run_base(folder) or {}
-    ran = set(base.get("methods", methods))
+    ran_tasks, ran_methods = set(base.get("tasks", tasks)), set(base.get("methods", methods))
     ran_closed = set(base.get("closed_loop", closed_loop))
-    return [m for m in methods if m in ran], [m for m in closed_loop if m in ran_closed]
-
-
-def ran_tasks(folder: Path, tasks: Sequence[str]) -> list[str]:
-    """The ``tasks`` an experiment ran, by its own ``params.yaml`` beside ``metrics/`` (a first
-    try of a profile on fewer tasks: ``korol-stage profile --set base.tasks=[door]``); all of
-    them when that file, or its list, is not there."""
-    ran = set((run_base(folder) or {}).get("tasks", tasks))
-    return [t for t in tasks if t in ran]
+    evaluated = [m for m in methods if m in ran_methods]
+    return {t: evaluated for t in tasks if t in ran_tasks}, [m for m in closed_loop if m in ran_closed]
 
 
 def aggregate(runs: Mapping[int, Path], tasks: Sequence[str], methods: Sequence[str],
@@ -101,11 +96,11 @@ def aggregate(runs: Mapping[int, Path], tasks: Sequence[str], methods: Sequence[
     only = only or {}
     table: dict[tuple[str, str, str, str], SeedRow] = {}
     for seed, folder in sorted(runs.items()):
-        ran, ran_closed = ran_in(Path(folder), methods, closed_loop)
-        for task in ran_tasks(Path(folder), tasks):
+        evaluated, ran_closed = ran(Path(folder), tasks, methods, closed_loop)
+        for task, ran_methods in evaluated.items():
             if seed in only and task not in only[seed]:
                 continue
-            variants = [m for m in ran if seed not in only or m in only[seed][task]]
+            variants = [m for m in ran_methods if seed not in only or m in only[seed][task]]
             rows, missing = collect(Path(folder), [task], variants, [m for m in ran_closed if m in variants])
             if missing:
                 raise KorolError(f"seed {seed}: missing metrics files (did its experiment finish?): "
