@@ -87,17 +87,19 @@ def _rewrite_blocks(path: Path, results: str, reports: Path) -> None:
     path.write_text(text)
 
 
-def _folder_runs(specs, prof, p) -> tuple[dict[int, Path], dict[int, dict[str, list[str]]], set[int]]:
+def _folder_runs(specs, prof, p) -> tuple[dict[int, Path], dict[int, dict[str, list[str]]],
+                                          dict[int, dict[str, list[str]]]]:
     """``{seed: metrics folder}`` of ``--run SEED=FOLDER``, ``{seed: {task: variants}}``: the
     variants (of those the run's own params.yaml names) whose metrics files the run's dvc.lock
     says this run made (``seeds.current_outputs``), not ones left from an earlier checkout, and
-    the seeds whose run has not evaluated all of its own."""
+    ``{seed: {task: variants}}`` of the ones its params name that it has not evaluated (only the
+    seeds with any)."""
     from korol.errors import KorolError
     from korol.evaluation import seeds
 
     if prof.sweep_key:
         raise KorolError(f"--run: profile {prof.name} sweeps {prof.sweep_key}; give its runs as DVC experiments")
-    runs, tasks, unfinished = {}, {}, set()
+    runs, tasks, unfinished = {}, {}, {}
     for spec in specs:
         seed, sep, folder = spec.partition("=")
         if not sep or not seed.isdigit() or not folder:
@@ -118,9 +120,19 @@ def _folder_runs(specs, prof, p) -> tuple[dict[int, Path], dict[int, dict[str, l
                                               for suffix in ("", *(("_closed_loop",) if m in closed else ())))]
                 for t, methods in evaluated.items()}
         tasks[seed] = {t: done_t for t, done_t in done.items() if done_t}
-        if any(len(done_t) < len(evaluated[t]) for t, done_t in done.items()):
-            unfinished.add(seed)
+        missing = {t: [m for m in evaluated[t] if m not in done_t] for t, done_t in done.items()}
+        if any(missing.values()):
+            unfinished[seed] = missing
     return runs, tasks, unfinished
+
+
+def _not_finished(missing: dict[str, list[str]]) -> str:
+    """What a ``--run`` folder has not evaluated: ``dp-gt on every task`` when each task lacks the
+    same variants, else ``door: dp-gt; tool: kodex, dp-gt``."""
+    lists = {tuple(v) for v in missing.values()}
+    if len(lists) == 1 and len(missing) > 1:
+        return f"{', '.join(next(iter(lists)))} on every task"
+    return "; ".join(f"{t}: {', '.join(v)}" for t, v in missing.items() if v)
 
 
 def _variant(label: str) -> str:
@@ -143,7 +155,7 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
     demos = p.generate_demos.num_demos - round(p.build_dataset.val_fraction * p.generate_demos.num_demos)
     rows, found = [], set()
     ran: dict[str, dict[str, list[str]]] = {}  # each run found: {task: the variants it evaluated}
-    folders, folder_tasks, unfinished = _folder_runs(run_specs, prof, p) if run_specs else ({}, {}, set())
+    folders, folder_tasks, unfinished = _folder_runs(run_specs, prof, p) if run_specs else ({}, {}, {})
     with tempfile.TemporaryDirectory() as tmp:
         for point, _ in prof.points():
             names = {seed: name for p_, seed, name, _ in prof.runs() if p_ == point}
@@ -199,9 +211,8 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
             + (f"; variants no experiment ran yet: {', '.join(unrun)}" if unrun else "")
             + (f"; {len(kept)} of them from the committed {recorded_csv} (their experiments are not in this "
                "repository)" if kept else "")
-            + "".join(f"; seed {seed} (a --run folder) has finished "
-                      + ("; ".join(f"{t}: {', '.join(v)}" for t, v in done.items()) or "nothing yet")
-                      for seed, done in folder_tasks.items() if seed in unfinished)
+            + "".join(f"; seed {seed} (a --run folder) has not evaluated {_not_finished(missing)}"
+                      for seed, missing in unfinished.items())
             + f"\n\n{prof.description}\n\n" + seeds.markdown(rows, demos, paper_rows))
     atomic.write_text(out / f"{prof.name}.md", text)  # makes the folder
     seeds.write_csv(rows, out / f"{prof.name}.csv")

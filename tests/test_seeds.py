@@ -252,7 +252,8 @@ def test_a_run_folder_of_a_seed_adds_the_tasks_it_has_finished(repo: Path, tmp_p
     assert rows[("tool", "korol-reference", "paper")].rates == seed0[("tool", "korol-reference", "paper")].rates
     assert rows[("tool", "kodex", "paper")].rates == {**seed0[("tool", "kodex", "paper")].rates, 1: 0.5}
     text = (tmp_path / "reports" / "paper-10.md").read_text()
-    assert "has finished door: kodex, korol-reference, mean-plan, nearest-demo; tool: kodex" in text
+    assert ("seed 1 (a --run folder) has not evaluated tool: korol-reference, mean-plan, nearest-demo; "
+            "relocation: kodex, korol-reference, mean-plan, nearest-demo; reorientation: kodex") in text.splitlines()[0]
     assert " seeds 0 (paper 94.3)" in text  # tool's korol-reference: seed 1 has not evaluated it
     for bad, message in ((f"one={run / 'metrics'}", "expected SEED=FOLDER"), (f"7={run / 'metrics'}", "not one of"),
                          (f"2={run / 'metrics'}", "has base.seed 1, not 2"),
@@ -282,3 +283,10 @@ def test_an_experiment_of_fewer_variants_keeps_the_committed_seed_of_the_rest(re
             if r.distribution == "paper"}
     assert rows[("door", "kodex")] == {0: 0.9, 1: pytest.approx(0.2)}  # WRITER: 0.1 (seed + 1)
     assert rows[("door", "ndp-gt")] == {0: 0.9, 1: 0.8} and rows[("tool", "kodex")] == {0: 0.9, 1: 0.8}
+
+
+def test_a_run_folders_gaps_are_said_once_when_every_task_lacks_the_same_variants() -> None:
+    from stages.report import _not_finished
+    assert _not_finished({"door": ["dp-gt"], "tool": ["dp-gt"]}) == "dp-gt on every task"
+    assert _not_finished({"door": [], "tool": ["kodex", "dp-gt"]}) == "tool: kodex, dp-gt"
+    assert _not_finished({"door": ["dp-gt"]}) == "door: dp-gt"
