@@ -288,8 +288,8 @@ methods:
     validate_every: 100
     controller_state: measured   # the reference: DP's controller sees the measured hand state
     agent:                 # evaluate time: changing these re-evaluates without retraining
-      sampler: ddim        # the reference: ddpm, 100 steps (door, 10 demos: 78%, 39/50; ddim 10: 86%, 43/50, 10.6x faster)
-      inference_steps: 10
+      sampler: ddpm        # the reference's DDPM, with 10 steps instead of 100 (paper-10 seed 0, tool: 38/40 against 40/40, 12x faster);
+      inference_steps: 10  # DDIM 10 (the earlier choice): tool 25.5% against 95.0%, door 29.0 / 89.0% against 47.0 / 84.5% (docs/methods.md)
   dp-image:
     <<: *dp
     observation: image

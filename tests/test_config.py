@@ -89,7 +89,7 @@ def test_variants_name_known_methods_and_entries(params_file) -> None:
 def test_a_variants_evaluate_time_settings_are_typed_and_checked(repo: Path) -> None:
     params = load_params(repo / "params.yaml")
     dp = resolve_variant(params, "dp-gt", "door")
-    assert dp.controller_state == "measured" and dp.agent.inference_steps == 10 and dp.agent.sampler == "ddim"
+    assert dp.controller_state == "measured" and dp.agent.inference_steps == 10 and dp.agent.sampler == "ddpm"
     assert resolve_variant(params, "korol").controller_state is None and resolve_variant(params, "korol").agent is None
     file = repo / "params.yaml"
     assert "methods.dp-gt.agent.inference_step: unknown key (did you mean inference_steps?)" in \

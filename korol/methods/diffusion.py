@@ -21,7 +21,9 @@ baselines, as the KOROL reference runs them (hychen-naza/KOROL ``Korol/baselines
 Sampling is the variant's evaluate-time setting (``agent:`` in its entry, ``DpAgentSettings``):
 ``inference_steps`` denoising steps of ``sampler`` ``ddpm`` (the reference: DDPM over all
 ``train_steps``) or ``ddim`` (deterministic DDIM, Song et al. 2021), so a cheaper sampler is
-measured on the same checkpoint.
+measured on the same checkpoint. At 10 demos DDPM with 10 steps keeps the reference's success on
+tool (38/40 cases against DDPM 100's 40/40) where DDIM misses the nail (16/40 at 10 steps, 9/40 at
+30; docs/methods.md), so the CPU scale samples DDPM.
 
 Departures: the GT variant observes the measured object state at each chunk (the reference feeds
 back the object part of its own previous chunk); sampling noise is re-seeded at every episode's
