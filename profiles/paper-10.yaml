@@ -20,4 +20,4 @@ params:
       epochs: 3000         # 6,000 steps at 10 demos (the reference's 1000 epochs: 2,000 here, 25,000 at 200)
       basis: 60            # the reference: 30
     dp-gt:
-      epochs: 667          # 2,001 steps at 10 demos: what was measured (params.yaml, dp-gt)
+      epochs: 667          # 2,001 steps on door at 10 demos (3 batches an epoch; tool 2: 1,334), what was measured (params.yaml, dp-gt)

@@ -59,7 +59,8 @@ PARTS: tuple[Part, ...] = (
     Part("Table 1, 10 demos: NDP w GT", ADROIT, _t1("ndp-gt", 0), ("paper-10", "ndp-gt"),
          "profile paper-10; NDP at its CPU scale (3000 epochs, 60 bases; the reference: 1000, 30)"),
     Part("Table 1, 10 demos: Diffusion Policy w GT", ADROIT, _t1("dp-gt", 0), ("paper-10", "dp-gt"),
-         "profile paper-10; Diffusion Policy at its CPU scale"),
+         "profile paper-10; Diffusion Policy at its CPU scale (U-Net 128/256/512, 667 epochs, DDPM with 10 "
+         "steps; the reference: 256/512/1024, 1000, 100)"),
     Part("Table 1, 10 demos: BC w GT, BC, NDP and Diffusion Policy on images", ADROIT, None, None,
          "not run yet: paper-10 leaves BC out, and the image variants have no CPU scale"),
     Part("Table 1, 200 demos: KOROL", ("door", "tool"), _t1("korol", 1, ("door", "tool")),
