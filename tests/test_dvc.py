@@ -111,7 +111,7 @@ def test_a_variants_evaluate_time_settings_re_evaluate_without_retraining(repo: 
         edited = load_params(repo / "params.yaml", [change])
         assert variant_code(edited, "dp-gt") == variant_code(base, "dp-gt"), change
         assert evaluate_settings(edited, "dp-gt") != evaluate_settings(base, "dp-gt"), change
-    assert evaluate_settings(base, "dp-gt")["agent"] == {"sampler": "ddim", "inference_steps": 10}
+    assert evaluate_settings(base, "dp-gt")["agent"] == {"sampler": "ddpm", "inference_steps": 10}
     settings = evaluate_settings(base, "korol")
     code = settings.pop("code")
     assert settings == {"variant": "korol", "closed_loop_replan_every": None, "controller_state": None,
