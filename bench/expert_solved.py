@@ -25,9 +25,9 @@ TASKS = ("door", "tool", "relocation", "reorientation")
 VARIANTS = ("korol-reference", "korol", "kodex", "ndp-gt", "dp-gt", "mean-plan", "nearest-demo")
 
 
-def split_rates(metrics: Path, distribution: str) -> tuple[float, float | None, float]:
-    """(success % where the expert succeeds, % where it fails or None, the expert's own %)."""
-    cases = json.loads(metrics.read_text())[distribution]["per_case"]
+def split_rates(cases: list[dict]) -> tuple[float, float | None, float]:
+    """(success % where the expert succeeds, % where it fails or None, the expert's own %) of one
+    distribution's ``per_case`` list."""
     solved = [c["success"] for c in cases if c["expert_success"]]
     unsolved = [c["success"] for c in cases if not c["expert_success"]]
     return (100 * sum(solved) / max(len(solved), 1), 100 * sum(unsolved) / len(unsolved) if unsolved else None,
@@ -36,6 +36,10 @@ def split_rates(metrics: Path, distribution: str) -> tuple[float, float | None, 
 
 def main(folders: list[Path]) -> None:
     vouched = {f: {p.resolve() for p in current_outputs(f.parent)} for f in folders}
+    # each vouched metrics file read once, for both distributions: {(task, variant): [its JSON per run]}
+    results = {(t, v): [json.loads((f / t / f"{v}.json").read_text()) for f in folders
+                        if (f / t / f"{v}.json").resolve() in vouched[f]]
+               for t in TASKS for v in VARIANTS}
     for distribution in ("paper", "env"):
         print(f"\n{distribution} range: success % on the expert's solved cases / on its failed ones "
               f"(runs), mean over runs")
@@ -44,8 +48,7 @@ def main(folders: list[Path]) -> None:
         for variant in VARIANTS:
             cells = []
             for task in TASKS:
-                parts = [split_rates(f / task / f"{variant}.json", distribution) for f in folders
-                         if (f / task / f"{variant}.json").resolve() in vouched[f]]
+                parts = [split_rates(r[distribution]["per_case"]) for r in results[task, variant]]
                 if not parts:
                     cells.append("-")
                     continue
