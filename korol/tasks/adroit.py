@@ -159,6 +159,9 @@ class AdroitEnv(TaskEnv):
     def render(self) -> tuple[np.ndarray, np.ndarray]:
         return self._render_mujoco(self.model, self.data)
 
+    def segment(self) -> np.ndarray:
+        return self._mujoco_renderer(self.model).segment(self.data)
+
     def get_state(self) -> dict[str, np.ndarray]:
         state = {
             "qpos": self.data.qpos.copy(),

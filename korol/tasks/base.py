@@ -42,14 +42,18 @@ class TaskEnv(ABC):
         self.distribution = distribution
         self._renderer = None
 
-    def _render_mujoco(self, model, data) -> tuple[np.ndarray, np.ndarray]:
-        """Render a MuJoCo model/data pair from the spec's camera with one lazily made renderer."""
+    def _mujoco_renderer(self, model):
+        """Return the one renderer of the spec's camera, made on first use."""
         if self._renderer is None:
             from korol.tasks.render import RgbdRenderer
 
             self._prepare_render(model)
             self._renderer = RgbdRenderer(model, self.image_size, self.spec.camera)
-        return self._renderer.render(data)
+        return self._renderer
+
+    def _render_mujoco(self, model, data) -> tuple[np.ndarray, np.ndarray]:
+        """Render a MuJoCo model/data pair from the spec's camera with one lazily made renderer."""
+        return self._mujoco_renderer(model).render(data)
 
     def _prepare_render(self, model) -> None:
         """Adjust the model's drawing options once, before the renderer is made."""
@@ -86,6 +90,10 @@ class TaskEnv(ABC):
     @abstractmethod
     def render(self) -> tuple[np.ndarray, np.ndarray]:
         """Return RGB uint8 (H, W, 3) and depth float32 metres (H, W) from the task's camera."""
+
+    def segment(self) -> np.ndarray:
+        """Return the geom id seen at each pixel of ``render``'s image (H, W), -1 for none."""
+        raise KorolError(f"{self.spec.name}: this task's env cannot segment its images")
 
     def init_state_layout(self) -> dict[str, tuple[int, ...]]:
         """Return the keys and shapes of an initial state in the task's own terms (what

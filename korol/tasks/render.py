@@ -71,5 +71,15 @@ class RgbdRenderer:
         r.disable_depth_rendering()
         return rgb, depth
 
+    def segment(self, data) -> np.ndarray:
+        """Return the geom id seen at each pixel (H, W) int32 of the current ``data``, -1 where
+        no geom is (the background) or another kind of object (a site, a skin) is in front."""
+        mujoco, r = self._mujoco, self.renderer
+        r.enable_segmentation_rendering()
+        r.update_scene(data, camera=self.camera)
+        ids = r.render().copy()  # (H, W, 2): object id, object type
+        r.disable_segmentation_rendering()
+        return np.where(ids[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), ids[..., 0], -1).astype(np.int32)
+
     def close(self) -> None:
         self.renderer.close()
