@@ -174,6 +174,23 @@ methods:
       tool: {epochs: 251}
       relocation: {epochs: 501}
       reorientation: {epochs: 16, passes: 10, lr_decay_every: 1, refit_every: 5}
+  # KOROL-reference for its CAM figure: RGB-D only on every task, as the paper takes its CAMs
+  # (its Limitations: the DCT channels have no spatial layout to map), and ResNet-18 stopped at
+  # the 256-channel stage with a linear head, as the reference's CAM network (resnet_vis.py):
+  # an exact CAM on an 8x8 map at 128 px (2x2 with the full network at 64 px). Door, 10 demos,
+  # seed 0 (docs/training.md, "Where the CAM falls"). Profile paper-10-128 runs it.
+  korol-reference-cam:
+    <<: *korol_reference
+    encoder:
+      <<: *encoder
+      channels: rgbd
+      stages: 3
+      head: linear
+    per_task:
+      door: {feature_loss_every: 10}
+      tool: {epochs: 251}
+      relocation: {epochs: 501}
+      reorientation: {epochs: 16, passes: 10, lr_decay_every: 1, refit_every: 5}
   # the reference's multi-task script (Korol/Multitask_optimal_feature_training.py): its schedule
   # on the four tasks' demos together (an epoch: one window per demo of all tasks), 2001 epochs,
   # K refitted every 50, ResNet-18 on RGB-D; -34 and -50 are the paper's deeper rows. The paper

@@ -5,8 +5,10 @@ For each checkpoint, every validation episode of the store is replayed in the si
 demo file (``korol.viz.parts.replay_labels``: the replay must reproduce the recorded robot
 states and frames) to label each pixel with its part; the CAM of the paper's Fig. 5
 (``korol.viz.cam.episode_cams``, bilinearly upsampled to the image as export-cam draws it) is
-then split over the parts (``part_shares``), frames averaged, episodes averaged. ``lift`` is
-share / area: 1 for a map spread evenly over the image. With ``--untrained`` each checkpoint's
+then split over the parts (``part_shares``), frames averaged, episodes averaged. Each frame's map
+is taken above its own minimum, as the classic CAM is normalised for display (Zhou et al.: ``cam -
+min``, then over its max), so that an activation the whole frame shares does not count for every
+part (``--raw`` keeps it). ``lift`` is share / area: 1 for a map spread evenly over the image. With ``--untrained`` each checkpoint's
 architecture is also scored at its seed-0 initialisation (same input standardisation), which
 says what the architecture does before any training. ``--out`` writes each model's strip (RGB,
 CAM overlay, part map) of the first validation episode.
@@ -48,7 +50,7 @@ def untrained_like(encoder: ObjectEncoder, seed: int = 0) -> ObjectEncoder:
     return fresh.eval()
 
 
-def score(encoder, with_dct, store, episodes, labels, names):
+def score(encoder, with_dct, store, episodes, labels, names, raw=False):
     """Mean over the episodes of part_shares, and the first episode's CAMs."""
     per_episode, first = [], None
     for index, episode in zip(store.val_episodes, episodes):
@@ -57,8 +59,10 @@ def score(encoder, with_dct, store, episodes, labels, names):
         goal = store.episode(int(index), "goal") if encoder.harmonic is not None else None
         cams, _ = episode_cams(encoder, model_input(rgbd, dct, with_dct=with_dct), goal)
         first = cams if first is None else first
-        heat = upsample(cams, rgbd.shape[-1])
-        per_episode.append(part_shares(np.clip(heat, 0, None), labels[episode.seed], names))
+        heat = np.clip(upsample(cams, rgbd.shape[-1]), 0, None)
+        if not raw:
+            heat = heat - heat.min(axis=(1, 2), keepdims=True)
+        per_episode.append(part_shares(heat, labels[episode.seed], names))
     keys = per_episode[0][names[0]].keys()
     mean = {p: {k: float(np.mean([e[p][k] for e in per_episode])) for k in keys} for p in [*names, REST]}
     return mean, first, tuple(cams.shape[1:])
@@ -72,6 +76,7 @@ def main() -> None:
     ap.add_argument("--model", action="append", required=True,
                     help="LABEL=CHECKPOINT[:VARIANT] (variant default korol-reference); repeatable")
     ap.add_argument("--untrained", action="store_true", help="also score each architecture untrained")
+    ap.add_argument("--raw", action="store_true", help="score the maps as they are, not above each frame's minimum")
     ap.add_argument("--out", type=Path, help="folder for each model's strip (first validation episode)")
     args = ap.parse_args()
     os.environ.setdefault("MUJOCO_GL", "egl")
@@ -100,14 +105,14 @@ def main() -> None:
         if args.untrained:
             candidates.append((f"{label} untrained", untrained_like(encoder)))
         for name, enc in candidates:
-            shares, cams, cam_size = score(enc, with_dct, store, episodes, labels, names)
+            shares, cams, cam_size = score(enc, with_dct, store, episodes, labels, names, args.raw)
             rows.append((name, cam_size, shares))
             if args.out:
                 _write_strip(args.out / f"{name.replace(' ', '-')}.png", store, episodes[0], cams,
                              labels[episodes[0].seed])
 
     area = rows[0][2]
-    header = "| model | CAM map | " + " | ".join(f"{p} % (lift)" for p in [*names, REST]) + " | peak on handle |"
+    header = "| model | CAM map | " + " | ".join(f"{p} % (lift)" for p in [*names, REST]) + f" | frames peaking on {names[0]} / hand |"
     print(header)
     print("|" + " --- |" * (header.count("|") - 1))
     print("| image area | - | " + " | ".join(f"{100 * area[p]['area_share']:.1f}" for p in [*names, REST]) + " | - |")
@@ -115,7 +120,7 @@ def main() -> None:
     for name, cam_size, shares in rows:
         cells = [f"{100 * shares[p]['cam_share']:.1f} ({shares[p]['lift']:.2f})" for p in [*names, REST]]
         print(f"| {name} | {cam_size[0]}x{cam_size[1]} | " + " | ".join(cells)
-              + f" | {100 * shares[first]['peak_frames']:.0f}% |")
+              + f" | {100 * shares[first]['peak_frames']:.0f}% / {100 * shares['hand']['peak_frames']:.0f}% |")
 
 
 def _write_strip(path: Path, store, episode, cams, labels, n_frames: int = 8) -> None:
