@@ -129,7 +129,7 @@ stages:
     do:
       cmd: >-
         korol-stage export-cam --task ${item} --models models/${item}
-        --dataset data/datasets/${item}.zarr --out plots/cam/${item}
+        --dataset data/datasets/${item}.zarr --demos data/demos/${item} --out plots/cam/${item}
       deps:
         - stages/export_cam.py
         - stages/common.py
@@ -137,8 +137,10 @@ stages:
         - korol/methods
         - korol/models/encoder.py
         - korol/data/dct.py
+        - korol/tasks          # the demo's replay that labels the scene's parts (cam.json)
         - models/${item}
         - data/datasets/${item}.zarr
+        - data/demos/${item}
       params:
         - base.methods
         - base.device

@@ -2,21 +2,20 @@
 the hand, ...) on the validation demos, beside the share of the image the part covers.
 
 For each checkpoint, every validation episode of the store is replayed in the simulator from its
-demo file (``korol.viz.parts.replay_labels``: the replay must reproduce the recorded robot
-states and frames) to label each pixel with its part; the CAM of the paper's Fig. 5
-(``korol.viz.cam.episode_cams``, bilinearly upsampled to the image as export-cam draws it) is
-then split over the parts (``part_shares``), frames averaged, episodes averaged. Each frame's map
-is taken above its own minimum, as the classic CAM is normalised for display (Zhou et al.: ``cam -
-min``, then over its max), so that an activation the whole frame shares does not count for every
-part (``--raw`` keeps it). ``lift`` is share / area: 1 for a map spread evenly over the image. With ``--untrained`` each checkpoint's
-architecture is also scored at its seed-0 initialisation (same input standardisation), which
-says what the architecture does before any training. ``--out`` writes each model's strip (RGB,
-CAM overlay, part map) of the first validation episode.
+demo file (``korol.viz.parts.store_episode_labels``: the replay must reproduce the store's
+frames) to label each pixel with its part, and the CAM of the paper's Fig. 5
+(``korol.viz.cam.episode_cams``) is split over the parts as export-cam's ``cam.json`` does
+(``cam_part_shares``: upsampled to the image, each frame above its own minimum; ``--raw`` keeps
+the minimum), frames averaged, episodes averaged. ``lift`` is share / area: 1 for a map spread
+evenly over the image. With ``--untrained`` each checkpoint's architecture is also scored at its
+seed-0 initialisation (same input standardisation): what the architecture does before any
+training. ``--out`` writes each model's strip (RGB, CAM overlay, part map) of the first
+validation episode.
 
 Run (door, paper-10 seed 0's store and demos, a checkpoint of korol-reference):
 ``.venv/bin/python bench/cam_parts.py --task door --demos ../wt0/data/demos/door
 --store ../wt0/data/datasets/door.zarr --model r18-64=../wt0/models/door/korol-reference.pt
---untrained --out /tmp/cam-parts``
+--untrained --out /tmp/cam-parts`` (about 20 s a model at 64 px, 2-core CPU)
 """
 
 from __future__ import annotations
@@ -29,13 +28,12 @@ import numpy as np
 import torch
 
 from korol.data.dct import model_input
-from korol.data.episodes import episode_path, read_episode
 from korol.data.store import open_store
 from korol.methods import agent_from_payload, read_model
 from korol.models.encoder import ObjectEncoder
 from korol.tasks import get_task
 from korol.viz.cam import episode_cams, render_episode, upsample
-from korol.viz.parts import PARTS, REST, part_shares, replay_labels
+from korol.viz.parts import PARTS, REST, cam_part_shares, part_shares, store_episode_labels
 
 # part colours of the strip's third row, in PARTS order (REST is black)
 COLOURS = np.array([[230, 40, 40], [40, 90, 230], [40, 200, 60], [240, 220, 40], [150, 150, 150],
@@ -50,19 +48,20 @@ def untrained_like(encoder: ObjectEncoder, seed: int = 0) -> ObjectEncoder:
     return fresh.eval()
 
 
-def score(encoder, with_dct, store, episodes, labels, names, raw=False):
-    """Mean over the episodes of part_shares, and the first episode's CAMs."""
+def score(encoder, with_dct, store, labels, names, raw=False):
+    """Mean over the validation episodes of the CAM's part shares, and the first episode's CAMs."""
     per_episode, first = [], None
-    for index, episode in zip(store.val_episodes, episodes):
-        rgbd = store.episode(int(index), "rgbd")
-        dct = store.episode(int(index), "dct") if with_dct else None
-        goal = store.episode(int(index), "goal") if encoder.harmonic is not None else None
+    for val_index, episode_labels in enumerate(labels):
+        index = int(store.val_episodes[val_index])
+        rgbd = store.episode(index, "rgbd")
+        dct = store.episode(index, "dct") if with_dct else None
+        goal = store.episode(index, "goal") if encoder.harmonic is not None else None
         cams, _ = episode_cams(encoder, model_input(rgbd, dct, with_dct=with_dct), goal)
         first = cams if first is None else first
-        heat = np.clip(upsample(cams, rgbd.shape[-1]), 0, None)
-        if not raw:
-            heat = heat - heat.min(axis=(1, 2), keepdims=True)
-        per_episode.append(part_shares(heat, labels[episode.seed], names))
+        if raw:
+            per_episode.append(part_shares(np.clip(upsample(cams, rgbd.shape[-1]), 0, None), episode_labels, names))
+        else:
+            per_episode.append(cam_part_shares(cams, episode_labels, names))
     keys = per_episode[0][names[0]].keys()
     mean = {p: {k: float(np.mean([e[p][k] for e in per_episode])) for k in keys} for p in [*names, REST]}
     return mean, first, tuple(cams.shape[1:])
@@ -84,16 +83,8 @@ def main() -> None:
 
     spec, names = get_task(args.task), list(PARTS[args.task])
     store = open_store(args.store, task=args.task)
-    episodes = [read_episode(episode_path(args.demos, int(store.episode_seeds[i]))) for i in store.val_episodes]
-    env = get_task(args.task).make_env(store.episode(int(store.val_episodes[0]), "rgbd").shape[-1],
-                                       distribution=episodes[0].env.get("distribution", "env"))
-    labels = {}
-    for episode in episodes:
-        lab, rgb = replay_labels(env, episode, PARTS[args.task])
-        if not np.array_equal(rgb, episode.rgb):
-            raise SystemExit(f"episode {episode.seed}: the replay's frames differ from the recorded ones")
-        labels[episode.seed] = lab
-    env.close()
+    # every validation episode replayed from its demo file (frames checked against the store's)
+    labels = [store_episode_labels(store, i, args.demos) for i in range(len(store.val_episodes))]
 
     rows = []
     for item in args.model:
@@ -105,11 +96,10 @@ def main() -> None:
         if args.untrained:
             candidates.append((f"{label} untrained", untrained_like(encoder)))
         for name, enc in candidates:
-            shares, cams, cam_size = score(enc, with_dct, store, episodes, labels, names, args.raw)
+            shares, cams, cam_size = score(enc, with_dct, store, labels, names, args.raw)
             rows.append((name, cam_size, shares))
             if args.out:
-                _write_strip(args.out / f"{name.replace(' ', '-')}.png", store, episodes[0], cams,
-                             labels[episodes[0].seed])
+                _write_strip(args.out / f"{name.replace(' ', '-')}.png", store, cams, labels[0])
 
     area = rows[0][2]
     header = "| model | CAM map | " + " | ".join(f"{p} % (lift)" for p in [*names, REST]) + f" | frames peaking on {names[0]} / hand |"
@@ -123,10 +113,11 @@ def main() -> None:
               + f" | {100 * shares[first]['peak_frames']:.0f}% / {100 * shares['hand']['peak_frames']:.0f}% |")
 
 
-def _write_strip(path: Path, store, episode, cams, labels, n_frames: int = 8) -> None:
+def _write_strip(path: Path, store, cams, labels, n_frames: int = 8) -> None:
+    """The first validation episode: RGB, CAM overlay (as export-cam draws it), part map."""
     import imageio.v2 as imageio
 
-    rgb = episode.rgb
+    rgb = np.moveaxis(store.episode(int(store.val_episodes[0]), "rgbd")[:, :3], 1, -1)
     frames = np.linspace(0, len(rgb) - 1, n_frames).round().astype(int)
     strip, _, _ = render_episode(rgb, cams, frames)
     scale = strip.shape[0] // 2 // rgb.shape[1]

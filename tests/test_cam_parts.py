@@ -1,17 +1,28 @@
 """The scene parts under a CAM: geoms grouped by body, a replayed episode's labels and frames, and
-the CAM's share of each part against known answers."""
+the CAM's share of each part against known answers, and export-cam's cam.json with them."""
 
 from __future__ import annotations
 
 import dataclasses
+import json
+from pathlib import Path
 
 import numpy as np
 import pytest
+from typer.testing import CliRunner
 
+from korol.config import load_params
+from korol.data.episodes import write_episode
+from korol.data.store import build_store, open_store
 from korol.errors import KorolError
 from korol.experts.generate import record_rollout
+from korol.methods import make_run
 from korol.tasks import get_task
+from korol.training.korol import train_korol
 from korol.viz.parts import PARTS, REST, geom_parts, part_shares, replay_labels
+from stages.cli import app
+
+runner = CliRunner()
 
 
 @pytest.fixture(scope="module")
@@ -70,3 +81,43 @@ def test_part_shares_against_known_maps() -> None:
         part_shares(np.zeros((2, 4, 4)), labels, ["a", "b"])
     with pytest.raises(KorolError, match=">= 0"):
         part_shares(-np.ones((2, 4, 4)), labels, ["a", "b"])
+
+
+def test_export_cam_writes_the_part_shares_of_a_replayed_demo(tmp_path: Path, repo: Path) -> None:
+    """export-cam on a real door store: cam.json holds each part's share of the CAM; without the
+    demo files it says why it has none, and the export still succeeds."""
+    env = get_task("door").make_env(64)
+    rng = np.random.default_rng(1)
+    for seed in range(4):
+        first = env.reset(seed)
+        episode, _ = record_rollout(env, lambda e: rng.uniform(-0.5, 0.5, e.spec.action_dim), seed, 5, first)
+        write_episode(tmp_path / "demos", episode)
+    env.close()
+    build_store("door", tmp_path / "demos", tmp_path / "door.zarr", depth_clip=2.0, chunk_frames=64,
+                val_fraction=0.25, seed=0, progress=False)
+    store = open_store(tmp_path / "door.zarr")
+    params = load_params(repo / "params.yaml", [
+        "methods.korol.epochs=1", "methods.korol.refit_every=0", "methods.korol.horizon=3",
+        "methods.korol.batch_size=2", "methods.korol.iterations_per_epoch=1"])
+    train_korol(store, make_run(params, "korol", tmp_path / "models" / "korol.pt")[1])
+
+    def export(demos: Path, out: Path):
+        return runner.invoke(app, ["export-cam", "--task", "door", "--models", str(tmp_path / "models"),
+                                   "--method", "korol", "--dataset", str(store.path), "--demos", str(demos),
+                                   "--out", str(out), "--params", str(repo / "params.yaml"), "--no-track",
+                                   "--set", "export_cam.frames=2"])
+
+    result = export(tmp_path / "demos", tmp_path / "cam")
+    assert result.exit_code == 0, result.output
+    parts = json.loads((tmp_path / "cam" / "korol" / "cam.json").read_text())["parts"]
+    assert list(parts) == [*PARTS["door"], REST]
+    assert sum(p["cam_share"] for p in parts.values()) == pytest.approx(1.0)
+    assert sum(p["area_share"] for p in parts.values()) == pytest.approx(1.0)
+    assert parts["handle"]["area_share"] > 0 and parts["hand"]["area_share"] > 0
+
+    (tmp_path / "none").mkdir()
+    result = export(tmp_path / "none", tmp_path / "cam2")
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tmp_path / "cam2" / "korol" / "cam.json").read_text())
+    assert summary["parts"] is None and "not found" in summary["parts_note"]
+    assert "no CAM shares of the scene's parts" in result.output

@@ -34,10 +34,11 @@ from korol.data.dct import model_input
 from korol.data.store import Store
 from korol.errors import KorolError
 from korol.models.encoder import ObjectEncoder
+from korol.viz.parts import PARTS, cam_part_shares
 
 __all__ = [
     "centroid", "combine_cams", "episode_cams", "export_episode_cam", "head_jacobian",
-    "linearised_cam", "overlay", "render_episode", "strip_image", "upsample",
+    "linearised_cam", "overlay", "render_episode", "strip_image", "upsample", "validation_episode",
 ]
 
 
@@ -164,6 +165,15 @@ def render_episode(rgb: np.ndarray, cams: np.ndarray, strip_frames: np.ndarray,
 CAM_FILES = ("strip.png", "episode.gif", "cam.json")
 
 
+def validation_episode(store: Store, val_index: int) -> int:
+    """Return the store index of validation episode ``val_index`` (``export_cam.episode``)."""
+    n_val = len(store.val_episodes)
+    if not 0 <= val_index < n_val:
+        raise KorolError(f"export_cam.episode={val_index} is out of range: {store.path} has {n_val} "
+                         f"validation episodes (0..{n_val - 1})")
+    return int(store.val_episodes[val_index])
+
+
 def is_cam_folder(folder: Path) -> bool:
     """Return whether ``folder`` holds only what ``export_episode_cam`` writes (what it may replace)."""
     return all(p.name in CAM_FILES and p.is_file() for p in folder.iterdir())
@@ -180,25 +190,25 @@ def _write(folder: Path, strip: np.ndarray, gif_frames: list[np.ndarray], summar
 
 
 def export_episode_cam(store: Store, encoder: ObjectEncoder, with_dct: bool, val_index: int,
-                       n_frames: int, out: Path, display_scale: int = 4) -> dict[str, Any]:
+                       n_frames: int, out: Path, display_scale: int = 4,
+                       labels: np.ndarray | str | None = None) -> dict[str, Any]:
     """Write the CAMs of validation episode ``val_index`` to ``out`` and return the summary.
 
     ``out`` gets ``strip.png`` (``n_frames`` frames evenly spaced over the episode; RGB above,
     overlay below, each frame enlarged ``display_scale`` times), ``episode.gif`` (every frame's
     overlay) and ``cam.json`` (the summary). The goal, for tasks with one, is the stored one.
+    ``labels``, the episode's scene parts per pixel (``korol.viz.parts.store_episode_labels``),
+    adds the CAM's share of each part (``cam_part_shares``) as ``parts``; a string instead says
+    why there are none (kept as ``parts_note``).
     """
     # a foreign out is refused before the work; a failure leaves the old output as it was
     with atomic_dir(Path(out), is_cam_folder, "CAM export folder") as tmp:
-        return _export(store, encoder, with_dct, val_index, n_frames, tmp, display_scale)
+        return _export(store, encoder, with_dct, val_index, n_frames, tmp, display_scale, labels)
 
 
 def _export(store: Store, encoder: ObjectEncoder, with_dct: bool, val_index: int, n_frames: int,
-            folder: Path, display_scale: int) -> dict[str, Any]:
-    n_val = len(store.val_episodes)
-    if not 0 <= val_index < n_val:
-        raise KorolError(f"export_cam.episode={val_index} is out of range: {store.path} has {n_val} "
-                         f"validation episodes (0..{n_val - 1})")
-    episode = int(store.val_episodes[val_index])
+            folder: Path, display_scale: int, labels: np.ndarray | str | None = None) -> dict[str, Any]:
+    episode = validation_episode(store, val_index)
     rgbd = store.episode(episode, "rgbd")  # (T, 4, H, W) uint8
     if rgbd.shape[-1] != encoder.config["image_size"]:
         raise KorolError(f"{store.path}: {rgbd.shape[-1]} px frames, but the model was trained on "
@@ -219,5 +229,9 @@ def _export(store: Store, encoder: ObjectEncoder, with_dct: bool, val_index: int
         "combine": "sum_j relu(CAM_j), CAM_j = sum_k (d o_j / d pooled_k) A_k; one scale per strip",
         **stats,
     }
+    if isinstance(labels, np.ndarray):
+        summary["parts"] = cam_part_shares(cams, labels, list(PARTS[store.task]))
+    else:
+        summary["parts"], summary["parts_note"] = None, labels or "no scene labels given"
     _write(folder, strip, gif_frames, summary)
     return summary

@@ -10,19 +10,23 @@ the task's parts by the body they belong to (a geom takes the part of its neares
 ancestor body, so the door's latch is the handle, not the door). ``part_shares`` then gives, per
 part, the share of the CAM's mass on it, the share of the image it covers, and their ratio (the
 lift: 1 is what a map spread evenly over the image gets; above 1 the map prefers the part).
+``cam_part_shares`` scores combined CAMs as export-cam draws them: upsampled to the image, each
+frame taken above its own minimum, as the classic CAM is normalised for display (Zhou et al.:
+``cam - min``, then over the max), so that what the whole frame shares counts for no part.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from korol.data.episodes import Episode
+from korol.data.episodes import Episode, episode_path, read_episode
 from korol.errors import KorolError
 
-__all__ = ["PARTS", "REST", "geom_parts", "part_shares", "replay_labels"]
+__all__ = ["PARTS", "REST", "cam_part_shares", "geom_parts", "part_shares", "replay_labels", "store_episode_labels"]
 
 # the parts of each task's scene, by the bodies whose subtrees they are; anything else is REST
 _HAND = ("forearm",)  # the arm's and the hand's bodies all lie under the forearm
@@ -115,3 +119,43 @@ def part_shares(heat: np.ndarray, labels: np.ndarray, names: Sequence[str]) -> d
                      "lift": share / area if area > 0 else float("nan"),
                      "peak_frames": float((peaks == index).mean())}
     return out
+
+
+def cam_part_shares(cams: np.ndarray, labels: np.ndarray, names: Sequence[str]) -> dict[str, dict[str, float]]:
+    """``part_shares`` of combined CAMs (T, h, w) >= 0, upsampled bilinearly to the labels' (T, H, W)
+    and taken above each frame's minimum (see the module docstring)."""
+    from korol.viz.cam import upsample
+
+    heat = np.clip(upsample(cams, labels.shape[-1]), 0.0, None)
+    return part_shares(heat - heat.min(axis=(1, 2), keepdims=True), labels, names)
+
+
+def store_episode_labels(store: Any, val_index: int, demos: Path) -> np.ndarray:
+    """Return the part labels (T+1, H, W) of the store's validation episode ``val_index``, by
+    replaying its demo file in ``demos``; a ``KorolError`` says why where that cannot be done
+    (no parts for the task, no such file, a demo without a full initial state, a replay that
+    does not reproduce the store's frames)."""
+    from korol.tasks import get_task
+
+    if store.task not in PARTS:
+        raise KorolError(f"no scene parts are listed for {store.task} (korol.viz.parts.PARTS)")
+    from korol.viz.cam import validation_episode
+
+    index = validation_episode(store, val_index)
+    path = episode_path(demos, int(store.episode_seeds[index]))
+    if not path.is_file():
+        raise KorolError(f"{path} not found (the store's demos are not in {demos})")
+    episode = read_episode(path)
+    rgb = np.moveaxis(store.episode(index, "rgbd")[:, :3], 1, -1)
+    if not np.array_equal(episode.rgb, rgb):
+        raise KorolError(f"{path}: its frames are not the store's episode {index}")
+    env = get_task(store.task).make_env(rgb.shape[1], distribution=episode.env.get("distribution", "env"))
+    try:
+        labels, replayed = replay_labels(env, episode, PARTS[store.task])
+    except ValueError as exc:  # set_state: a demo without a full recorded state (imported)
+        raise KorolError(f"{path}: cannot replay it ({exc})") from None
+    finally:
+        env.close()
+    if not np.array_equal(replayed, rgb):
+        raise KorolError(f"{path}: the replay's frames differ from the recorded ones")
+    return labels
