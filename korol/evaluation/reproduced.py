@@ -55,6 +55,9 @@ PARTS: tuple[Part, ...] = (
          "profile paper-10: the reference schedule at 64 px"),
     Part("Table 1, 10 demos: KOROL, the default's CPU recipe", ADROIT, _t1("korol", 0), ("paper-10", "korol"),
          "profile paper-10: methods.korol at 64 px (its schedule and departures, docs/training.md)"),
+    Part("Table 1, 10 demos: KOROL at 128 px (door)", ("door",), _t1("korol", 0, ("door",)),
+         ("paper-10-128", "korol-reference"), "profile paper-10-128: the reference schedule at 128 px, one seed "
+         "(paper-10's seed 0 at 64 px: 35.0)"),
     Part("Table 1, 10 demos: KODex", ADROIT, _t1("kodex", 0), ("paper-10", "kodex"), "profile paper-10"),
     Part("Table 1, 10 demos: NDP w GT", ADROIT, _t1("ndp-gt", 0), ("paper-10", "ndp-gt"),
          "profile paper-10; NDP at its CPU scale (3000 epochs, 60 bases; the reference: 1000, 30)"),
@@ -88,7 +91,9 @@ PARTS: tuple[Part, ...] = (
          "profile m-ablation: the reference schedule at 10 demos, 64 px, one seed; every M within one "
          "95% interval of mean-plan (docs/training.md)", points=M_POINTS),
     Part("CAM figure (features on the object)", ADROIT, None, None,
-         "drawn by export-cam (plots/cam); at 64 px the door CAM lights the floor, not the handle"),
+         "export-cam draws it and measures it (cam.json: the CAM's share of each scene part); door at 10 demos: "
+         "no encoder tried lights the handle, the 8x8 map of korol-reference-cam at 128 px prefers the hand "
+         "(lift 1.8; docs/training.md)"),
 )
 
 
