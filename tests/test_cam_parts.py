@@ -19,7 +19,7 @@ from korol.experts.generate import record_rollout
 from korol.methods import make_run
 from korol.tasks import get_task
 from korol.training.korol import train_korol
-from korol.viz.parts import PARTS, REST, geom_parts, part_shares, replay_labels
+from korol.viz.parts import PARTS, REST, cam_part_shares, geom_parts, part_shares, replay_labels
 from stages.cli import app
 
 runner = CliRunner()
@@ -79,6 +79,12 @@ def test_part_shares_against_known_maps() -> None:
     assert part_shares(heat, labels, ["a", "b"])["b"]["lift"] == pytest.approx(2.0)
     with pytest.raises(KorolError, match="zero on every frame"):
         part_shares(np.zeros((2, 4, 4)), labels, ["a", "b"])
+    # as export-cam scores a CAM: above each frame's minimum; a flat (1x1) map is spread evenly
+    flat = cam_part_shares(np.stack([np.full((1, 1), 3.0), np.zeros((1, 1))]), labels, ["a", "b"])
+    assert flat["a"]["lift"] == pytest.approx(1.0) and flat["b"]["cam_share"] == pytest.approx(0.5)
+    # a 2x2 map lit on its upper row, bilinearly upsampled to 4x4: rows 1, 0.75, 0.25, 0
+    top = cam_part_shares(np.tile([[[2.0, 2.0], [1.0, 1.0]]], (2, 1, 1)), labels, ["a", "b"])
+    assert top["b"]["cam_share"] == pytest.approx(1.75 / 2.0) and top["a"]["lift"] == pytest.approx(0.25)
     with pytest.raises(KorolError, match=">= 0"):
         part_shares(-np.ones((2, 4, 4)), labels, ["a", "b"])
 

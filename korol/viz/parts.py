@@ -123,11 +123,15 @@ def part_shares(heat: np.ndarray, labels: np.ndarray, names: Sequence[str]) -> d
 
 def cam_part_shares(cams: np.ndarray, labels: np.ndarray, names: Sequence[str]) -> dict[str, dict[str, float]]:
     """``part_shares`` of combined CAMs (T, h, w) >= 0, upsampled bilinearly to the labels' (T, H, W)
-    and taken above each frame's minimum (see the module docstring)."""
+    and taken above each frame's minimum (see the module docstring). A frame whose map is flat (a
+    1x1 map: an image of 32 px or less through ResNet-18) counts as spread evenly: lift 1."""
     from korol.viz.cam import upsample
 
     heat = np.clip(upsample(cams, labels.shape[-1]), 0.0, None)
-    return part_shares(heat - heat.min(axis=(1, 2), keepdims=True), labels, names)
+    heat = heat - heat.min(axis=(1, 2), keepdims=True)
+    flat = heat.reshape(len(heat), -1).max(axis=1) <= 0
+    heat[flat] = 1.0
+    return part_shares(heat, labels, names)
 
 
 def store_episode_labels(store: Any, val_index: int, demos: Path) -> np.ndarray:
