@@ -6,7 +6,9 @@ demo file (``korol.viz.parts.store_episode_labels``: the replay must reproduce t
 frames) to label each pixel with its part, and the CAM of the paper's Fig. 5
 (``korol.viz.cam.episode_cams``) is split over the parts as export-cam's ``cam.json`` does
 (``cam_part_shares``: upsampled to the image, each frame above its own minimum; ``--raw`` keeps
-the minimum), frames averaged, episodes averaged. ``lift`` is share / area: 1 for a map spread
+the minimum), frames averaged, episodes averaged; a second table gives the lift of the first
+part, the hand and the second part in each third of the episode (the paper reads its figure as
+the hand first, then the hand and the handle, the handle and the door last). ``lift`` is share / area: 1 for a map spread
 evenly over the image. With ``--untrained`` each checkpoint's architecture is also scored at its
 seed-0 initialisation (same input standardisation): what the architecture does before any
 training. ``--out`` writes each model's strip (RGB, CAM overlay, part map) of the first
@@ -48,9 +50,15 @@ def untrained_like(encoder: ObjectEncoder, seed: int = 0) -> ObjectEncoder:
     return fresh.eval()
 
 
-def score(encoder, with_dct, store, labels, names, raw=False):
-    """Mean over the validation episodes of the CAM's part shares, and the first episode's CAMs."""
-    per_episode, first = [], None
+def _mean(shares: list[dict], parts: list[str]) -> dict[str, dict[str, float]]:
+    keys = shares[0][parts[0]].keys()
+    return {p: {k: float(np.nanmean([e[p][k] for e in shares])) for k in keys} for p in parts}
+
+
+def score(encoder, with_dct, store, labels, names, raw=False, phases=3):
+    """The CAM's part shares (mean over the validation episodes), the same per consecutive
+    ``phases`` of each episode's frames, and the first episode's CAMs."""
+    whole, by_phase, first = [], [[] for _ in range(phases)], None
     for val_index, episode_labels in enumerate(labels):
         index = int(store.val_episodes[val_index])
         rgbd = store.episode(index, "rgbd")
@@ -58,13 +66,19 @@ def score(encoder, with_dct, store, labels, names, raw=False):
         goal = store.episode(index, "goal") if encoder.harmonic is not None else None
         cams, _ = episode_cams(encoder, model_input(rgbd, dct, with_dct=with_dct), goal)
         first = cams if first is None else first
-        if raw:
-            per_episode.append(part_shares(np.clip(upsample(cams, rgbd.shape[-1]), 0, None), episode_labels, names))
-        else:
-            per_episode.append(cam_part_shares(cams, episode_labels, names))
-    keys = per_episode[0][names[0]].keys()
-    mean = {p: {k: float(np.mean([e[p][k] for e in per_episode])) for k in keys} for p in [*names, REST]}
-    return mean, first, tuple(cams.shape[1:])
+
+        def shares(frames):
+            if raw:
+                heat = np.clip(upsample(cams[frames], rgbd.shape[-1]), 0, None)
+                return part_shares(heat, episode_labels[frames], names)
+            return cam_part_shares(cams[frames], episode_labels[frames], names)
+
+        whole.append(shares(slice(None)))
+        bounds = np.linspace(0, len(cams), phases + 1).round().astype(int)
+        for k in range(phases):
+            by_phase[k].append(shares(slice(bounds[k], bounds[k + 1])))
+    parts = [*names, REST]
+    return _mean(whole, parts), [_mean(p, parts) for p in by_phase], first, tuple(cams.shape[1:])
 
 
 def main() -> None:
@@ -96,8 +110,8 @@ def main() -> None:
         if args.untrained:
             candidates.append((f"{label} untrained", untrained_like(encoder)))
         for name, enc in candidates:
-            shares, cams, cam_size = score(enc, with_dct, store, labels, names, args.raw)
-            rows.append((name, cam_size, shares))
+            shares, phases, cams, cam_size = score(enc, with_dct, store, labels, names, args.raw)
+            rows.append((name, cam_size, shares, phases))
             if args.out:
                 _write_strip(args.out / f"{name.replace(' ', '-')}.png", store, cams, labels[0])
 
@@ -107,10 +121,18 @@ def main() -> None:
     print("|" + " --- |" * (header.count("|") - 1))
     print("| image area | - | " + " | ".join(f"{100 * area[p]['area_share']:.1f}" for p in [*names, REST]) + " | - |")
     first = names[0]
-    for name, cam_size, shares in rows:
+    for name, cam_size, shares, _ in rows:
         cells = [f"{100 * shares[p]['cam_share']:.1f} ({shares[p]['lift']:.2f})" for p in [*names, REST]]
         print(f"| {name} | {cam_size[0]}x{cam_size[1]} | " + " | ".join(cells)
               + f" | {100 * shares[first]['peak_frames']:.0f}% / {100 * shares['hand']['peak_frames']:.0f}% |")
+    # the paper's reading of its figure: the hand first, then the hand and the handle, the handle and door last
+    shown = [first, "hand", names[1]]
+    print()
+    print("| model | " + " | ".join(f"{p} lift, thirds of the episode" for p in shown) + " |")
+    print("|" + " --- |" * (len(shown) + 1))
+    for name, _, _, phases in rows:
+        cells = [" / ".join(f"{ph[p]['lift']:.2f}" for ph in phases) for p in shown]
+        print(f"| {name} | " + " | ".join(cells) + " |")
 
 
 def _write_strip(path: Path, store, cams, labels, n_frames: int = 8) -> None:
