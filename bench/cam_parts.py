@@ -23,7 +23,6 @@ Run (door, paper-10 seed 0's store and demos, a checkpoint of korol-reference):
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 import numpy as np
@@ -34,8 +33,8 @@ from korol.data.store import open_store
 from korol.methods import agent_from_payload, read_model
 from korol.models.encoder import ObjectEncoder
 from korol.tasks import get_task
-from korol.viz.cam import episode_cams, render_episode, upsample
-from korol.viz.parts import PARTS, REST, cam_part_shares, part_shares, store_episode_labels
+from korol.viz.cam import episode_cams, render_episode
+from korol.viz.parts import PARTS, REST, cam_part_shares, store_episode_labels
 
 # part colours of the strip's third row, in PARTS order (REST is black)
 COLOURS = np.array([[230, 40, 40], [40, 90, 230], [40, 200, 60], [240, 220, 40], [150, 150, 150],
@@ -68,10 +67,7 @@ def score(encoder, with_dct, store, labels, names, raw=False, phases=3):
         first = cams if first is None else first
 
         def shares(frames):
-            if raw:
-                heat = np.clip(upsample(cams[frames], rgbd.shape[-1]), 0, None)
-                return part_shares(heat, episode_labels[frames], names)
-            return cam_part_shares(cams[frames], episode_labels[frames], names)
+            return cam_part_shares(cams[frames], episode_labels[frames], names, above_min=not raw)
 
         whole.append(shares(slice(None)))
         bounds = np.linspace(0, len(cams), phases + 1).round().astype(int)
@@ -92,8 +88,6 @@ def main() -> None:
     ap.add_argument("--raw", action="store_true", help="score the maps as they are, not above each frame's minimum")
     ap.add_argument("--out", type=Path, help="folder for each model's strip (first validation episode)")
     args = ap.parse_args()
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    torch.set_grad_enabled(True)
 
     spec, names = get_task(args.task), list(PARTS[args.task])
     store = open_store(args.store, task=args.task)
@@ -141,8 +135,8 @@ def _write_strip(path: Path, store, cams, labels, n_frames: int = 8) -> None:
 
     rgb = np.moveaxis(store.episode(int(store.val_episodes[0]), "rgbd")[:, :3], 1, -1)
     frames = np.linspace(0, len(rgb) - 1, n_frames).round().astype(int)
-    strip, _, _ = render_episode(rgb, cams, frames)
-    scale = strip.shape[0] // 2 // rgb.shape[1]
+    scale = 4  # export-cam's display scale
+    strip, _, _ = render_episode(rgb, cams, frames, display_scale=scale)
     lut = np.vstack([COLOURS[:int(labels.max())], np.zeros((1, 3), np.uint8)])  # labels.max() is REST
     parts = np.concatenate([lut[labels[t]] for t in frames], axis=1)
     parts = parts.repeat(scale, 0).repeat(scale, 1)

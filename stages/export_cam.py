@@ -44,8 +44,10 @@ def export_cam(
         return all(d.is_dir() and is_cam_folder(d) for d in folder.iterdir())
 
     with atomic_dir(out, is_cam_set, "CAM export folder") as tmp:
+        labels = None  # the part map of the episode, or why there is none
         try:  # the scene part under each pixel: an extra of cam.json, so a demo that cannot be replayed only says why
-            labels = store_episode_labels(store, cfg.episode, demos or Path("data/demos") / task)
+            if variants:  # no replay when no variant has an image encoder to draw
+                labels = store_episode_labels(store, cfg.episode, demos or Path("data/demos") / task)
         except KorolError as exc:
             labels = str(exc)
             typer.echo(f"{task}: no CAM shares of the scene's parts: {labels}")

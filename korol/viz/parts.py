@@ -121,16 +121,18 @@ def part_shares(heat: np.ndarray, labels: np.ndarray, names: Sequence[str]) -> d
     return out
 
 
-def cam_part_shares(cams: np.ndarray, labels: np.ndarray, names: Sequence[str]) -> dict[str, dict[str, float]]:
+def cam_part_shares(cams: np.ndarray, labels: np.ndarray, names: Sequence[str],
+                    above_min: bool = True) -> dict[str, dict[str, float]]:
     """``part_shares`` of combined CAMs (T, h, w) >= 0, upsampled bilinearly to the labels' (T, H, W)
-    and taken above each frame's minimum (see the module docstring). A frame whose map is flat (a
-    1x1 map: an image of 32 px or less through ResNet-18) counts as spread evenly: lift 1."""
+    and taken above each frame's minimum (see the module docstring; ``above_min=False`` scores
+    the maps as they are). A frame whose map is flat (a 1x1 map: an image of 32 px or less
+    through ResNet-18) then counts as spread evenly: lift 1."""
     from korol.viz.cam import upsample
 
     heat = np.clip(upsample(cams, labels.shape[-1]), 0.0, None)
-    heat = heat - heat.min(axis=(1, 2), keepdims=True)
-    flat = heat.reshape(len(heat), -1).max(axis=1) <= 0
-    heat[flat] = 1.0
+    if above_min:
+        heat = heat - heat.min(axis=(1, 2), keepdims=True)
+        heat[heat.reshape(len(heat), -1).max(axis=1) <= 0] = 1.0
     return part_shares(heat, labels, names)
 
 
