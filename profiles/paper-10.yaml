@@ -1,13 +1,14 @@
 description: >-
   Table 1's 10-demo column on a CPU: the four ADROIT tasks, KOROL on the reference code's schedule
   (methods.korol-reference) at 64x64, the default's CPU recipe (methods.korol) beside it, KODex,
-  NDP and Diffusion Policy with ground truth (at their CPU scales) and the trivial references on
-  the same 200 unseen cases of each case distribution, 5 training seeds.
+  BC, NDP and Diffusion Policy with ground truth and on images (at their CPU scales) and the
+  trivial references on the same 200 unseen cases of each case distribution, 5 training seeds.
 seeds: [0, 1, 2, 3, 4]
 params:
   base:
     tasks: [door, tool, relocation, reorientation]
-    methods: [kodex, korol-reference, korol, ndp-gt, dp-gt, mean-plan, nearest-demo]
+    methods: [kodex, korol-reference, korol, bc-gt, bc-image, ndp-gt, ndp-image, dp-gt, dp-image, mean-plan,
+              nearest-demo]
     closed_loop: []
     multi_task: []
     multi_tasks: []
@@ -16,8 +17,12 @@ params:
   evaluate:
     cases: 200
   methods:
+    bc-image:
+      epochs: 200          # the default's 400 steps (2 batches an epoch here; the reference: 1001 epochs)
     ndp-gt:                # NDP's CPU scale at 10 demos (docs/methods.md has what each setting bought)
       epochs: 3000         # 6,000 steps at 10 demos (the reference's 1000 epochs: 2,000 here, 25,000 at 200)
       basis: 60            # the reference: 30
     dp-gt:
       epochs: 667          # 2,001 steps on door at 10 demos (3 batches an epoch; tool 2: 1,334), what was measured (params.yaml, dp-gt)
+    ndp-image:
+      epochs: 1000         # 2,000 steps, 10.5 min on door (the reference: 3001); door 4.5 / 6.0%, the paper 0

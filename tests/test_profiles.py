@@ -65,6 +65,9 @@ def test_flatten_writes_one_override_per_leaf() -> None:
     ("params: {}\nsweep: {methods.korol-reference.refit_every: [1, 10]}\npaper: {2: 80}",
      "paper: expected the paper's success % of swept values of methods.korol-reference.refit_every"),
     ("params: {}\nsweep: {a.b: [1], c.d: [2]}", "sweep: expected one params key"),
+    # valid settings, but a key params.yaml lacks: dvc exp run -S would refuse it
+    ("params: {methods: {bc-gt: {per_task: {tool: {epochs: 5}}}}}",
+     "has no key methods.bc-gt.per_task, and dvc exp run -S can only set keys it has"),
 ])
 def test_a_bad_profile_is_one_line(tmp_path: Path, text: str, message: str) -> None:
     path = tmp_path / "bad.yaml"

@@ -64,8 +64,15 @@ PARTS: tuple[Part, ...] = (
     Part("Table 1, 10 demos: Diffusion Policy w GT", ADROIT, _t1("dp-gt", 0), ("paper-10", "dp-gt"),
          "profile paper-10; Diffusion Policy at its CPU scale (U-Net 128/256/512, 667 epochs, DDPM with 10 "
          "steps; the reference: 256/512/1024, 1000, 100)"),
-    Part("Table 1, 10 demos: BC w GT, BC, NDP and Diffusion Policy on images", ADROIT, None, None,
-         "not run yet: paper-10 leaves BC out, and the image variants have no CPU scale"),
+    Part("Table 1, 10 demos: BC w GT", ADROIT, _t1("bc-gt", 0), ("paper-10", "bc-gt"),
+         "profile paper-10; 1001 epochs on every task (the reference: 2001 on relocation and reorientation)"),
+    Part("Table 1, 10 demos: BC (image)", ADROIT, _t1("bc-image", 0), ("paper-10", "bc-image"),
+         "profile paper-10; BC on images at its CPU scale (200 epochs, 400 steps; the reference: 1001 epochs)"),
+    Part("Table 1, 10 demos: NDP (image)", ADROIT, _t1("ndp-image", 0), ("paper-10", "ndp-image"),
+         "profile paper-10; NDP on images at its CPU scale (1000 epochs; the reference: 3001)"),
+    Part("Table 1, 10 demos: Diffusion Policy (image)", ADROIT, _t1("dp-image", 0), ("paper-10", "dp-image"),
+         "profile paper-10; closed loop on images, U-Net 128/256/512, 20 epochs of batch 8 (the reference: "
+         "256/512/1024, 500 epochs at 50 demos): undertrained, no CPU scale yet (docs/methods.md)"),
     Part("Table 1, 200 demos: KOROL", ("door", "tool"), _t1("korol", 1, ("door", "tool")),
          ("paper-200", "korol-reference"), "profile paper-200: the reference schedule at 64 px (training: door about 3 h here, tool 1 h)"),
     Part("Table 1, 200 demos: KODex", ("door", "tool"), _t1("kodex", 1, ("door", "tool")),

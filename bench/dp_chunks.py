@@ -1,0 +1,66 @@
+"""How far a Diffusion Policy checkpoint's chunks are from the demos it was trained on.
+
+Feeds a policy (``dp-gt`` or ``dp-image``) the stored observations of a store's episodes at a few
+start steps and prints the RMS between the chunk it samples and the demo's own next states,
+beside standing still (the demo's first 9 states against its first): a policy whose chunks are
+further off than standing still on its own training demos is undertrained, whatever the closed
+loop does. It reads the stored frames, so the renderer and the controller play no part.
+
+    python bench/dp_chunks.py --store data/datasets/door.zarr --model models/door/dp-image.pt \\
+        --variant dp-image --task door [--steps 10] [--episodes 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+import torch
+
+from korol.data.store import open_store
+from korol.methods import Observation, load_agent
+from korol.methods.diffusion import DpAgentSettings
+from korol.tasks.registry import get_task
+
+STARTS = (0, 8, 24, 40)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--store", required=True)
+    ap.add_argument("--model", required=True)
+    ap.add_argument("--variant", required=True, help="the params variant the checkpoint was trained as")
+    ap.add_argument("--task", required=True)
+    ap.add_argument("--steps", type=int, default=10, help="DDPM denoising steps (params.yaml's: 10)")
+    ap.add_argument("--episodes", type=int, default=2, help="training episodes to score (all validation ones too)")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    store = open_store(args.store)
+    agent = load_agent(args.model, args.variant, get_task(args.task))
+    agent.configure(DpAgentSettings(inference_steps=args.steps, sampler="ddpm"))
+    robot, obj = store.read("robot_state"), store.read("object_state")
+    rgbd = store.read("rgbd") if "rgbd" in agent.needs else None
+    goal = store.read("goal") if store.has("goal") else None
+    print(f"{args.variant} ({args.model}), DDPM {args.steps}: chunk RMS against the demo at t0 = "
+          f"{', '.join(map(str, STARTS))}; standing still over the first 9 states")
+    for split, episodes in (("train", store.train_episodes[:args.episodes]), ("val", store.val_episodes)):
+        for e in episodes:
+            s, end = int(store.episode_starts[e]), int(store.episode_ends[e])
+            errors = []
+            for t0 in STARTS:
+                if s + t0 >= end:
+                    break
+                seen = [Observation(robot_state=robot[i].astype(np.float64), object_state=obj[i].astype(np.float64),
+                                    rgbd=rgbd[i] if rgbd is not None else None,
+                                    goal=goal[i] if goal is not None else np.zeros(0, np.float32))
+                        for i in (s + max(t0 - 1, 0), s + t0)]
+                agent.reset()
+                chunk = agent.act(seen, end - s - t0 - 1)
+                true = robot[s + t0: s + t0 + len(chunk)]
+                errors.append(float(np.sqrt(np.mean((chunk[: len(true)] - true) ** 2))))
+            still = float(np.sqrt(np.mean((robot[s: s + 9] - robot[s]) ** 2)))
+            print(f"  {split} episode {e}: {' '.join(f'{x:.4f}' for x in errors)}   standing still {still:.4f}")
+
+
+if __name__ == "__main__":
+    main()
