@@ -25,4 +25,4 @@ params:
     dp-gt:
       epochs: 667          # 2,001 steps on door at 10 demos (3 batches an epoch; tool 2: 1,334), what was measured (params.yaml, dp-gt)
     ndp-image:
-      epochs: 1000         # 2,000 steps, 10.5 min on door (the reference: 3001); door 4.5 / 6.0%, the paper 0
+      epochs: 1000         # 2,000 steps, 10-13 min a task (the reference: 3001, not run); seed 0: 4.5 / 6.0, 0, 0 / 0, 0%
