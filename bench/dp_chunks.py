@@ -19,7 +19,7 @@ import torch
 
 from korol.data.store import open_store
 from korol.methods import Observation, load_agent
-from korol.methods.diffusion import DpAgentSettings
+from korol.methods.diffusion import DpAgent, DpAgentSettings
 from korol.tasks.registry import get_task
 
 STARTS = (0, 8, 24, 40)
@@ -37,6 +37,8 @@ def main() -> None:
     torch.set_num_threads(1)
     store = open_store(args.store)
     agent = load_agent(args.model, args.variant, get_task(args.task))
+    if not isinstance(agent, DpAgent):
+        raise SystemExit(f"{args.model}: a {type(agent).__name__}, not a Diffusion Policy checkpoint (dp-gt, dp-image)")
     agent.configure(DpAgentSettings(inference_steps=args.steps, sampler="ddpm"))
     robot, obj = store.read("robot_state"), store.read("object_state")
     rgbd = store.read("rgbd") if "rgbd" in agent.needs else None

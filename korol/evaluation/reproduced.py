@@ -74,7 +74,8 @@ PARTS: tuple[Part, ...] = (
          "profile paper-10; closed loop on images, U-Net 128/256/512, 20 epochs of batch 8 (the reference: "
          "256/512/1024, 500 epochs at 50 demos): undertrained, no CPU scale yet (docs/methods.md)"),
     Part("Table 1, 200 demos: KOROL", ("door", "tool"), _t1("korol", 1, ("door", "tool")),
-         ("paper-200", "korol-reference"), "profile paper-200: the reference schedule at 64 px, seed 0 (training here: tool 30 min; door about 2 h, "
+         ("paper-200", "korol-reference"),
+         "profile paper-200: the reference schedule at 64 px, seed 0 (training here: tool 30 min; door about 2 h, "
          "not finished yet)"),
     Part("Table 1, 200 demos: KODex", ("door", "tool"), _t1("kodex", 1, ("door", "tool")),
          ("paper-200", "kodex"), "profile paper-200"),
