@@ -25,4 +25,4 @@ params:
     dp-gt:
       epochs: 667          # 2,001 steps on door at 10 demos (3 batches an epoch; tool 2: 1,334), what was measured (params.yaml, dp-gt)
     ndp-image:
-      epochs: 1000         # 2,000 steps, 10-13 min a task (the reference: 3001, not run); seed 0: 4.5 / 6.0, 0, 0 / 0, 0%
+      epochs: 1000         # 2,000 steps, 10-13 min a task; seed 0: 4.5 / 6.0, 0, 0 / 0, 0%. The reference's 3001 on door: 9.5 / 22.5%, 20 min
