@@ -40,27 +40,22 @@ def main() -> None:
     if not isinstance(agent, DpAgent):
         raise SystemExit(f"{args.model}: a {type(agent).__name__}, not a Diffusion Policy checkpoint (dp-gt, dp-image)")
     agent.configure(DpAgentSettings(inference_steps=args.steps, sampler="ddpm"))
-    robot, obj = store.read("robot_state"), store.read("object_state")
-    rgbd = store.read("rgbd") if "rgbd" in agent.needs else None
-    goal = store.read("goal") if store.has("goal") else None
     print(f"{args.variant} ({args.model}), DDPM {args.steps}: chunk RMS against the demo at t0 = "
           f"{', '.join(map(str, STARTS))}; standing still over the first 9 states")
     for split, episodes in (("train", store.train_episodes[:args.episodes]), ("val", store.val_episodes)):
-        for e in episodes:
-            s, end = int(store.episode_starts[e]), int(store.episode_ends[e])
+        for e in episodes:  # one episode's rows at a time (the store's frames need not fit in memory)
+            robot, obj, goal = (store.episode(int(e), key) for key in ("robot_state", "object_state", "goal"))
+            rgbd = store.episode(int(e), "rgbd") if "rgbd" in agent.needs else None
             errors = []
-            for t0 in STARTS:
-                if s + t0 >= end:
-                    break
+            for t0 in (t for t in STARTS if t < len(robot)):
                 seen = [Observation(robot_state=robot[i].astype(np.float64), object_state=obj[i].astype(np.float64),
-                                    rgbd=rgbd[i] if rgbd is not None else None,
-                                    goal=goal[i] if goal is not None else np.zeros(0, np.float32))
-                        for i in (s + max(t0 - 1, 0), s + t0)]
+                                    rgbd=rgbd[i] if rgbd is not None else None, goal=goal[i])
+                        for i in (max(t0 - 1, 0), t0)]
                 agent.reset()
-                chunk = agent.act(seen, end - s - t0 - 1)
-                true = robot[s + t0: s + t0 + len(chunk)]
+                chunk = agent.act(seen, len(robot) - t0 - 1)
+                true = robot[t0: t0 + len(chunk)]
                 errors.append(float(np.sqrt(np.mean((chunk[: len(true)] - true) ** 2))))
-            still = float(np.sqrt(np.mean((robot[s: s + 9] - robot[s]) ** 2)))
+            still = float(np.sqrt(np.mean((robot[:9] - robot[0]) ** 2)))
             print(f"  {split} episode {e}: {' '.join(f'{x:.4f}' for x in errors)}   standing still {still:.4f}")
 
 

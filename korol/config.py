@@ -9,7 +9,7 @@ the dotted key, e.g. ``params.yaml: train.epoks: unknown key (known: batch_size,
 from __future__ import annotations
 
 import difflib
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
 
@@ -29,6 +29,7 @@ __all__ = [
     "Params",
     "TrainControllerParams",
     "apply_overrides",
+    "find_dotted",
     "load_params",
 ]
 
@@ -200,6 +201,17 @@ def _describe(err: dict[str, Any]) -> str:
     if kind == "value_error":  # from a model validator: the message already says what to do
         return str(err["ctx"]["error"]) if "ctx" in err else err["msg"]
     return f"{key}: {err['msg']} (got {err.get('input')!r})"
+
+
+def find_dotted(tree: Any, dotted: str) -> tuple[Any, str | None]:
+    """Return ``(value, None)`` for the value of a raw params tree at a dotted key
+    (``evaluate.cases``), or ``(None, prefix)`` with the shortest prefix of the key the tree lacks."""
+    parts = dotted.split(".")
+    for depth, part in enumerate(parts):
+        if not isinstance(tree, Mapping) or part not in tree:
+            return None, ".".join(parts[:depth + 1])
+        tree = tree[part]
+    return tree, None
 
 
 def _set_dotted(tree: dict[str, Any], dotted: str, value: Any) -> None:

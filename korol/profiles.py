@@ -28,7 +28,7 @@ from typing import Any
 
 import yaml
 
-from korol.config import ConfigError, apply_overrides, load_params, parse_params
+from korol.config import ConfigError, apply_overrides, find_dotted, load_params, parse_params
 
 __all__ = ["Profile", "flatten", "load_profile"]
 
@@ -141,17 +141,12 @@ def load_profile(path: str | Path, params_path: str | Path = "params.yaml", extr
         for variant in sorted(set(params.base.methods) | touched):
             for task in params.base.tasks:
                 resolve_variant(params, variant, task, known_tasks=list_tasks())
-    for override in overrides + tuple(o for _, swept in profile.points() for o in swept):  # after the schema's
-        _check_present(text, override.split("=", 1)[0], path, params_path)                  # own checks
-    return profile
-
-
-def _check_present(tree: Any, dotted: str, path: Path, params_path: str | Path) -> None:
-    """``dvc exp run -S`` sets only keys that params.yaml already has (Hydra's struct mode): an
-    override of any other key is refused here, before a queued experiment fails on it."""
-    node = tree
-    for depth, key in enumerate(dotted.split(".")):
-        if not isinstance(node, Mapping) or key not in node:
-            raise ConfigError(f"{path}: {dotted}: {params_path} has no key {'.'.join(dotted.split('.')[:depth + 1])}, "
+    # dvc exp run -S sets only keys params.yaml already has (Hydra's struct mode): refuse any other
+    # here, after the schema's own checks (a typo gets "unknown key"), before a queued experiment fails
+    for override in overrides + tuple(o for _, swept in profile.points() for o in swept):
+        dotted = override.split("=", 1)[0]
+        _, missing = find_dotted(text, dotted)
+        if missing:
+            raise ConfigError(f"{path}: {dotted}: {params_path} has no key {missing}, "
                               "and dvc exp run -S can only set keys it has; add it to params.yaml first")
-        node = node[key]
+    return profile

@@ -206,8 +206,7 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
     absent = [name for _, _, name, _ in prof.runs() if name not in found | kept]
     reported = {_variant(r.method) for r in rows}
     unrun = [m for m in p.base.methods if m not in reported]  # added to the profile after its runs
-    n_runs = len(found | kept)
-    text = (f"### Profile {prof.name}: {demos} training demos, {n_runs} run{'' if n_runs == 1 else 's'}"
+    text = (f"### Profile {prof.name}: {demos} training demos, {_count(len(found | kept), 'run')}"
             + (f" (not run yet: {', '.join(absent)})" if absent else "")
             + (f"; variants no experiment ran yet: {', '.join(unrun)}" if unrun else "")
             + (f"; {len(kept)} of them from the committed {recorded_csv} (their experiments are not in this "
@@ -217,9 +216,14 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
             + f"\n\n{prof.description}\n\n" + seeds.markdown(rows, demos, paper_rows))
     atomic.write_text(out / f"{prof.name}.md", text)  # makes the folder
     seeds.write_csv(rows, out / f"{prof.name}.csv")
-    typer.echo(f"{prof.name}: {len(rows)} rows from {len(found)} experiment{'' if len(found) == 1 else 's'}"
+    typer.echo(f"{prof.name}: {len(rows)} rows from {_count(len(found), 'experiment')}"
                + (f" and {len(kept)} kept from {recorded_csv}" if kept else "")
                + f" -> {out / (prof.name + '.md')}, {out / (prof.name + '.csv')}")
+
+
+def _count(n: int, noun: str) -> str:
+    """``1 run``, ``5 runs``."""
+    return f"{n} {noun}{'' if n == 1 else 's'}"
 
 
 def _dedupe(rows):

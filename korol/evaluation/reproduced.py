@@ -50,27 +50,36 @@ def _t1(variant: str, column: int, tasks: tuple[str, ...] = ADROIT) -> dict[str,
     return {t: v[column] for t, v in PAPER_TABLE_1[variant].items() if t in tasks}
 
 
+def _ten(row: str, variant: str, note: str, paper_row: str | None = None) -> Part:
+    """A row of Table 1's 10-demo column, measured by profile paper-10's ``variant``."""
+    return Part(f"Table 1, 10 demos: {row}", ADROIT, _t1(paper_row or variant, 0), ("paper-10", variant), note)
+
+
+def _default(row: str, variant: str, note: str = "make repro") -> Part:
+    """A row of Table 1's 200-demo column beside the default profile's 50-demo run of ``variant``."""
+    return Part(f"50 demos, default profile: {row} (paper: 200 demos)", ADROIT, _t1(variant, 1),
+                ("results", variant), note)
+
+
 PARTS: tuple[Part, ...] = (
-    Part("Table 1, 10 demos: KOROL", ADROIT, _t1("korol", 0), ("paper-10", "korol-reference"),
-         "profile paper-10: the reference schedule at 64 px"),
-    Part("Table 1, 10 demos: KOROL, the default's CPU recipe", ADROIT, _t1("korol", 0), ("paper-10", "korol"),
+    _ten("KOROL", "korol-reference", "profile paper-10: the reference schedule at 64 px", paper_row="korol"),
+    _ten("KOROL, the default's CPU recipe", "korol",
          "profile paper-10: methods.korol at 64 px (its schedule and departures, docs/training.md)"),
     Part("Table 1, 10 demos: KOROL at 128 px (door)", ("door",), _t1("korol", 0, ("door",)),
          ("paper-10-128", "korol-reference"), "profile paper-10-128: the reference schedule at 128 px, one seed "
          "(paper-10's seed 0 at 64 px: 35.0)"),
-    Part("Table 1, 10 demos: KODex", ADROIT, _t1("kodex", 0), ("paper-10", "kodex"), "profile paper-10"),
-    Part("Table 1, 10 demos: NDP w GT", ADROIT, _t1("ndp-gt", 0), ("paper-10", "ndp-gt"),
-         "profile paper-10; NDP at its CPU scale (3000 epochs, 60 bases; the reference: 1000, 30)"),
-    Part("Table 1, 10 demos: Diffusion Policy w GT", ADROIT, _t1("dp-gt", 0), ("paper-10", "dp-gt"),
+    _ten("KODex", "kodex", "profile paper-10"),
+    _ten("NDP w GT", "ndp-gt", "profile paper-10; NDP at its CPU scale (3000 epochs, 60 bases; the reference: 1000, 30)"),
+    _ten("Diffusion Policy w GT", "dp-gt",
          "profile paper-10; Diffusion Policy at its CPU scale (U-Net 128/256/512, 667 epochs, DDPM with 10 "
          "steps; the reference: 256/512/1024, 1000, 100)"),
-    Part("Table 1, 10 demos: BC w GT", ADROIT, _t1("bc-gt", 0), ("paper-10", "bc-gt"),
+    _ten("BC w GT", "bc-gt",
          "profile paper-10; 1001 epochs on every task (the reference: 2001 on relocation and reorientation)"),
-    Part("Table 1, 10 demos: BC (image)", ADROIT, _t1("bc-image", 0), ("paper-10", "bc-image"),
+    _ten("BC (image)", "bc-image",
          "profile paper-10; BC on images at its CPU scale (200 epochs, 400 steps; the reference: 1001 epochs)"),
-    Part("Table 1, 10 demos: NDP (image)", ADROIT, _t1("ndp-image", 0), ("paper-10", "ndp-image"),
+    _ten("NDP (image)", "ndp-image",
          "profile paper-10; NDP on images at its CPU scale (1000 epochs; the reference: 3001)"),
-    Part("Table 1, 10 demos: Diffusion Policy (image)", ADROIT, _t1("dp-image", 0), ("paper-10", "dp-image"),
+    _ten("Diffusion Policy (image)", "dp-image",
          "profile paper-10; closed loop on images, U-Net 128/256/512, 20 epochs of batch 8 (the reference: "
          "256/512/1024, 500 epochs at 50 demos): undertrained, no CPU scale yet (docs/methods.md)"),
     Part("Table 1, 200 demos: KOROL", ("door", "tool"), _t1("korol", 1, ("door", "tool")),
@@ -81,14 +90,10 @@ PARTS: tuple[Part, ...] = (
          ("paper-200", "kodex"), "profile paper-200"),
     Part("Table 1, 200 demos: every row, every task", ADROIT, _t1("korol", 1), None,
          "not run here (profile paper: 256 px, 200 demos, a GPU machine)"),
-    Part("50 demos, default profile: KOROL (paper: 200 demos)", ADROIT, _t1("korol", 1), ("results", "korol"),
-         "make repro; 64 px, the CPU schedule; the paper has no 50-demo column"),
-    Part("50 demos, default profile: KODex (paper: 200 demos)", ADROIT, _t1("kodex", 1), ("results", "kodex"),
-         "make repro"),
-    Part("50 demos, default profile: BC w GT (paper: 200 demos)", ADROIT, _t1("bc-gt", 1), ("results", "bc-gt"),
-         "make repro"),
-    Part("50 demos, default profile: BC image (paper: 200 demos)", ADROIT, _t1("bc-image", 1),
-         ("results", "bc-image"), "make repro"),
+    _default("KOROL", "korol", "make repro; 64 px, the CPU schedule; the paper has no 50-demo column"),
+    _default("KODex", "kodex"),
+    _default("BC w GT", "bc-gt"),
+    _default("BC image", "bc-image"),
     Part("Kinova, 50 demos: KOROL (paper: real robot, 20 cases)", KINOVA, PAPER_KINOVA_50["korol"],
          ("results", "korol"), "make repro; simulated tasks of ours, 50 cases"),
     Part("Multi-task K_multi, ResNet-18 (paper: 800 demos)", ADROIT, PAPER_MULTI["resnet18"],

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from korol.config import find_dotted
 from korol.errors import KorolError
 from korol.evaluation.report import collect
 
@@ -204,11 +205,8 @@ _ABSENT = object()
 
 def _param(tree: Any, dotted: str) -> Any:
     """``tree``'s value at a dotted key as dvc.lock names params (``evaluate.cases``), or ``_ABSENT``."""
-    for part in dotted.split("."):
-        if not isinstance(tree, dict) or part not in tree:
-            return _ABSENT
-        tree = tree[part]
-    return tree
+    value, missing = find_dotted(tree, dotted)
+    return _ABSENT if missing else value
 
 
 def current_outputs(root: Path) -> set[Path]:
