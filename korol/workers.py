@@ -18,11 +18,14 @@ numpy's BLAS with one thread in its workers (the serial run too, for the duratio
 sums in another order differ in the last bits, so this is what makes the results equal case by
 case, to the bit, whichever backend and worker count ran them.
 
-``WorkerPool`` wraps a ``ProcessPoolExecutor`` whose workers are forked on Linux (spawned where
-fork is unsafe: other platforms, or a parent that has made a GL context, whose driver state a
-forked child inherits). A forked worker inherits the parent's imports: an evaluate stage, which opens two
-pools, measured 13.3 s spawned and 8.0 s forked (door, mean-plan, two runs each, 2-core CPU),
-with the same results case by case. The pool also makes sure that
+``WorkerPool`` wraps a ``ProcessPoolExecutor`` whose workers are forked on Linux. A parent that
+has made a GL context must not fork (a forked child inherits the driver's state): its workers fork
+from a forkserver instead, a fresh process started once that imports torch, numpy and MuJoCo and
+makes no context; other platforms spawn. A forked worker inherits the parent's imports: an
+evaluate stage, which opens two pools, measured 13.3 s spawned and 8.0 s forked (door, mean-plan,
+two runs each, 2-core CPU), with the same results case by case; after a GL context the
+forkserver's workers cut the default test run's evaluation test from 52 to 33 s (spawned
+workers import torch each time). The pool also makes sure that
 
 * an error raised while a worker sets itself up (a missing policy file, a bad model) does not
   break the pool with a logged traceback: it is kept and raised by the worker's first task, so
@@ -60,7 +63,11 @@ _SETUP_ERROR: list[BaseException] = []
 
 
 def _die_with_parent(parent_pid: int) -> None:
-    if sys.platform.startswith("linux"):
+    """End this worker when ``parent_pid`` (the process that opened the pool) ends: on Linux the
+    kernel's ``PR_SET_PDEATHSIG``; a forkserver's worker, whose parent is the server (which outlives
+    the pool's process while its workers run), and other platforms poll the pid instead."""
+    forked_by_parent = os.getppid() == parent_pid
+    if sys.platform.startswith("linux") and forked_by_parent:
         try:
             import ctypes
 
@@ -70,13 +77,23 @@ def _die_with_parent(parent_pid: int) -> None:
             pass
     else:
         def watch() -> None:
-            while os.getppid() == parent_pid:
+            while _alive(parent_pid):
                 time.sleep(0.5)
             os._exit(1)
 
         threading.Thread(target=watch, daemon=True).start()
-    if os.getppid() != parent_pid:  # the parent went before the signal was armed
-        os._exit(1)
+    if not _alive(parent_pid) or (forked_by_parent and os.getppid() != parent_pid):
+        os._exit(1)  # the parent went before the signal was armed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
 
 
 def _setup(parent_pid: int, initializer: Callable[..., None], initargs: tuple[Any, ...]) -> None:
@@ -120,11 +137,22 @@ def _call(fn: Callable[..., Any], args: tuple[Any, ...]) -> Any:
 
 
 def start_method() -> str:
-    """``fork`` on Linux unless this process has made a GL context (``korol.tasks.render``), else
-    ``spawn``."""
+    """``fork`` on Linux unless this process has made a GL context (``korol.tasks.render``), then
+    ``forkserver``; ``spawn`` elsewhere."""
     render = sys.modules.get("korol.tasks.render")
     rendered = render is not None and render.made_contexts() > 0
-    return "fork" if sys.platform.startswith("linux") and not rendered else "spawn"
+    if not sys.platform.startswith("linux"):
+        return "spawn"
+    return "forkserver" if rendered else "fork"
+
+
+def _context(method: str) -> multiprocessing.context.BaseContext:
+    """The start method's context; the forkserver imports the heavy modules once, and each worker
+    forks from it with them (and gets the parent's ``sys.path`` and main module, as spawned ones)."""
+    ctx = multiprocessing.get_context(method)
+    if method == "forkserver":
+        ctx.set_forkserver_preload(["korol.workers", "torch", "numpy", "mujoco"])
+    return ctx
 
 
 class WorkerPool:
@@ -132,7 +160,7 @@ class WorkerPool:
 
     def __init__(self, workers: int, initializer: Callable[..., None], initargs: tuple[Any, ...]) -> None:
         self._pool = ProcessPoolExecutor(
-            workers, mp_context=multiprocessing.get_context(start_method()), initializer=_setup,
+            workers, mp_context=_context(start_method()), initializer=_setup,
             initargs=(os.getpid(), initializer, initargs))
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> Future:

@@ -101,12 +101,13 @@ print(before, made_contexts(), start_method(), forked == run() == [(2 * i, 1) fo
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="workers fork on Linux only")
 def test_workers_fork_until_this_process_has_made_a_gl_context() -> None:
     """Forked workers skip the imports (an evaluate stage 13.3 -> 8.0 s); once the process has
-    made a GL context (closed or not) they are spawned, with the same results. In a fresh process:
-    this one's earlier tests may have rendered."""
+    made a GL context (closed or not) they fork from a forkserver, a fresh process that has
+    imported torch but made no context, with the same results. In a fresh process: this one's
+    earlier tests may have rendered."""
     out = subprocess.run([sys.executable, "-c", _FORK_CHECK], cwd=REPO, capture_output=True, text=True,
                          timeout=300, env={**os.environ, "PYTHONPATH": str(REPO)})
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["fork", "1", "spawn", "True"]
+    assert out.stdout.split() == ["fork", "1", "forkserver", "True"]
 
 
 @pytest.mark.parametrize(("backend", "workers"), BACKENDS)

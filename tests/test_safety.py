@@ -340,12 +340,19 @@ def test_an_error_in_a_worker_is_the_serial_runs_one_line(tmp_path: Path) -> Non
 
 _ORPHAN_SCRIPT = """
 import os, sys, time
-from korol.workers import WorkerPool
+from korol.workers import WorkerPool, start_method
 
 def nothing():
     pass
 
 if __name__ == "__main__":
+    if sys.argv[1] == "forkserver":  # a process that has rendered: its workers fork from a server
+        import mujoco
+        from korol.tasks.registry import CameraSpec
+        from korol.tasks.render import RgbdRenderer
+        model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='0.1'/></worldbody></mujoco>")
+        RgbdRenderer(model, 16, CameraSpec()).close()
+    assert start_method() == sys.argv[1], start_method()
     with WorkerPool(2, nothing, ()) as pool:
         pids = {pool.submit(os.getpid).result() for _ in range(8)}
         pool.submit(time.sleep, 120)
@@ -364,10 +371,13 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
-def test_killing_the_parent_ends_its_workers(tmp_path: Path) -> None:
+@pytest.mark.parametrize("method", ["fork", pytest.param("forkserver", marks=pytest.mark.sim)])
+def test_killing_the_parent_ends_its_workers(tmp_path: Path, method: str) -> None:
+    """Workers forked by the parent get the kernel's death signal; a forkserver's workers (whose
+    parent is the server) poll the parent's pid."""
     script = tmp_path / "parent.py"
     script.write_text(_ORPHAN_SCRIPT)
-    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True, cwd=REPO,
+    parent = subprocess.Popen([sys.executable, str(script), method], stdout=subprocess.PIPE, text=True, cwd=REPO,
                               env={**os.environ, "PYTHONPATH": str(REPO)})
     pids = [int(p) for p in parent.stdout.readline().split()]
     assert pids and all(_alive(p) for p in pids)
