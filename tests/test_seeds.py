@@ -93,6 +93,18 @@ def test_mean_and_spread_over_seeds(tmp_path: Path) -> None:
         aggregate({**runs, 3: tmp_path / "none"}, ["door"], ["korol-reference"])
 
 
+def test_kinova_rows_stand_beside_the_real_robot_table_of_their_demo_count(tmp_path: Path) -> None:
+    """The paper's Kinova successes are of 20 cases (pickup, KOROL: 17 at 20 demos, 19 at 50);
+    door at 20 demos has no paper column, and Table 1 has no Kinova value."""
+    for task in ("pickup", "door"):
+        _metrics(tmp_path, task, "korol", {"paper": 0.5, "env": 0.5})
+    rows = aggregate({0: tmp_path}, ["pickup", "door"], ["korol"])
+    cells = {demos: markdown(rows, demos=demos).splitlines()[4].split(" | ")[2:] for demos in (10, 20, 50)}
+    assert cells[20] == ["50.0 ± 0.0 [50.0-50.0] (paper 85)", "50.0 ± 0.0 [50.0-50.0] |"]
+    assert cells[50][0].endswith("(paper 95)") and cells[10][0] == "50.0 ± 0.0 [50.0-50.0]"
+    assert cells[10][1] == "50.0 ± 0.0 [50.0-50.0] (paper 98.6) |"
+
+
 def test_a_variant_an_experiment_did_not_run_leaves_its_seed_out(tmp_path: Path) -> None:
     """A profile that gained a variant after seed 0 ran: seed 0's own params.yaml says it did
     not run it, so that row has seed 1 alone; a variant it ran but has no file of is an error."""

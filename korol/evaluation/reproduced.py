@@ -15,19 +15,17 @@ from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
-from korol.evaluation.seeds import PAPER_TABLE_1
+from korol.evaluation.seeds import PAPER_KINOVA, PAPER_TABLE_1
 
 __all__ = ["BEGIN", "END", "PARTS", "Part", "markdown"]
 
 BEGIN, END = "<!-- reproduced:begin -->", "<!-- reproduced:end -->"
 ADROIT = ("door", "tool", "relocation", "reorientation")
 KINOVA = ("toy-relocation", "pickup", "insertion")
-# The paper's Kinova results are real-robot successes out of 20 cases at 50 demos.
 # The paper's multi-tasking table (800 demos, 200 cases per task, mean of 5 seeds).
 PAPER_MULTI = {"resnet18": {"door": 99.9, "tool": 100.0, "relocation": 78.2, "reorientation": 85.9},
                "resnet34": {"door": 100.0, "tool": 99.9, "relocation": 93.8, "reorientation": 86.8},
                "resnet50": {"door": 100.0, "tool": 100.0, "relocation": 81.3, "reorientation": 85.9}}
-PAPER_KINOVA_50 = {"korol": {"toy-relocation": 20 / 20 * 100, "pickup": 19 / 20 * 100, "insertion": 14 / 20 * 100}}
 
 
 @dataclass(frozen=True)
@@ -53,6 +51,14 @@ def _t1(variant: str, column: int, tasks: tuple[str, ...] = ADROIT) -> dict[str,
 def _ten(row: str, variant: str, note: str, paper_row: str | None = None) -> Part:
     """A row of Table 1's 10-demo column, measured by profile paper-10's ``variant``."""
     return Part(f"Table 1, 10 demos: {row}", ADROIT, _t1(paper_row or variant, 0), ("paper-10", variant), note)
+
+
+def _kinova(demos: int, row: str, variant: str, profile: str | None, note: str) -> Part:
+    """A row of the paper's real-robot table (successes of 20 cases) at ``demos`` (20 or 50)."""
+    column = {20: 0, 50: 1}[demos]
+    return Part(f"Kinova, {demos} demos: {row} (paper: real robot, 20 cases)", KINOVA,
+                {t: v[column] for t, v in PAPER_KINOVA[variant].items()}, (profile, variant) if profile else None,
+                note)
 
 
 def _default(row: str, variant: str, note: str = "make repro") -> Part:
@@ -94,8 +100,17 @@ PARTS: tuple[Part, ...] = (
     _default("KODex", "kodex"),
     _default("BC w GT", "bc-gt"),
     _default("BC image", "bc-image"),
-    Part("Kinova, 50 demos: KOROL (paper: real robot, 20 cases)", KINOVA, PAPER_KINOVA_50["korol"],
-         ("results", "korol"), "make repro; simulated tasks of ours, 50 cases"),
+    _kinova(20, "KOROL", "korol", "kinova-20", "profile kinova-20: simulated tasks of ours, 50 cases, 64 px, "
+            "the default's CPU recipe"),
+    _kinova(20, "NDP w GT", "ndp-gt", "kinova-20", "profile kinova-20; the paper's NDP row beside our "
+            "ground-truth NDP"),
+    _kinova(20, "Diffusion Policy w GT", "dp-gt", None, "not run here: about 1,400 steps of 1.9 s, 45 min, of "
+            "training a task at its CPU scale, by door's step time"),
+    _kinova(50, "KOROL", "korol", "results", "make repro: 40 training demos (50 generated, 10 held out), "
+            "simulated tasks of ours, 50 cases"),
+    _kinova(50, "NDP w GT", "ndp-gt", "results", "make repro: 40 training demos"),
+    _kinova(50, "Diffusion Policy w GT", "dp-gt", None, "not run here (not in base.methods: about 2,600 steps "
+            "of 1.9 s, 80 min, of training a task at 40 demos, by door's step time)"),
     Part("Multi-task K_multi, ResNet-18 (paper: 800 demos)", ADROIT, PAPER_MULTI["resnet18"],
          ("results", "korol-multi"), "make repro: 4 x 50 demos, 64 px"),
     Part("Multi-task K_multi, ResNet-34 (ResNet-50: 100 / 100 / 81.3 / 85.9)", ADROIT, PAPER_MULTI["resnet34"],

@@ -23,7 +23,7 @@ from korol.config import find_dotted
 from korol.errors import KorolError
 from korol.evaluation.report import collect
 
-__all__ = ["PAPER_TABLE_1", "SeedRow", "aggregate", "current_outputs", "experiment_metrics", "fill_in", "markdown",
+__all__ = ["PAPER_KINOVA", "PAPER_TABLE_1", "SeedRow", "aggregate", "current_outputs", "experiment_metrics", "fill_in", "markdown",
            "read_csv", "write_csv"]
 
 CSV_COLUMNS = ["task", "method", "mode", "distribution", "seed", "cases", "success_rate"]
@@ -41,6 +41,18 @@ PAPER_TABLE_1: dict[str, dict[str, tuple[float, float]]] = {
     "korol": {"door": (98.6, 99.9), "tool": (94.3, 100), "relocation": (99.8, 100), "reorientation": (55.6, 86.4)},
 }
 PAPER_TABLE_1["korol-reference"] = PAPER_TABLE_1["korol"]
+# The paper's real-robot table (successes of 20 cases on a Kinova arm, one run), (20 demos, 50
+# demos), in %, by the variants that run each row in our simulated tasks: its NDP and Diffusion
+# Policy rows stand beside both observations of ours (the paper trains them as in its simulation).
+_KINOVA_COUNTS = {
+    "korol": {"toy-relocation": (20, 20), "pickup": (17, 19), "insertion": (11, 14)},
+    "ndp": {"toy-relocation": (10, 11), "pickup": (0, 0), "insertion": (0, 0)},
+    "dp": {"toy-relocation": (0, 13), "pickup": (2, 7), "insertion": (5, 9)},
+}
+PAPER_KINOVA: dict[str, dict[str, tuple[float, float]]] = {
+    variant: {t: (5.0 * a, 5.0 * b) for t, (a, b) in _KINOVA_COUNTS[row].items()}
+    for variant, row in (("korol", "korol"), ("ndp-gt", "ndp"), ("ndp-image", "ndp"), ("dp-gt", "dp"),
+                         ("dp-image", "dp"))}
 
 
 @dataclass
@@ -121,9 +133,9 @@ def _pct(v: float) -> str:
 def markdown(rows: Sequence[SeedRow], demos: int | None = None,
              paper_rows: Mapping[str, Mapping[str, float]] | None = None) -> str:
     """One table per case distribution: methods x tasks, ``mean ± std`` success (%) over the
-    seeds, [min-max], and the paper's Table 1 value at ``demos`` (10 or 200) where it has one;
-    ``paper_rows`` gives the paper's value of other rows (a profile's swept ones) by label."""
-    column = {10: 0, 200: 1}.get(demos) if demos is not None else None
+    seeds, [min-max], and the paper's value at ``demos`` where it has one (Table 1 at 10 or 200,
+    the real-robot table at 20 or 50); ``paper_rows`` gives the paper's value of other rows (a
+    profile's swept ones) by label."""
     paper_rows = paper_rows or {}
     out = io.StringIO()
     tasks = list(dict.fromkeys(r.task for r in rows))
@@ -146,7 +158,9 @@ def markdown(rows: Sequence[SeedRow], demos: int | None = None,
                 cell = f"{_pct(row.mean)} ± {_pct(row.std)} [{_pct(lo)}-{_pct(hi)}]"
                 if sorted(row.rates) != seeds:  # a run that has not reached this task yet
                     cell += f" seeds {','.join(map(str, sorted(row.rates)))}"
-                paper = PAPER_TABLE_1.get(method, {}).get(task)
+                kinova = task in PAPER_KINOVA["korol"]
+                paper = (PAPER_KINOVA if kinova else PAPER_TABLE_1).get(method, {}).get(task)
+                column = ({20: 0, 50: 1} if kinova else {10: 0, 200: 1}).get(demos)
                 if paper is not None and column is not None and mode == "open loop":
                     cell += f" (paper {paper[column]:g})"
                 elif mode == "open loop" and task in paper_rows.get(method, {}):
