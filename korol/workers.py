@@ -96,8 +96,12 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def _setup(parent_pid: int, initializer: Callable[..., None], initargs: tuple[Any, ...]) -> None:
+def _setup(parent_pid: int, environ: dict[str, str] | None, initializer: Callable[..., None],
+           initargs: tuple[Any, ...]) -> None:
     _die_with_parent(parent_pid)
+    if environ is not None:  # a forkserver's worker: the pool's environment now, not the server's at its start
+        os.environ.clear()
+        os.environ.update(environ)
     try:
         initializer(*initargs)
     except Exception as exc:  # kept for the first task: the parent sees it as the serial run would
@@ -159,9 +163,10 @@ class WorkerPool:
     """``with WorkerPool(n, init, args) as pool: pool.submit(fn, *args)``; see the module docstring."""
 
     def __init__(self, workers: int, initializer: Callable[..., None], initargs: tuple[Any, ...]) -> None:
+        method = start_method()
         self._pool = ProcessPoolExecutor(
-            workers, mp_context=_context(start_method()), initializer=_setup,
-            initargs=(os.getpid(), initializer, initargs))
+            workers, mp_context=_context(method), initializer=_setup,
+            initargs=(os.getpid(), dict(os.environ) if method == "forkserver" else None, initializer, initargs))
 
     def submit(self, fn: Callable[..., Any], *args: Any) -> Future:
         return self._pool.submit(_call, fn, args)

@@ -54,6 +54,10 @@ def _work(x: int) -> tuple[int, int, int]:
     return x * _STATE["factor"], torch.get_num_threads(), os.getpid()
 
 
+def _getenv(name: str) -> str | None:
+    return os.environ.get(name)
+
+
 @pytest.mark.parametrize(("backend", "workers"), BACKENDS)
 def test_every_backend_gives_the_results_in_order_on_one_thread_and_stops_early(backend: str, workers: int) -> None:
     import torch
@@ -82,11 +86,12 @@ def test_every_backend_gives_the_results_in_order_on_one_thread_and_stops_early(
 
 
 _FORK_CHECK = """
+import os
 import mujoco
 from korol.tasks.registry import CameraSpec
 from korol.tasks.render import RgbdRenderer, made_contexts
 from korol.workers import fan_out, start_method
-from tests.test_fanout import _setup, _work
+from tests.test_fanout import _getenv, _setup, _work
 
 def run():
     return [r[:2] for r in fan_out(_work, [(i,) for i in range(6)], setup=_setup, setup_args=(2,), workers=2)]
@@ -94,7 +99,11 @@ def run():
 before, forked = start_method(), run()
 model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='0.1'/></worldbody></mujoco>")
 RgbdRenderer(model, 16, CameraSpec()).close()
-print(before, made_contexts(), start_method(), forked == run() == [(2 * i, 1) for i in range(6)])
+after = run()
+os.environ["KOROL_PROBE"] = "set after the server started"
+seen = set(fan_out(_getenv, [("KOROL_PROBE",)] * 4, setup=_setup, setup_args=(0,), workers=2))
+print(before, made_contexts(), start_method(), forked == after == [(2 * i, 1) for i in range(6)],
+      seen == {"set after the server started"})
 """
 
 
@@ -102,12 +111,13 @@ print(before, made_contexts(), start_method(), forked == run() == [(2 * i, 1) fo
 def test_workers_fork_until_this_process_has_made_a_gl_context() -> None:
     """Forked workers skip the imports (an evaluate stage 13.3 -> 8.0 s); once the process has
     made a GL context (closed or not) they fork from a forkserver, a fresh process that has
-    imported torch but made no context, with the same results. In a fresh process: this one's
-    earlier tests may have rendered."""
+    imported torch but made no context, with the same results and the environment of the pool's
+    process when the pool opens (as spawned ones). In a fresh process: this one's earlier tests
+    may have rendered."""
     out = subprocess.run([sys.executable, "-c", _FORK_CHECK], cwd=REPO, capture_output=True, text=True,
                          timeout=300, env={**os.environ, "PYTHONPATH": str(REPO)})
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["fork", "1", "forkserver", "True"]
+    assert out.stdout.split() == ["fork", "1", "forkserver", "True", "True"]
 
 
 @pytest.mark.parametrize(("backend", "workers"), BACKENDS)
