@@ -65,9 +65,9 @@ _SETUP_ERROR: list[BaseException] = []
 def _die_with_parent(parent_pid: int) -> None:
     """End this worker when ``parent_pid`` (the process that opened the pool) ends: on Linux the
     kernel's ``PR_SET_PDEATHSIG``; a forkserver's worker, whose parent is the server (which outlives
-    the pool's process while its workers run), and other platforms poll the pid instead."""
-    forked_by_parent = os.getppid() == parent_pid
-    if sys.platform.startswith("linux") and forked_by_parent:
+    the pool's process while its workers run), polls that pid, and other platforms poll their parent."""
+    linux = sys.platform.startswith("linux")
+    if linux and os.getppid() == parent_pid:
         try:
             import ctypes
 
@@ -75,18 +75,25 @@ def _die_with_parent(parent_pid: int) -> None:
             libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
         except (OSError, AttributeError):
             pass
-    else:
-        def watch() -> None:
-            while _alive(parent_pid):
-                time.sleep(0.5)
+        if os.getppid() != parent_pid:  # the parent went before the signal was armed
             os._exit(1)
+        return
 
-        threading.Thread(target=watch, daemon=True).start()
-    if not _alive(parent_pid) or (forked_by_parent and os.getppid() != parent_pid):
-        os._exit(1)  # the parent went before the signal was armed
+    def gone() -> bool:
+        return not _alive(parent_pid) if linux else os.getppid() != parent_pid
+
+    def watch() -> None:
+        while not gone():
+            time.sleep(0.5)
+        os._exit(1)
+
+    if gone():
+        os._exit(1)
+    threading.Thread(target=watch, daemon=True).start()
 
 
 def _alive(pid: int) -> bool:
+    """Whether process ``pid`` exists (POSIX: signal 0)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
