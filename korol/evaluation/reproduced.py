@@ -90,8 +90,8 @@ PARTS: tuple[Part, ...] = (
          "256/512/1024, 500 epochs at 50 demos): undertrained, no CPU scale yet (docs/methods.md)"),
     Part("Table 1, 200 demos: KOROL", ("door", "tool"), _t1("korol", 1, ("door", "tool")),
          ("paper-200", "korol-reference"),
-         "profile paper-200: the reference schedule at 64 px, seed 0 (training here: tool 30 min; door about 2 h, "
-         "not finished yet)"),
+         "profile paper-200: the reference schedule at 64 px, seed 0 (training here: tool 30 min, door 1 h 43 min); "
+         "door's paper range is the expert's: it solves 63.0% of those cases, KOROL 89.7% of them and 13.5% of the rest"),
     Part("Table 1, 200 demos: KODex", ("door", "tool"), _t1("kodex", 1, ("door", "tool")),
          ("paper-200", "kodex"), "profile paper-200"),
     Part("Table 1, 200 demos: every row, every task", ADROIT, _t1("korol", 1), None,
