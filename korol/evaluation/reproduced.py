@@ -106,11 +106,14 @@ PARTS: tuple[Part, ...] = (
             "ground-truth NDP"),
     _kinova(20, "Diffusion Policy w GT", "dp-gt", None, "not run here: about 1,400 steps of 1.9 s, 45 min, of "
             "training a task at its CPU scale, by door's step time"),
-    _kinova(50, "KOROL", "korol", "results", "make repro: 40 training demos (50 generated, 10 held out), "
-            "simulated tasks of ours, 50 cases"),
-    _kinova(50, "NDP w GT", "ndp-gt", "results", "make repro: 40 training demos"),
-    _kinova(50, "Diffusion Policy w GT", "dp-gt", None, "not run here (not in base.methods: about 2,600 steps "
-            "of 1.9 s, 80 min, of training a task at 40 demos, by door's step time)"),
+    _kinova(50, "KOROL", "korol", "kinova-50", "profile kinova-50: 50 training demos (63 generated), 50 cases, "
+            "64 px, the default's CPU recipe"),
+    _kinova(50, "NDP w GT", "ndp-gt", "kinova-50", "profile kinova-50"),
+    _kinova(50, "Diffusion Policy w GT", "dp-gt", None, "not run here: about 3,200 steps of 1.9 s, 100 min, of "
+            "training a task at 50 demos, by door's step time"),
+    Part("Kinova, default profile: KOROL (40 training demos; paper: 50 demos, real robot)", KINOVA,
+         {t: v[1] for t, v in PAPER_KINOVA["korol"].items()}, ("results", "korol"),
+         "make repro: 50 generated, 10 held out, 50 cases"),
     Part("Multi-task K_multi, ResNet-18 (paper: 800 demos)", ADROIT, PAPER_MULTI["resnet18"],
          ("results", "korol-multi"), "make repro: 4 x 50 demos, 64 px"),
     Part("Multi-task K_multi, ResNet-34 (ResNet-50: 100 / 100 / 81.3 / 85.9)", ADROIT, PAPER_MULTI["resnet34"],
