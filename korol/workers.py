@@ -23,9 +23,10 @@ has made a GL context must not fork (a forked child inherits the driver's state)
 from a forkserver instead, a fresh process started once that imports torch, numpy and MuJoCo and
 makes no context; other platforms spawn. A forked worker inherits the parent's imports: an
 evaluate stage, which opens two pools, measured 13.3 s spawned and 8.0 s forked (door, mean-plan,
-two runs each, 2-core CPU), with the same results case by case; after a GL context the
-forkserver's workers cut the default test run's evaluation test from 52 to 33 s (spawned
-workers import torch each time). The pool also makes sure that
+two runs each, 2-core CPU), with the same results case by case. After a GL context, spawned
+workers import torch each time: with a training on the other core, five test files that open
+such pools took 218 s spawned and 182 s from the forkserver; on an idle machine 114.7 and 113.9 s
+(2-core AMD EPYC, 2026-12-21). The pool also makes sure that
 
 * an error raised while a worker sets itself up (a missing policy file, a bad model) does not
   break the pool with a logged traceback: it is kept and raised by the worker's first task, so
