@@ -58,6 +58,17 @@ def _getenv(name: str) -> str | None:
     return os.environ.get(name)
 
 
+def make_a_gl_context() -> None:
+    """Render once (and close): from then on this process's pools start their workers another way."""
+    import mujoco
+
+    from korol.tasks.registry import CameraSpec
+    from korol.tasks.render import RgbdRenderer
+
+    model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='0.1'/></worldbody></mujoco>")
+    RgbdRenderer(model, 16, CameraSpec()).close()
+
+
 @pytest.mark.parametrize(("backend", "workers"), BACKENDS)
 def test_every_backend_gives_the_results_in_order_on_one_thread_and_stops_early(backend: str, workers: int) -> None:
     import torch
@@ -87,18 +98,15 @@ def test_every_backend_gives_the_results_in_order_on_one_thread_and_stops_early(
 
 _FORK_CHECK = """
 import os
-import mujoco
-from korol.tasks.registry import CameraSpec
-from korol.tasks.render import RgbdRenderer, made_contexts
+from korol.tasks.render import made_contexts
 from korol.workers import fan_out, start_method
-from tests.test_fanout import _getenv, _setup, _work
+from tests.test_fanout import _getenv, _setup, _work, make_a_gl_context
 
 def run():
     return [r[:2] for r in fan_out(_work, [(i,) for i in range(6)], setup=_setup, setup_args=(2,), workers=2)]
 
 before, forked = start_method(), run()
-model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='0.1'/></worldbody></mujoco>")
-RgbdRenderer(model, 16, CameraSpec()).close()
+make_a_gl_context()
 after = run()
 os.environ["KOROL_PROBE"] = "set after the server started"
 seen = set(fan_out(_getenv, [("KOROL_PROBE",)] * 4, setup=_setup, setup_args=(0,), workers=2))

@@ -347,11 +347,8 @@ def nothing():
 
 if __name__ == "__main__":
     if sys.argv[1] == "forkserver":  # a process that has rendered: its workers fork from a server
-        import mujoco
-        from korol.tasks.registry import CameraSpec
-        from korol.tasks.render import RgbdRenderer
-        model = mujoco.MjModel.from_xml_string("<mujoco><worldbody><geom size='0.1'/></worldbody></mujoco>")
-        RgbdRenderer(model, 16, CameraSpec()).close()
+        from tests.test_fanout import make_a_gl_context
+        make_a_gl_context()
     assert start_method() == sys.argv[1], start_method()
     with WorkerPool(2, nothing, ()) as pool:
         pids = {pool.submit(os.getpid).result() for _ in range(8)}

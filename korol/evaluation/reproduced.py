@@ -15,7 +15,7 @@ from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
-from korol.evaluation.seeds import PAPER_KINOVA, PAPER_TABLE_1
+from korol.evaluation.seeds import paper_value
 
 __all__ = ["BEGIN", "END", "PARTS", "Part", "markdown"]
 
@@ -44,26 +44,26 @@ class Part:
 M_POINTS = tuple(f"refit_every={m}" for m in (1, 10, 20, 50, 100, 0))
 
 
-def _t1(variant: str, column: int, tasks: tuple[str, ...] = ADROIT) -> dict[str, float]:
-    return {t: v[column] for t, v in PAPER_TABLE_1[variant].items() if t in tasks}
+def _paper(variant: str, demos: int, tasks: tuple[str, ...] = ADROIT) -> dict[str, float]:
+    """The paper's success % of ``variant`` at ``demos`` on each of ``tasks`` it reports."""
+    values = {t: paper_value(variant, t, demos) for t in tasks}
+    return {t: v for t, v in values.items() if v is not None}
 
 
 def _ten(row: str, variant: str, note: str, paper_row: str | None = None) -> Part:
     """A row of Table 1's 10-demo column, measured by profile paper-10's ``variant``."""
-    return Part(f"Table 1, 10 demos: {row}", ADROIT, _t1(paper_row or variant, 0), ("paper-10", variant), note)
+    return Part(f"Table 1, 10 demos: {row}", ADROIT, _paper(paper_row or variant, 10), ("paper-10", variant), note)
 
 
 def _kinova(demos: int, row: str, variant: str, profile: str | None, note: str) -> Part:
     """A row of the paper's real-robot table (successes of 20 cases) at ``demos`` (20 or 50)."""
-    column = {20: 0, 50: 1}[demos]
-    return Part(f"Kinova, {demos} demos: {row} (paper: real robot, 20 cases)", KINOVA,
-                {t: v[column] for t, v in PAPER_KINOVA[variant].items()}, (profile, variant) if profile else None,
-                note)
+    return Part(f"Kinova, {demos} demos: {row} (paper: real robot, 20 cases)", KINOVA, _paper(variant, demos, KINOVA),
+                (profile, variant) if profile else None, note)
 
 
 def _default(row: str, variant: str, note: str = "make repro") -> Part:
     """A row of Table 1's 200-demo column beside the default profile's 50-demo run of ``variant``."""
-    return Part(f"50 demos, default profile: {row} (paper: 200 demos)", ADROIT, _t1(variant, 1),
+    return Part(f"50 demos, default profile: {row} (paper: 200 demos)", ADROIT, _paper(variant, 200),
                 ("results", variant), note)
 
 
@@ -71,7 +71,7 @@ PARTS: tuple[Part, ...] = (
     _ten("KOROL", "korol-reference", "profile paper-10: the reference schedule at 64 px", paper_row="korol"),
     _ten("KOROL, the default's CPU recipe", "korol",
          "profile paper-10: methods.korol at 64 px (its schedule and departures, docs/training.md)"),
-    Part("Table 1, 10 demos: KOROL at 128 px (door)", ("door",), _t1("korol", 0, ("door",)),
+    Part("Table 1, 10 demos: KOROL at 128 px (door)", ("door",), _paper("korol", 10, ("door",)),
          ("paper-10-128", "korol-reference"), "profile paper-10-128: the reference schedule at 128 px, one seed "
          "(paper-10's seed 0 at 64 px: 35.0)"),
     _ten("KODex", "kodex", "profile paper-10"),
@@ -88,13 +88,13 @@ PARTS: tuple[Part, ...] = (
     _ten("Diffusion Policy (image)", "dp-image",
          "profile paper-10; closed loop on images, U-Net 128/256/512, 20 epochs of batch 8 (the reference: "
          "256/512/1024, 500 epochs at 50 demos): undertrained, no CPU scale yet (docs/methods.md)"),
-    Part("Table 1, 200 demos: KOROL", ("door", "tool"), _t1("korol", 1, ("door", "tool")),
+    Part("Table 1, 200 demos: KOROL", ("door", "tool"), _paper("korol", 200, ("door", "tool")),
          ("paper-200", "korol-reference"),
          "profile paper-200: the reference schedule at 64 px, seed 0 (training here: tool 30 min, door 1 h 43 min); "
          "door's paper range is the expert's: it solves 63.0% of those cases, KOROL 89.7% of them and 13.5% of the rest"),
-    Part("Table 1, 200 demos: KODex", ("door", "tool"), _t1("kodex", 1, ("door", "tool")),
+    Part("Table 1, 200 demos: KODex", ("door", "tool"), _paper("kodex", 200, ("door", "tool")),
          ("paper-200", "kodex"), "profile paper-200"),
-    Part("Table 1, 200 demos: every row, every task", ADROIT, _t1("korol", 1), None,
+    Part("Table 1, 200 demos: every row, every task", ADROIT, _paper("korol", 200), None,
          "not run here (profile paper: 256 px, 200 demos, a GPU machine)"),
     _default("KOROL", "korol", "make repro; 64 px, the CPU schedule; the paper has no 50-demo column"),
     _default("KODex", "kodex"),
@@ -112,7 +112,7 @@ PARTS: tuple[Part, ...] = (
     _kinova(50, "Diffusion Policy w GT", "dp-gt", None, "not run here: about 3,200 steps of 1.9 s, 100 min, of "
             "training a task at 50 demos, by door's step time"),
     Part("Kinova, default profile: KOROL (40 training demos; paper: 50 demos, real robot)", KINOVA,
-         {t: v[1] for t, v in PAPER_KINOVA["korol"].items()}, ("results", "korol"),
+         _paper("korol", 50, KINOVA), ("results", "korol"),
          "make repro: 50 generated, 10 held out, 50 cases"),
     Part("Multi-task K_multi, ResNet-18 (paper: 800 demos)", ADROIT, PAPER_MULTI["resnet18"],
          ("results", "korol-multi"), "make repro: 4 x 50 demos, 64 px"),

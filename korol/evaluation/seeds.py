@@ -24,7 +24,7 @@ from korol.errors import KorolError
 from korol.evaluation.report import collect
 
 __all__ = ["PAPER_KINOVA", "PAPER_TABLE_1", "SeedRow", "aggregate", "current_outputs", "experiment_metrics", "fill_in", "markdown",
-           "read_csv", "write_csv"]
+           "paper_value", "read_csv", "write_csv"]
 
 CSV_COLUMNS = ["task", "method", "mode", "distribution", "seed", "cases", "success_rate"]
 
@@ -53,6 +53,18 @@ PAPER_KINOVA: dict[str, dict[str, tuple[float, float]]] = {
     variant: {t: (5.0 * a, 5.0 * b) for t, (a, b) in _KINOVA_COUNTS[row].items()}
     for variant, row in (("korol", "korol"), ("ndp-gt", "ndp"), ("ndp-image", "ndp"), ("dp-gt", "dp"),
                          ("dp-image", "dp"))}
+# each table with the demo counts of its columns, in their order
+_PAPER_COLUMNS = ((PAPER_TABLE_1, (10, 200)), (PAPER_KINOVA, (20, 50)))
+
+
+def paper_value(variant: str, task: str, demos: int | None) -> float | None:
+    """The paper's success % of ``variant`` on ``task`` at ``demos`` training demos (Table 1 at 10
+    or 200, the real-robot table at 20 or 50); None where the paper has no such value."""
+    for table, counts in _PAPER_COLUMNS:
+        if task in table["korol"]:
+            value = table.get(variant, {}).get(task)
+            return value[counts.index(demos)] if value is not None and demos in counts else None
+    return None
 
 
 @dataclass
@@ -158,11 +170,9 @@ def markdown(rows: Sequence[SeedRow], demos: int | None = None,
                 cell = f"{_pct(row.mean)} ± {_pct(row.std)} [{_pct(lo)}-{_pct(hi)}]"
                 if sorted(row.rates) != seeds:  # a run that has not reached this task yet
                     cell += f" seeds {','.join(map(str, sorted(row.rates)))}"
-                kinova = task in PAPER_KINOVA["korol"]
-                paper = (PAPER_KINOVA if kinova else PAPER_TABLE_1).get(method, {}).get(task)
-                column = ({20: 0, 50: 1} if kinova else {10: 0, 200: 1}).get(demos)
-                if paper is not None and column is not None and mode == "open loop":
-                    cell += f" (paper {paper[column]:g})"
+                paper = paper_value(method, task, demos)
+                if paper is not None and mode == "open loop":
+                    cell += f" (paper {paper:g})"
                 elif mode == "open loop" and task in paper_rows.get(method, {}):
                     cell += f" (paper {paper_rows[method][task]:g})"
                 cells.append(cell)
