@@ -13,7 +13,7 @@ export PYOPENGL_PLATFORM ?= egl
 export KOROL_DAPG_DIR ?= $(firstword $(wildcard $(CURDIR)/../shared/experts/dapg /work/shared/experts/dapg))
 DEBIAN_PACKAGES := libegl1 libgl1 libgl1-mesa-dri libglib2.0-0
 
-.PHONY: help setup sysdeps test test-e2e test-all repro repro-timed repro-profile repro-paper repro-paper-10 bench bench-ratios bench-precision bench-koopman bench-demos bench-dataset bench-korol bench-checkpoint clean-venv
+.PHONY: help setup sysdeps test test-ray test-e2e test-all repro repro-timed repro-profile repro-paper repro-paper-10 bench bench-ratios bench-precision bench-koopman bench-demos bench-dataset bench-korol bench-checkpoint clean-venv
 
 help:
 	@echo "make test           run the default test suite (sets everything up first)"
@@ -22,7 +22,8 @@ help:
 	@echo "make repro-paper    queue the paper profile (profiles/paper.yaml), 5 seeds, as dvc experiments (GPU machine)"
 	@echo "make repro-paper-10 queue Table 1's 10-demo column (profiles/paper-10.yaml), 5 seeds, on this CPU"
 	@echo "make repro-profile PROFILE=name [JOBS=n]   queue any profile of profiles/ (n experiments at once)"
-	@echo "make test-e2e       the end-to-end dvc repro test (8-9 min)"
+	@echo "make test-ray       the Ray backend's tests on one loopback cluster (about 1 min)"
+	@echo "make test-e2e       the end-to-end dvc repro test (5-8 min)"
 	@echo "make test-all       tests including the slow and end-to-end ones"
 	@echo "make bench          every benchmark below (after make repro: they read its data)"
 	@echo "make bench-ratios   each hot path against its limit here: training step / encoder, generation / sim + render, evaluation / sim"
@@ -58,7 +59,10 @@ $(STAMP): requirements.lock pyproject.toml
 test: setup
 	$(PY) -m pytest -q --durations=25   # the 25 slowest, for the test budget (docs/budgets.md)
 
-test-e2e: setup   # the end-to-end dvc repro test (CI runs it after make test)
+test-ray: setup   # the Ray backend on a loopback cluster, one cluster for the run (CI runs it after make test)
+	$(PY) -m pytest -q -m ray
+
+test-e2e: setup   # the end-to-end dvc repro test (CI runs it after make test-ray)
 	$(PY) -m pytest -q -m e2e
 
 test-all: setup

@@ -45,3 +45,26 @@ def _small_thread_pools() -> None:
 def repo() -> Path:
     """The repository root (where params.yaml and dvc.yaml live)."""
     return REPO
+
+
+@pytest.fixture(scope="session")
+def ray_cluster():
+    """One loopback Ray cluster for every test marked ``ray`` (its start is about 6 s here): the
+    first fan-out on Ray starts it, with the repository on the path of its workers, which import
+    the tests' own functions by module name; it stops when the session ends."""
+    before = os.environ.get("PYTHONPATH")
+    os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), before) if p)
+    yield
+    import ray
+
+    ray.shutdown()
+    if before is None:
+        del os.environ["PYTHONPATH"]
+    else:
+        os.environ["PYTHONPATH"] = before
+
+
+@pytest.fixture(autouse=True)
+def _ray_tests_share_one_cluster(request) -> None:
+    if request.node.get_closest_marker("ray") is not None:
+        request.getfixturevalue("ray_cluster")

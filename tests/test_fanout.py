@@ -14,23 +14,9 @@ from korol.errors import KorolError
 from korol.workers import fan_out, resolve_backend
 
 REPO = Path(__file__).resolve().parents[1]
-BACKENDS = [("local", 1), ("local", 2), ("ray", 2)]
+BACKENDS = [("local", 1), ("local", 2),
+            pytest.param("ray", 2, marks=pytest.mark.ray)]
 _STATE: dict[str, int] = {}
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _ray_finds_these_tests():
-    """Ray's workers import this module by name: put the repository on their path."""
-    before = os.environ.get("PYTHONPATH")
-    os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), before) if p)
-    yield
-    import ray
-
-    ray.shutdown()  # the next test module starts its own if it needs one
-    if before is None:
-        del os.environ["PYTHONPATH"]
-    else:
-        os.environ["PYTHONPATH"] = before
 
 
 def _setup(factor: int) -> None:
@@ -137,7 +123,7 @@ def test_errors_in_work_and_in_set_up_are_the_serial_runs(backend: str, workers:
         list(fan_out(_work, [(1,), (2,)], setup=_setup, setup_args=(-1,), workers=workers, backend=backend))
 
 
-def test_unknown_backends_and_too_many_ray_workers_are_one_line_errors(monkeypatch) -> None:
+def test_unknown_backends_are_one_line_errors(monkeypatch) -> None:
     with pytest.raises(KorolError, match=r"--backend 'rey': expected one of local, ray"):
         resolve_backend("rey")
     monkeypatch.setenv("KOROL_FANOUT", "threads")
@@ -145,6 +131,11 @@ def test_unknown_backends_and_too_many_ray_workers_are_one_line_errors(monkeypat
         resolve_backend()
     monkeypatch.setenv("KOROL_FANOUT", "ray")
     assert resolve_backend() == "ray" and resolve_backend("local") == "local"
+
+
+@pytest.mark.ray
+def test_korol_fanout_picks_ray_and_too_many_workers_are_a_one_line_error(monkeypatch) -> None:
+    monkeypatch.setenv("KOROL_FANOUT", "ray")
     assert len(list(fan_out(_work, [(1,)], setup=_setup, setup_args=(1,), workers=2))) == 1  # a 2-CPU cluster
     with pytest.raises(KorolError, match=r"999 workers asked of a Ray cluster with \d+ CPUs: pass --workers"):
         list(fan_out(_work, [(1,)], setup=_setup, setup_args=(1,), workers=999))
@@ -162,6 +153,7 @@ def test_the_stages_name_a_bad_backend_in_one_line(tmp_path: Path) -> None:
 
 
 @pytest.mark.sim
+@pytest.mark.ray
 def test_demo_generation_on_ray_equals_the_serial_run(tmp_path: Path, dapg_dir: Path) -> None:
     from korol.data.episodes import read_episode
     from korol.experts.generate import DemoConfig, generate_demos

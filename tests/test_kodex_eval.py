@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -86,20 +87,44 @@ def _params(repo: Path, *extra: str) -> list[str]:
             "--set", "train_controller.epochs=30", "--set", "evaluate.videos=1", *extra]
 
 
-@pytest.mark.sim
-def test_evaluate_kodex_end_to_end_and_workers_match_serial(door_models, repo: Path) -> None:
+@pytest.fixture(scope="module")
+def door_kodex(door_models) -> dict[str, Path]:
+    """door_models with a controller and a KODex model trained by their stages."""
+    from tests.conftest import REPO
+
     root, store = door_models["root"], door_models["store"]
     runner = CliRunner()
     result = runner.invoke(app, ["train-controller", "--task", "door", "--dataset", str(store),
                                  "--out", str(root / "controller.pt"), "--metrics", str(root / "c.json"),
-                                 *_params(repo)])
+                                 *_params(REPO)])
     assert result.exit_code == 0, result.output
-    summary = json.loads((root / "c.json").read_text())
-    assert {"val_loss", "replay_success_predicted", "replay_success_measured"} <= summary.keys()
     result = runner.invoke(app, ["train", "--task", "door", "--method", "kodex", "--dataset", str(store),
                                  "--out", str(root / "kodex.pt"), "--metrics", str(root / "k.json"),
-                                 "--plots", str(root / "plots"), *_params(repo)])
+                                 "--plots", str(root / "plots"), *_params(REPO)])
     assert result.exit_code == 0, result.output
+    return door_models
+
+
+def _kodex_config(root: Path) -> EvalConfig:
+    return EvalConfig(task="door", method="kodex", model=str(root / "kodex.pt"),
+                      controller=str(root / "controller.pt"), controller_state="predicted",
+                      image_size=16, distribution="env")
+
+
+_TIMINGS = ("plan_s", "sim_s")
+
+
+def _outcomes(per_case: list[dict]) -> list[dict]:
+    """Each case's record but its timings: what two runs of the same cases must agree on."""
+    return [{k: v for k, v in case.items() if k not in _TIMINGS} for case in per_case]
+
+
+@pytest.mark.sim
+def test_evaluate_kodex_end_to_end_and_workers_match_serial(door_kodex, repo: Path) -> None:
+    root = door_kodex["root"]
+    runner = CliRunner()
+    summary = json.loads((root / "c.json").read_text())
+    assert {"val_loss", "replay_success_predicted", "replay_success_measured"} <= summary.keys()
     assert json.loads((root / "k.json").read_text())["lifted_dim"] == 546
 
     args = ["evaluate", "--task", "door", "--method", "kodex", "--model", str(root / "kodex.pt"),
@@ -125,23 +150,10 @@ def test_evaluate_kodex_end_to_end_and_workers_match_serial(door_models, repo: P
         assert case["plan_final_rms"] > 0 and case["expert_margin"] > 1.35
     assert metrics["expert_success_rate"] == 1.0 and metrics["margin_mean"] is not None
 
-    cfg = EvalConfig(task="door", method="kodex", model=str(root / "kodex.pt"),
-                     controller=str(root / "controller.pt"), controller_state="predicted",
-                     image_size=16, distribution="env")
-    from dataclasses import replace
-
+    cfg = _kodex_config(root)
     with_expert = replace(cfg, expert_reference=True)  # as the stage runs it: every per-case measure
     parallel = evaluate(with_expert, [100000, 100001], workers=2, progress=False)
-    import ray
-
-    try:  # a loopback cluster
-        on_ray = evaluate(with_expert, [100000, 100001], workers=2, progress=False, backend="ray")
-    finally:
-        ray.shutdown()
-    timings = ("plan_s", "sim_s")
-    for a, b, c in zip(metrics["per_case"], parallel["per_case"], on_ray["per_case"]):
-        assert ({k: v for k, v in a.items() if k not in timings} == {k: v for k, v in b.items() if k not in timings}
-                == {k: v for k, v in c.items() if k not in timings})
+    assert _outcomes(metrics["per_case"]) == _outcomes(parallel["per_case"])
 
     # the expert's runs, rolled out once by the expert-runs stage, give the same cases exactly
     result = runner.invoke(app, ["expert-runs", "--task", "door", "--cases", "2", "--workers", "2",
@@ -153,8 +165,7 @@ def test_evaluate_kodex_end_to_end_and_workers_match_serial(door_models, repo: P
     assert stored.exit_code == 0, stored.output
     from_file = json.loads((root / "stored.json").read_text())
     for distribution in ("paper", "env"):
-        for a, b in zip(results[distribution]["per_case"], from_file[distribution]["per_case"]):
-            assert {k: v for k, v in a.items() if k not in timings} == {k: v for k, v in b.items() if k not in timings}
+        assert _outcomes(results[distribution]["per_case"]) == _outcomes(from_file[distribution]["per_case"])
     more = runner.invoke(app, [*args[:-1], "3", "--out", str(root / "more.json"),
                                "--expert-runs", str(root / "expert.npz"), *_params(repo)])
     assert more.exit_code == 2 and "lacks 1 of the 3 cases (first seed 100002)" in more.output, more.output
@@ -164,6 +175,16 @@ def test_evaluate_kodex_end_to_end_and_workers_match_serial(door_models, repo: P
     assert never["final"] == metrics["per_case"][0]["final"]
     often = evaluate(replace(cfg, replan_every=7), [100000], progress=False)
     assert often["replan_every"] == 7 and often["per_case"][0]["final"] != never["final"]
+
+
+@pytest.mark.sim
+@pytest.mark.ray
+def test_evaluation_on_a_loopback_ray_cluster_equals_the_local_pool(door_kodex) -> None:
+    cfg = replace(_kodex_config(door_kodex["root"]), expert_reference=True)
+    local = evaluate(cfg, [100000, 100001], workers=2, progress=False)
+    on_ray = evaluate(cfg, [100000, 100001], workers=2, progress=False, backend="ray")
+    assert _outcomes(on_ray["per_case"]) == _outcomes(local["per_case"])
+    assert [case["seed"] for case in on_ray["per_case"]] == [100000, 100001]
 
 
 def test_unknown_method_and_missing_model_are_one_line_errors(repo: Path, tmp_path: Path) -> None:
