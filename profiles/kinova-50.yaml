@@ -4,9 +4,10 @@ description: >-
   default's CPU recipe (64x64), NDP with ground truth at its CPU scale, and the trivial
   references on the same 50 unseen cases of each case distribution (the default profile's
   Kinova rows train on 40). The paper's NDP and Diffusion Policy rows stand beside our
-  ground-truth variants. Diffusion Policy is not in the run: dp-gt at its CPU scale is about
-  3,200 steps of 1.9 s here (50 demos x 80 steps in windows of 256, 200 epochs), about 100 min a
-  task.
+  ground-truth variants. Diffusion Policy is not in the run: dp-gt at its CPU scale is 3,000-3,400
+  steps a task here (50 demos x 74-84 windows, batches of 256, 200 epochs), 90-100 min at the
+  1.75 s a step kinova-20's training took (one thread beside another job, the AMD EPYC); add
+  dp-gt to base.methods to run it.
 seeds: [0]
 params:
   base:

@@ -104,13 +104,13 @@ PARTS: tuple[Part, ...] = (
             "the default's CPU recipe"),
     _kinova(20, "NDP w GT", "ndp-gt", "kinova-20", "profile kinova-20; the paper's NDP row beside our "
             "ground-truth NDP"),
-    _kinova(20, "Diffusion Policy w GT", "dp-gt", None, "not run here: about 1,400 steps of 1.9 s, 45 min, of "
-            "training a task at its CPU scale, by door's step time"),
+    _kinova(20, "Diffusion Policy w GT", "dp-gt", "kinova-20", "profile kinova-20; the paper's Diffusion Policy "
+            "row beside our ground-truth one (its CPU scale, 1,200-1,400 steps)"),
     _kinova(50, "KOROL", "korol", "kinova-50", "profile kinova-50: 50 training demos (63 generated), 50 cases, "
             "64 px, the default's CPU recipe"),
     _kinova(50, "NDP w GT", "ndp-gt", "kinova-50", "profile kinova-50"),
-    _kinova(50, "Diffusion Policy w GT", "dp-gt", None, "not run here: about 3,200 steps of 1.9 s, 100 min, of "
-            "training a task at 50 demos, by door's step time"),
+    _kinova(50, "Diffusion Policy w GT", "dp-gt", None, "not run here: 3,000-3,400 steps a task at 50 demos, "
+            "90-100 min at the 1.75 s a step of kinova-20's"),
     Part("Kinova, default profile: KOROL (40 training demos; paper: 50 demos, real robot)", KINOVA,
          _paper("korol", 50, KINOVA), ("results", "korol"),
          "make repro: 50 generated, 10 held out, 50 cases"),
