@@ -52,16 +52,12 @@ def ray_cluster():
     """One loopback Ray cluster for every test marked ``ray`` (its start is about 6 s here): the
     first fan-out on Ray starts it, with the repository on the path of its workers, which import
     the tests' own functions by module name; it stops when the session ends."""
-    before = os.environ.get("PYTHONPATH")
-    os.environ["PYTHONPATH"] = os.pathsep.join(p for p in (str(REPO), before) if p)
-    yield
-    import ray
+    with pytest.MonkeyPatch.context() as env:
+        env.setenv("PYTHONPATH", str(REPO), prepend=os.pathsep)
+        yield
+        import ray
 
-    ray.shutdown()
-    if before is None:
-        del os.environ["PYTHONPATH"]
-    else:
-        os.environ["PYTHONPATH"] = before
+        ray.shutdown()
 
 
 @pytest.fixture(autouse=True)
