@@ -16,7 +16,7 @@ DEBIAN_PACKAGES := libegl1 libgl1 libgl1-mesa-dri libglib2.0-0
 .PHONY: help setup sysdeps test test-ray test-e2e test-all repro repro-timed repro-profile repro-paper repro-paper-10 bench bench-ratios bench-precision bench-koopman bench-demos bench-dataset bench-korol bench-checkpoint clean-venv
 
 help:
-	@echo "make test           run the default test suite (sets everything up first)"
+	@echo "make test           run the default test suite in TEST_WORKERS=2 processes (sets everything up first)"
 	@echo "make repro          run the whole pipeline: dvc repro"
 	@echo "make repro-timed    the same, then every stage's wall time by stage kind and task [TIMES=file.csv]"
 	@echo "make repro-paper    queue the paper profile (profiles/paper.yaml), 5 seeds, as dvc experiments (GPU machine)"
@@ -56,8 +56,11 @@ $(STAMP): requirements.lock pyproject.toml
 	$(PY) -m pip uninstall -y -q triton
 	touch $@
 
+# The default tests in TEST_WORKERS processes (pytest-xdist; 0: this one), a test file at a time
+# each, so a module's fixtures are built once (docs/budgets.md has the timings).
+TEST_WORKERS ?= 2
 test: setup
-	$(PY) -m pytest -q --durations=25   # the 25 slowest, for the test budget (docs/budgets.md)
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=25   # the 25 slowest, for the test budget
 
 test-ray: setup   # the Ray backend on a loopback cluster, one cluster for the run (CI runs it after make test)
 	$(PY) -m pytest -q -m ray
