@@ -1,18 +1,19 @@
 description: >-
   The paper's real-robot table (20 cases a task on a Kinova arm), its 50-demo column, in our
   simulated robosuite tasks: 50 training demos (63 generated, 13 held out), KOROL at the
-  default's CPU recipe (64x64), NDP with ground truth at its CPU scale, and the trivial
-  references on the same 50 unseen cases of each case distribution (the default profile's
-  Kinova rows train on 40). The paper's NDP and Diffusion Policy rows stand beside our
-  ground-truth variants. Diffusion Policy is not in the run: dp-gt at its CPU scale is 3,000-3,400
-  steps a task here (50 demos x 74-84 windows, batches of 256, 200 epochs), 90-100 min at the
-  1.75 s a step kinova-20's training took (one thread beside another job, the AMD EPYC); add
-  dp-gt to base.methods to run it.
+  default's CPU recipe (64x64), NDP and Diffusion Policy with ground truth at their CPU scales,
+  and the trivial references on the same 50 unseen cases of each case distribution (the default
+  profile's Kinova rows train on 40). The paper's NDP and Diffusion Policy rows stand beside our
+  ground-truth variants. dp-gt trains 3,000 steps a task here (50 demos, 3,700 windows of
+  toy-relocation and insertion in batches of 256, 200 epochs): 102 and 104 min at one thread
+  each, side by side, 4 min to evaluate 50 cases at one worker (2026-12-22, the AMD EPYC). Seed
+  0's run has dp-gt on toy-relocation and insertion; pickup's (about 3,400 steps, 115 min at that
+  pace) is still to run.
 seeds: [0]
 params:
   base:
     tasks: [toy-relocation, pickup, insertion]
-    methods: [korol, ndp-gt, mean-plan, nearest-demo]
+    methods: [korol, ndp-gt, dp-gt, mean-plan, nearest-demo]
     closed_loop: []
     multi_task: []
     multi_tasks: []
