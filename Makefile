@@ -16,7 +16,7 @@ DEBIAN_PACKAGES := libegl1 libgl1 libgl1-mesa-dri libglib2.0-0
 .PHONY: help setup sysdeps test test-ray test-e2e test-all repro repro-timed repro-profile repro-paper repro-paper-10 bench bench-ratios bench-precision bench-koopman bench-demos bench-dataset bench-korol bench-checkpoint clean-venv
 
 help:
-	@echo "make test           run the default test suite in TEST_WORKERS=2 processes (sets everything up first)"
+	@echo "make test           run the default test suite in TEST_WORKERS=$(TEST_WORKERS) processes (sets everything up first)"
 	@echo "make repro          run the whole pipeline: dvc repro"
 	@echo "make repro-timed    the same, then every stage's wall time by stage kind and task [TIMES=file.csv]"
 	@echo "make repro-paper    queue the paper profile (profiles/paper.yaml), 5 seeds, as dvc experiments (GPU machine)"

@@ -5,10 +5,9 @@ description: >-
   and the trivial references on the same 50 unseen cases of each case distribution (the default
   profile's Kinova rows train on 40). The paper's NDP and Diffusion Policy rows stand beside our
   ground-truth variants. dp-gt trains 3,000 steps a task here (50 demos, 3,700 windows of
-  toy-relocation and insertion in batches of 256, 200 epochs): 102 and 104 min at one thread
-  each, side by side, 4 min to evaluate 50 cases at one worker (2026-12-22, the AMD EPYC). Seed
-  0's run has dp-gt on toy-relocation and insertion; pickup's (about 3,400 steps, 115 min at that
-  pace) is still to run.
+  toy-relocation and insertion in batches of 256, 200 epochs; pickup's about 3,400): 102 and 104
+  min at one thread each, side by side, 4 min to evaluate 50 cases at one worker (2026-12-22, the
+  AMD EPYC).
 seeds: [0]
 params:
   base:

@@ -109,8 +109,8 @@ PARTS: tuple[Part, ...] = (
     _kinova(50, "KOROL", "korol", "kinova-50", "profile kinova-50: 50 training demos (63 generated), 50 cases, "
             "64 px, the default's CPU recipe"),
     _kinova(50, "NDP w GT", "ndp-gt", "kinova-50", "profile kinova-50"),
-    _kinova(50, "Diffusion Policy w GT", "dp-gt", "kinova-50", "profile kinova-50 (3,000 steps, 102-104 min a task "
-            "at one thread); pickup's not run yet (about 3,400 steps)"),
+    _kinova(50, "Diffusion Policy w GT", "dp-gt", "kinova-50", "profile kinova-50; its CPU scale, 3,000-3,400 steps, "
+            "102-104 min a task at one thread"),
     Part("Kinova, default profile: KOROL (40 training demos; paper: 50 demos, real robot)", KINOVA,
          _paper("korol", 50, KINOVA), ("results", "korol"),
          "make repro: 50 generated, 10 held out, 50 cases"),
