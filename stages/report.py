@@ -191,6 +191,11 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
         recorded = seeds.read_csv(recorded_csv)
         kept = {prof.experiment_name(s, point_of(r)) for r in recorded for s in r.rates if keep(r, s)}
         rows = seeds.fill_in(rows, recorded, keep)
+    # a --run folder's gaps that the committed CSV fills for that seed are not gaps of the report
+    have = {(r.task, _variant(r.method), seed) for r in rows for seed in r.rates}
+    unfinished = {seed: {t: [m for m in ms if (t, m, seed) not in have] for t, ms in missing.items()}
+                  for seed, missing in unfinished.items()}
+    unfinished = {seed: missing for seed, missing in unfinished.items() if any(missing.values())}
     # the profile's order (tasks, then variants, swept values, distributions), whichever run came first
     variants = [*p.base.methods, *p.base.closed_loop, "expert"]
     dists = list(dict.fromkeys(r.distribution for r in rows))
@@ -211,7 +216,8 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
             + (f"; variants no experiment ran yet: {', '.join(unrun)}" if unrun else "")
             + (f"; {len(kept)} of them from the committed {recorded_csv} (their experiments are not in this "
                "repository)" if kept else "")
-            + "".join(f"; seed {seed} (a --run folder) has not evaluated {_not_finished(missing)}"
+            + "".join(f"; seed {seed} has no results for {_not_finished(missing)} (not in its --run folder nor "
+               "the committed CSV)"
                       for seed, missing in unfinished.items())
             + f"\n\n{prof.description}\n\n" + seeds.markdown(rows, demos, paper_rows))
     atomic.write_text(out / f"{prof.name}.md", text)  # makes the folder

@@ -246,8 +246,9 @@ def test_a_run_folder_of_a_seed_adds_the_tasks_it_has_finished(repo: Path, tmp_p
     committed = [SeedRow(t, m, modes.get(m, "open loop"), d, {0: 0.1 + 0.05 * i}, 200)  # seed 0, as committed
                  for i, (t, m, d) in enumerate((t, m, d) for t in ("door", "tool") for m in methods
                                                for d in ("paper", "env"))]
-    write_csv(committed, tmp_path / "reports" / "paper-10.csv")
     seed0 = {(r.task, r.method, r.distribution): r for r in committed}
+    committed.append(SeedRow("tool", "mean-plan", "reference", "paper", {1: 0.7}, 200))  # seed 1, run before
+    write_csv(committed, tmp_path / "reports" / "paper-10.csv")
     run = tmp_path / "seed1"
     (run / "params.yaml").parent.mkdir()
     (run / "params.yaml").write_text(yaml.safe_dump({"base": {"seed": 1, "methods": methods}}))
@@ -264,8 +265,9 @@ def test_a_run_folder_of_a_seed_adds_the_tasks_it_has_finished(repo: Path, tmp_p
     assert rows[("tool", "korol-reference", "paper")].rates == seed0[("tool", "korol-reference", "paper")].rates
     assert rows[("tool", "kodex", "paper")].rates == {**seed0[("tool", "kodex", "paper")].rates, 1: 0.5}
     text = (tmp_path / "reports" / "paper-10.md").read_text()
-    assert ("seed 1 (a --run folder) has not evaluated tool: korol-reference, mean-plan, nearest-demo; "
+    assert ("seed 1 has no results for tool: korol-reference, nearest-demo; "
             "relocation: kodex, korol-reference, mean-plan, nearest-demo; reorientation: kodex") in text.splitlines()[0]
+    assert rows[("tool", "mean-plan", "paper")].rates == {0: seed0[("tool", "mean-plan", "paper")].rates[0], 1: 0.7}
     assert " seeds 0 (paper 94.3)" in text  # tool's korol-reference: seed 1 has not evaluated it
     for bad, message in ((f"one={run / 'metrics'}", "expected SEED=FOLDER"), (f"7={run / 'metrics'}", "not one of"),
                          (f"2={run / 'metrics'}", "has base.seed 1, not 2"),
