@@ -92,14 +92,13 @@ def _folder_runs(specs, prof, p) -> tuple[dict[int, Path], dict[int, dict[str, l
     """``{seed: metrics folder}`` of ``--run SEED=FOLDER``, ``{seed: {task: variants}}``: the
     variants (of those the run's own params.yaml names) whose metrics files the run's dvc.lock
     says this run made (``seeds.current_outputs``), not ones left from an earlier checkout, and
-    ``{seed: {task: variants}}`` of the ones its params name that it has not evaluated (only the
-    seeds with any)."""
+    ``{seed: {task: variants}}`` of all the ones its params name."""
     from korol.errors import KorolError
     from korol.evaluation import seeds
 
     if prof.sweep_key:
         raise KorolError(f"--run: profile {prof.name} sweeps {prof.sweep_key}; give its runs as DVC experiments")
-    runs, tasks, unfinished = {}, {}, {}
+    runs, tasks, named = {}, {}, {}
     for spec in specs:
         seed, sep, folder = spec.partition("=")
         if not sep or not seed.isdigit() or not folder:
@@ -120,10 +119,8 @@ def _folder_runs(specs, prof, p) -> tuple[dict[int, Path], dict[int, dict[str, l
                                               for suffix in ("", *(("_closed_loop",) if m in closed else ())))]
                 for t, methods in evaluated.items()}
         tasks[seed] = {t: done_t for t, done_t in done.items() if done_t}
-        missing = {t: [m for m in evaluated[t] if m not in done_t] for t, done_t in done.items()}
-        if any(missing.values()):
-            unfinished[seed] = missing
-    return runs, tasks, unfinished
+        named[seed] = evaluated
+    return runs, tasks, named
 
 
 def _not_finished(missing: dict[str, list[str]]) -> str:
@@ -155,7 +152,7 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
     demos = p.generate_demos.num_demos - round(p.build_dataset.val_fraction * p.generate_demos.num_demos)
     rows, found = [], set()
     ran: dict[str, dict[str, list[str]]] = {}  # each run found: {task: the variants it evaluated}
-    folders, folder_tasks, unfinished = _folder_runs(run_specs, prof, p) if run_specs else ({}, {}, {})
+    folders, folder_tasks, folder_named = _folder_runs(run_specs, prof, p) if run_specs else ({}, {}, {})
     with tempfile.TemporaryDirectory() as tmp:
         for point, _ in prof.points():
             names = {seed: name for p_, seed, name, _ in prof.runs() if p_ == point}
@@ -191,11 +188,13 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
         recorded = seeds.read_csv(recorded_csv)
         kept = {prof.experiment_name(s, point_of(r)) for r in recorded for s in r.rates if keep(r, s)}
         rows = seeds.fill_in(rows, recorded, keep)
-    # a --run folder's gaps that the committed CSV fills for that seed are not gaps of the report
+    # a --run folder's gaps: what its params name that neither it nor the committed CSV gave a rate
     have = {(r.task, _variant(r.method), seed) for r in rows for seed in r.rates}
-    unfinished = {seed: {t: [m for m in ms if (t, m, seed) not in have] for t, ms in missing.items()}
-                  for seed, missing in unfinished.items()}
-    unfinished = {seed: missing for seed, missing in unfinished.items() if any(missing.values())}
+    unfinished = {}
+    for seed, named in folder_named.items():
+        gaps = {t: [m for m in ms if (t, m, seed) not in have] for t, ms in named.items()}
+        if any(gaps.values()):
+            unfinished[seed] = gaps
     # the profile's order (tasks, then variants, swept values, distributions), whichever run came first
     variants = [*p.base.methods, *p.base.closed_loop, "expert"]
     dists = list(dict.fromkeys(r.distribution for r in rows))
