@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from korol.data.store import Store
+from korol.data.store import EpisodeIndex, Store
 from korol.errors import KorolError
 
 __all__ = ["MultiStore", "joint_layout", "require_multi", "task_layout"]
@@ -52,7 +52,7 @@ class _Array:
     shape: tuple[int, ...]
 
 
-class MultiStore:
+class MultiStore(EpisodeIndex):
     """The union of ``stores`` (one per task, the order given), in memory (see the module text)."""
 
     def __init__(self, stores: Sequence[Store], specs: Sequence, keys: Sequence[str] = ("rgbd", "dct")) -> None:
@@ -112,19 +112,7 @@ class MultiStore:
                 "joint_index": {t: [int(i) for i in ix] for t, ix in self.joint_index.items()},
                 "goal_dim": int(self.goal_dim)}
 
-    # --- what a trainer reads of a Store ------------------------------------------------------
-    @property
-    def n_episodes(self) -> int:
-        return len(self.episode_ends)
-
-    @property
-    def n_frames(self) -> int:
-        return int(self.episode_ends[-1])
-
-    @property
-    def episode_starts(self) -> np.ndarray:
-        return np.concatenate([[0], self.episode_ends[:-1]])
-
+    # --- what a trainer reads of a Store (n_episodes, n_frames, episode_starts: EpisodeIndex) ----
     def has(self, key: str) -> bool:
         return key in self._data and (key != "goal" or self.goal_dim > 0)
 

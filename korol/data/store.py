@@ -321,18 +321,11 @@ def build_store(
     return StoreReport(out, len(files), total, size, time.perf_counter() - start, raw)
 
 
-class Store:
-    """A validated store (see ``open_store``); arrays are read lazily from zarr."""
+class EpisodeIndex:
+    """What ``episode_ends`` (one frame count past each episode's last frame) implies; a
+    ``Store`` and a ``MultiStore`` both index their frames this way."""
 
-    def __init__(self, path: Path, root: Any) -> None:
-        self.path = path
-        self.root = root
-        self.attrs: dict[str, Any] = dict(root.attrs)
-        self.task: str = self.attrs["task"]
-        self.episode_ends = np.asarray(root["meta/episode_ends"][:], np.int64)
-        self.episode_seeds = np.asarray(root["meta/episode_seeds"][:], np.int64)
-        self.train_episodes = np.asarray(root["meta/split/train"][:], np.int64)
-        self.val_episodes = np.asarray(root["meta/split/val"][:], np.int64)
+    episode_ends: np.ndarray
 
     @property
     def n_episodes(self) -> int:
@@ -345,6 +338,20 @@ class Store:
     @property
     def episode_starts(self) -> np.ndarray:
         return np.concatenate([[0], self.episode_ends[:-1]])
+
+
+class Store(EpisodeIndex):
+    """A validated store (see ``open_store``); arrays are read lazily from zarr."""
+
+    def __init__(self, path: Path, root: Any) -> None:
+        self.path = path
+        self.root = root
+        self.attrs: dict[str, Any] = dict(root.attrs)
+        self.task: str = self.attrs["task"]
+        self.episode_ends = np.asarray(root["meta/episode_ends"][:], np.int64)
+        self.episode_seeds = np.asarray(root["meta/episode_seeds"][:], np.int64)
+        self.train_episodes = np.asarray(root["meta/split/train"][:], np.int64)
+        self.val_episodes = np.asarray(root["meta/split/val"][:], np.int64)
 
     @property
     def depth_clip(self) -> float:
