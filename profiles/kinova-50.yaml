@@ -4,10 +4,11 @@ description: >-
   default's CPU recipe (64x64), NDP and Diffusion Policy with ground truth at their CPU scales,
   and the trivial references on the same 50 unseen cases of each case distribution (the default
   profile's Kinova rows train on 40). The paper's NDP and Diffusion Policy rows stand beside our
-  ground-truth variants. dp-gt trains 3,000 steps a task here (50 demos, 3,700 windows of
-  toy-relocation and insertion in batches of 256, 200 epochs; pickup's about 3,400): 102 and 104
-  min at one thread each, side by side, 4 min to evaluate 50 cases at one worker (2026-12-22, the
-  AMD EPYC).
+  ground-truth variants. dp-gt trains 200 epochs in batches of 256 (50 demos): 3,000 steps on
+  toy-relocation and insertion (3,700 windows), 102 and 104 min at one thread each, side by side,
+  4 min to evaluate 50 cases at one worker; 3,400 on pickup (4,200 windows), 109 min at two
+  threads with nothing beside it, on an AMD EPYC that ran it at 3.4 s a step at one thread
+  (the other two: about 2.0), 2 min to evaluate at two workers (2026-12-22).
 seeds: [0]
 params:
   base:

@@ -110,7 +110,7 @@ PARTS: tuple[Part, ...] = (
             "64 px, the default's CPU recipe"),
     _kinova(50, "NDP w GT", "ndp-gt", "kinova-50", "profile kinova-50"),
     _kinova(50, "Diffusion Policy w GT", "dp-gt", "kinova-50", "profile kinova-50; its CPU scale, 3,000-3,400 steps, "
-            "102-104 min a task at one thread"),
+            "102-109 min a task (profiles/kinova-50.yaml)"),
     Part("Kinova, default profile: KOROL (40 training demos; paper: 50 demos, real robot)", KINOVA,
          _paper("korol", 50, KINOVA), ("results", "korol"),
          "make repro: 50 generated, 10 held out, 50 cases"),
