@@ -58,6 +58,27 @@ def test_controller_learns_a_linear_inverse_model(tmp_path: Path) -> None:
     again = load_controller(tmp_path / "c.pt", task="door")
     np.testing.assert_allclose(again.act(x[0], xn[0]), fit.model.act(x[0], xn[0]))
 
+def test_a_refitted_controller_is_the_same_file_so_dvc_keeps_what_depends_on_it(tmp_path: Path) -> None:
+    """A rerun of train_controller (its code dependency changed, a worktree made anew) must give
+    the same bytes: DVC then finds every evaluation's recorded controller hash unchanged, and
+    seeds whose methods ran in different sessions share one controller."""
+    rng = np.random.default_rng(1)
+    n = 3
+    _linear_demos(tmp_path / "demos", rng, np.eye(n) * 0.9, np.eye(n) * 0.5)
+    build_store("door", tmp_path / "demos", tmp_path / "s.zarr", depth_clip=2.0, chunk_frames=64,
+                val_fraction=0.25, seed=0, progress=False)
+    store = open_store(tmp_path / "s.zarr")
+    files = []
+    for run in ("a", "b"):
+        fit = fit_controller(store, epochs=20, batch_size=16, lr=3e-3, patience=20, seed=3)
+        (tmp_path / run).mkdir()
+        save_controller(tmp_path / run / "controller.pt", fit.model, "door")
+        files.append((tmp_path / run / "controller.pt").read_bytes())
+    assert files[0] == files[1]
+    other = fit_controller(store, epochs=20, batch_size=16, lr=3e-3, patience=20, seed=4)
+    first = [next(iter(f.model.parameters())) for f in (fit, other)]
+    assert not torch.equal(*first)  # the seed does reach the weights
+
 
 def test_wilson_interval_known_values() -> None:
     lo, hi = wilson_interval(20, 20)
