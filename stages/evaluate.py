@@ -65,6 +65,8 @@ def evaluate(
     ran: dict[str, str] = {}  # drawn distribution -> the name it ran under
     execution = (f"controller sees the {controller_state} state"
                  if spec.actuation == "inverse_dynamics" else "plan tracked by OSC")
+    loop = ("closed loop, the policy asked again after each chunk" if variant.method.kind == "policy"
+            else f"re-planning every {replan_every} steps" if replan_every else "open loop")
     with make_tracker(task, run_name, enabled=track, stage="evaluate", method=method,
                       replan_every=str(replan_every)) as tracker:
         tracker.log_params({"evaluate": {**cfg.model_dump(), "cases": len(seeds), "replan_every": replan_every,
@@ -99,8 +101,7 @@ def evaluate(
                 f"{task}: {method} on the {distribution} distribution succeeded in "
                 f"{res['successes']}/{res['cases']} unseen cases ({res['success_rate']:.1%}, 95% CI "
                 f"{res['ci95_low']:.1%}-{res['ci95_high']:.1%}; seeds {seeds[0]}..{seeds[-1]}, "
-                f"{execution}, "
-                f"{'open loop' if not replan_every else f're-planning every {replan_every} steps'})"
+                f"{execution}, {loop})"
             )
         write_json(out, results)
         tracker.log_artifact(out)

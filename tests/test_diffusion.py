@@ -89,7 +89,7 @@ def test_dp_learns_the_blob_task_through_the_method_contract(tmp_path: Path) -> 
     metrics = fit_variant(params, "dp-gt", store, tmp_path / "gt.pt", curves=tmp_path / "gt.csv")
     assert metrics["final_val_loss"] < 0.25, metrics  # the untrained eps prediction scores about 1
     agent = load_agent(tmp_path / "gt.pt", "dp-gt", get_task("door"))
-    assert agent.kind == "policy" and agent.history == 2 and agent.needs == {"robot_state", "object_state"}
+    assert agent.history == 2 and agent.needs == {"robot_state", "object_state"}
     robot, obj = store.read("robot_state"), store.read("object_state")
     errors, still = [], []
     for e in store.val_episodes:

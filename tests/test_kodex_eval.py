@@ -126,6 +126,28 @@ def door_kodex(door_models) -> dict[str, Path]:
     return door_models
 
 
+@pytest.mark.sim
+def test_a_policy_is_reported_closed_loop(door_kodex, repo: Path) -> None:
+    """Diffusion Policy is asked again after every chunk it returns: its evaluation must not call
+    itself open loop, as the one-plan methods' do."""
+    root = door_kodex["root"]
+    runner = CliRunner()
+    small = [*_params(repo), "--set", "methods.dp-gt.epochs=1", "--set", "methods.dp-gt.down_dims=[16,32]",
+             "--set", "methods.dp-gt.step_dim=16", "--set", "methods.dp-gt.warmup_steps=1"]
+    result = runner.invoke(app, ["train", "--task", "door", "--method", "dp-gt", "--dataset", str(door_kodex["store"]),
+                                 "--out", str(root / "dp.pt"), "--metrics", str(root / "dp.json"),
+                                 "--plots", str(root / "plots"), *small])
+    assert result.exit_code == 0, result.output
+    result = runner.invoke(app, ["evaluate", "--task", "door", "--method", "dp-gt", "--model", str(root / "dp.pt"),
+                                 "--controller", str(root / "controller.pt"), "--cases", "1", "--workers", "1",
+                                 "--out", str(root / "dp_eval.json"), "--videos", str(root / "dp_videos"),
+                                 *small, "--set", "evaluate.videos=0"])
+    assert result.exit_code == 0, result.output
+    lines = [line for line in result.output.splitlines() if "unseen cases" in line]
+    assert len(lines) == 2 and all("closed loop, the policy asked again after each chunk)" in x for x in lines)
+    assert "open loop" not in result.output
+
+
 def _kodex_config(root: Path) -> EvalConfig:
     return EvalConfig(task="door", method="kodex", model=str(root / "kodex.pt"),
                       controller=str(root / "controller.pt"), controller_state="predicted",
@@ -153,6 +175,7 @@ def test_evaluate_kodex_end_to_end_and_workers_match_serial(door_kodex, repo: Pa
     serial = runner.invoke(app, [*args, "--out", str(root / "serial.json"), "--workers", "1",
                                  "--videos", str(root / "videos"), *_params(repo)])
     assert serial.exit_code == 0, serial.output
+    assert "controller sees the predicted state, open loop)" in serial.output
     results = json.loads((root / "serial.json").read_text())
     assert results["distributions"] == ["paper", "env"]
     metrics = results["env"]

@@ -86,7 +86,6 @@ class Agent:
     needs: frozenset[str] = frozenset()
     image: ImageInput | None = None
     history: int = 1  # observations handed to ``act``, oldest first
-    kind: str = "planner"  # planner | policy (reporting only)
 
     def reset(self) -> None:
         """Start a new episode (a policy clears its history and internal state)."""
@@ -170,6 +169,7 @@ class Method:
     # None: the method has none
     AgentSettings: ClassVar[type[Settings] | None] = None
     reference: ClassVar[bool] = False  # a trivial reference (the report shows it apart)
+    kind: ClassVar[str] = "planner"  # planner | policy (the module docstring; reporting only)
 
     def fit(self, store: Any, run: FitRun) -> dict[str, float]:
         """Train on the store's training episodes, write ``run.out`` (its payload starting with

@@ -127,8 +127,6 @@ class DpAgent(ObjectInputAgent):
     """Samples a chunk from the last observations; executes ``action_horizon`` of it. ``scale``
     maps the states (gt: [x, o]; image: x) to [-1, 1], for the observations and the targets."""
 
-    kind = "policy"
-
     def __init__(self, net: ConditionalUnet1D, cfg: DpSettings, n: int, scale: MinMax,
                  encoder: ObjectEncoder | None = None, image: ImageInput | None = None, with_dct: bool = False,
                  seed: int = 0) -> None:
@@ -186,6 +184,7 @@ def _ema(cfg: DpSettings, params):
 @register
 class DpMethod(Method):
     name = "diffusion-policy"
+    kind = "policy"
     Settings = DpSettings
     AgentSettings = DpAgentSettings
 
