@@ -319,7 +319,8 @@ methods:
     epochs: 20             # the reference: 500. Too few: door at 10 demos (paper-10 seed 0, 1,600 steps, 17 min
                            # of training, 25 min to evaluate 400 cases here) 0 / 0% (the paper: 93.2); on its own
                            # training demos its chunks are 0.45 off in RMS (standing still 0.18, dp-gt 0.03);
-                           # tool (1,100 steps, 11 min at two threads alone, 6 min for 400 cases) 0 / 0%.
+                           # tool (1,100 steps, 11 min at two threads alone, 6 min for 400 cases) 0 / 0%;
+                           # relocation 9.0 / 0.5%, reorientation 25.5% (2,360 steps, 21 min): mean-plan's level.
                            # No CPU scale found yet (docs/methods.md)
     validate_every: 5
   mean-plan:
