@@ -13,7 +13,7 @@ export PYOPENGL_PLATFORM ?= egl
 export KOROL_DAPG_DIR ?= $(firstword $(wildcard $(CURDIR)/../shared/experts/dapg /work/shared/experts/dapg))
 DEBIAN_PACKAGES := libegl1 libgl1 libgl1-mesa-dri libglib2.0-0
 
-.PHONY: help setup sysdeps test test-ray test-e2e test-all repro repro-timed repro-profile repro-paper repro-paper-10 bench bench-ratios bench-precision bench-koopman bench-demos bench-dataset bench-korol bench-checkpoint clean-venv
+.PHONY: help setup sysdeps test test-ray test-e2e test-all repro repro-timed repro-profile repro-paper repro-paper-10 bench bench-ratios bench-precision bench-koopman bench-demos bench-dataset bench-korol bench-checkpoint bench-dp-flops clean-venv
 
 help:
 	@echo "make test           run the default test suite in TEST_WORKERS=$(TEST_WORKERS) processes (sets everything up first)"
@@ -33,6 +33,7 @@ help:
 	@echo "make bench-dataset  store build and sampler throughput against raw reads"
 	@echo "make bench-korol    a KOROL training step against the encoder alone"
 	@echo "make bench-checkpoint  save and load of a latest.pt with and without its checksum"
+	@echo "make bench-dp-flops  Diffusion Policy at the paper profile's scale: FLOPs, steps, GPU hours at an assumed rate"
 
 setup: sysdeps $(STAMP)
 
@@ -101,7 +102,7 @@ repro-paper:
 repro-paper-10:
 	$(MAKE) repro-profile PROFILE=paper-10
 
-bench: bench-ratios bench-precision bench-koopman bench-dataset bench-korol bench-demos bench-checkpoint
+bench: bench-ratios bench-precision bench-koopman bench-dataset bench-korol bench-demos bench-checkpoint bench-dp-flops
 
 bench-ratios: setup
 	$(PY) bench/ratios.py
@@ -120,6 +121,9 @@ bench-dataset: setup
 
 bench-korol: setup
 	$(PY) bench/korol_step.py --store data/datasets/door.zarr
+
+bench-dp-flops: setup
+	$(PY) bench/dp_flops.py
 
 bench-checkpoint: setup
 	$(PY) bench/checkpoint.py
