@@ -8,8 +8,8 @@ and each variant (``dp-gt``, ``dp-image``) of the profile, this builds the varia
 the image variant's encoder) at the profile's settings, counts the FLOPs of one training step
 (forward and backward at the profile's batch; torch's ``FlopCounterMode``, matrix products and
 convolutions) and of one denoising pass at evaluation, and multiplies them by the profile's
-schedule: ``epochs`` x the batches of every window of ``num_demos - 50`` training demos of the
-task's horizon, and ``inference_steps`` passes per chunk over the cases of each distribution.
+schedule: ``epochs`` x the batches of every window of the store's training demos (its
+``val_fraction`` held out) of the task's horizon, and ``inference_steps`` passes per chunk over the cases of each distribution.
 
 Hours are FLOPs divided by ``--tflops``, a sustained rate you assume for your GPU (an H100's
 dense bf16 peak is about 990 TFLOP/s, its TF32 495; small 1-D convolutions reach a fraction), or
@@ -31,6 +31,7 @@ import torch
 from torch.utils.flop_counter import FlopCounterMode
 
 from korol.config import load_params
+from korol.data.split import split_episodes
 from korol.methods import resolve_variant
 from korol.methods.diffusion import window_targets
 from korol.models.encoder import ObjectEncoder
@@ -38,7 +39,10 @@ from korol.models.unet1d import ConditionalUnet1D
 from korol.profiles import load_profile
 from korol.tasks import get_task
 
-HELD_OUT = 50  # the paper profile generates 250 demos and holds 50 out for validation
+
+def _training_demos(params) -> int:
+    """The store's training split of the profile's demos (the paper profile: 200 of 250)."""
+    return len(split_episodes(params.generate_demos.num_demos, params.build_dataset.val_fraction, 0)[0])
 
 
 def _flops(fn) -> int:
@@ -88,7 +92,7 @@ def variant_cost(params, variant: str, task: str, time_steps: int) -> dict[str, 
 
     frames = spec.horizon + 1
     windows = len(window_targets(frames, cfg.obs_horizon, cfg.pred_horizon, cfg.action_horizon)[0])
-    demos = params.generate_demos.num_demos - HELD_OUT
+    demos = _training_demos(params)
     steps = cfg.epochs * -(-demos * windows // b)
     agent = resolve_variant(params, variant, task).agent
     passes_per_chunk = agent.inference_steps if agent is not None else cfg.train_steps
@@ -122,7 +126,7 @@ def main() -> None:
     params = load_params(args.params, profile.overrides)
     tasks = args.tasks or [t for t in params.base.tasks if get_task(t).actuation == "inverse_dynamics"]
     variants = [v for v in params.base.methods if v.startswith("dp-")]
-    print(f"profile {profile.name}: {params.generate_demos.num_demos - HELD_OUT} training demos at "
+    print(f"profile {profile.name}: {_training_demos(params)} training demos at "
           f"{params.generate_demos.image_size} px, one seed; GPU hours at {args.tflops:g} sustained TFLOP/s "
           f"or {args.step_ms:g} ms a training step and {args.pass_ms:g} ms a denoising pass, whichever is longer")
     print("| variant, task | U-Net M params | training steps | GFLOP a step | training PFLOP | evaluation PFLOP "
