@@ -33,11 +33,10 @@ from torch.utils.flop_counter import FlopCounterMode
 from korol.config import load_params
 from korol.data.split import split_episodes
 from korol.methods import resolve_variant
-from korol.methods.diffusion import window_targets
-from korol.models.encoder import ObjectEncoder
-from korol.models.unet1d import ConditionalUnet1D
+from korol.methods.diffusion import make_unet, unet_dims, window_targets
 from korol.profiles import load_profile
 from korol.tasks import get_task
+from korol.training.korol import new_encoder
 
 
 def _training_demos(params) -> int:
@@ -54,19 +53,14 @@ def _flops(fn) -> int:
 def variant_cost(params, variant: str, task: str, time_steps: int) -> dict[str, float]:
     """FLOPs of one training step and one evaluation pass, the schedule's counts, and (when
     ``time_steps``) this CPU's seconds per training step."""
-    cfg = resolve_variant(params, variant, task).settings
+    resolved = resolve_variant(params, variant, task)
+    cfg, agent = resolved.settings, resolved.agent
     spec = get_task(task)
-    n, m = spec.robot_state_dim, spec.object_state_dim
+    n = spec.robot_state_dim
     size = params.generate_demos.image_size
-    encoder = None
-    if cfg.observation == "image":
-        e = cfg.encoder
-        encoder = ObjectEncoder(8 if e.channels == "rgbd+dct" else 4, e.feature_size, size, spec.goal_dim,
-                                e.backbone, stages=e.stages, head=e.head, norm=e.norm)  # float32
-        dim, obs_dim = n, n + e.feature_size
-    else:
-        dim, obs_dim = n + m, n + m
-    net = ConditionalUnet1D(dim, obs_dim * cfg.obs_horizon, cfg.down_dims, cfg.kernel, cfg.groups, cfg.step_dim)
+    encoder = new_encoder(cfg.encoder, size, spec.goal_dim) if cfg.encoder is not None else None
+    dim, obs_dim = unet_dims(cfg, n, spec.object_state_dim)
+    net = make_unet(cfg, dim, obs_dim)
     b = cfg.batch_size
 
     def _images(k: int) -> tuple[torch.Tensor, ...]:
@@ -94,7 +88,6 @@ def variant_cost(params, variant: str, task: str, time_steps: int) -> dict[str, 
     windows = len(window_targets(frames, cfg.obs_horizon, cfg.pred_horizon, cfg.action_horizon)[0])
     demos = _training_demos(params)
     steps = cfg.epochs * -(-demos * windows // b)
-    agent = resolve_variant(params, variant, task).agent
     passes_per_chunk = agent.inference_steps if agent is not None else cfg.train_steps
     chunks = -(-spec.horizon // cfg.action_horizon)
     distributions = len({spec.drawn(d) for d in params.evaluate.distributions})

@@ -58,6 +58,7 @@ def test_controller_learns_a_linear_inverse_model(tmp_path: Path) -> None:
     again = load_controller(tmp_path / "c.pt", task="door")
     np.testing.assert_allclose(again.act(x[0], xn[0]), fit.model.act(x[0], xn[0]))
 
+
 def test_a_refitted_controller_is_the_same_file_so_dvc_keeps_what_depends_on_it(tmp_path: Path) -> None:
     """A rerun of train_controller (its code dependency changed, a worktree made anew) must give
     the same bytes: DVC then finds every evaluation's recorded controller hash unchanged, and

@@ -115,6 +115,17 @@ def window_targets(length: int, obs_horizon: int, pred_horizon: int, action_hori
     return obs, target
 
 
+def unet_dims(cfg: DpSettings, n: int, m: int) -> tuple[int, int]:
+    """Return (state, observation) widths: gt samples and observes s = [x, o]; image samples x
+    and observes [feature, x]."""
+    return (n + m, n + m) if cfg.encoder is None else (n, n + cfg.encoder.feature_size)
+
+
+def make_unet(cfg: DpSettings, dim: int, obs_dim: int) -> ConditionalUnet1D:
+    """The denoiser of ``dim``-wide trajectories, conditioned on ``obs_horizon`` observations."""
+    return ConditionalUnet1D(dim, obs_dim * cfg.obs_horizon, cfg.down_dims, cfg.kernel, cfg.groups, cfg.step_dim)
+
+
 def _scheduler(cfg: DpSettings, sampler: str = "ddpm"):
     from diffusers import DDIMScheduler, DDPMScheduler
 
@@ -196,16 +207,10 @@ class DpMethod(Method):
         device, rng, robot, n, train, encoder = data.device, data.rng, data.robot, data.n, data.train, data.encoder
         starts, ends = store.episode_starts, store.episode_ends
         train_frames = np.concatenate([np.arange(starts[e], ends[e]) for e in train])
-        if encoder is None:
-            states = np.concatenate([robot, store.read("object_state")], axis=1)
-            obs_dim = states.shape[1]
-        else:
-            states = robot
-            obs_dim = n + cfg.encoder.feature_size
-        dim = states.shape[1]
+        states = robot if encoder is not None else np.concatenate([robot, store.read("object_state")], axis=1)
+        dim, obs_dim = unet_dims(cfg, n, states.shape[1] - n)
         scale = MinMax(states[train_frames].min(0), states[train_frames].max(0)).to(device)
-        net = ConditionalUnet1D(dim, obs_dim * cfg.obs_horizon, cfg.down_dims, cfg.kernel, cfg.groups,
-                                cfg.step_dim).to(device)
+        net = make_unet(cfg, dim, obs_dim).to(device)
         def windows(episodes) -> tuple[np.ndarray, np.ndarray]:  # store frame indices of every window
             pairs = [window_targets(int(ends[e] - starts[e]), cfg.obs_horizon, cfg.pred_horizon, cfg.action_horizon)
                      for e in episodes]
@@ -275,8 +280,7 @@ class DpMethod(Method):
 
     def load(self, payload: Mapping[str, Any], spec: Any) -> DpAgent:
         cfg = DpSettings.model_validate(payload["settings"])
-        net = ConditionalUnet1D(payload["dim"], payload["obs_dim"] * cfg.obs_horizon, cfg.down_dims, cfg.kernel,
-                                cfg.groups, cfg.step_dim)
+        net = make_unet(cfg, payload["dim"], payload["obs_dim"])
         net.load_state_dict(payload["net"])
         dim = payload["dim"]
         scale = MinMax(np.zeros(dim), np.ones(dim))

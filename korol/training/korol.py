@@ -76,13 +76,18 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def new_encoder(cfg: EncoderSettings, size: int, goal_dim: int) -> ObjectEncoder:
+    """Return a fresh, unstandardised encoder of these settings for ``size`` px images."""
+    return ObjectEncoder(8 if cfg.channels == "rgbd+dct" else 4, cfg.feature_size, size, goal_dim, cfg.backbone,
+                         stages=cfg.stages, head=cfg.head, norm=cfg.norm, precision=cfg.precision)
+
+
 def build_encoder(cfg: EncoderSettings, store: Store) -> ObjectEncoder:
     """Return a fresh encoder for the store's images, standardised with its training stats."""
     with_dct = cfg.channels == "rgbd+dct"
     size = store.array("rgbd").shape[-1]
     goal_dim = store.array("goal").shape[1] if store.has("goal") else 0
-    encoder = ObjectEncoder(8 if with_dct else 4, cfg.feature_size, size, goal_dim, cfg.backbone,
-                            stages=cfg.stages, head=cfg.head, norm=cfg.norm, precision=cfg.precision)
+    encoder = new_encoder(cfg, size, goal_dim)
     rgbd = store.stats("rgbd")
     mean = [torch.as_tensor(rgbd["mean"] / 255.0).view(4, 1, 1).expand(4, size, size)]
     std = [torch.as_tensor(rgbd["std"] / 255.0).view(4, 1, 1).expand(4, size, size)]
