@@ -20,14 +20,14 @@ import json
 import os
 import re
 import shutil
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 from korol.errors import KorolError
 
-__all__ = ["TMP_SUFFIX", "atomic_dir", "atomic_file", "check_writable", "write_csv", "write_json", "write_text"]
+__all__ = ["CSV_HEADERS", "JSON_KINDS", "OUTPUT_MARKER", "TMP_SUFFIX", "atomic_dir", "atomic_file", "check_writable", "write_csv", "write_json", "write_text"]
 
 TMP_SUFFIX = ".tmp"
 
@@ -122,44 +122,134 @@ def atomic_dir(path: str | Path, owned: Callable[[Path], bool], what: str) -> It
     shutil.rmtree(old, ignore_errors=True)
 
 
-def _is_kind(path: Path, kind: str) -> bool:
-    """Return whether the existing file ``path`` is an output of ``kind`` (what may replace it)."""
+# The key every metrics JSON of a stage carries, with the stage's kind as its value: what proves
+# that a JSON file at an output path is korol's own (any JSON object could be a user's file).
+OUTPUT_MARKER = "korol_output"
+
+# The JSON kinds a stage writes with the marker (``write_json(..., kind=...)``), and
+# ``method-code``: build/methods' files, recognised by their shape instead (a ``variant`` name and
+# a ``code`` map of module names to sha256 digests), since they are DVC dependencies of every
+# stage of a variant and a marker added to them would re-run every cached result.
+JSON_KINDS = ("train", "train-multi", "train-controller", "evaluate", "probe", "method-code")
+
+# The header lines of the CSV files korol writes (``write_csv`` refuses any other, so this list
+# stays whole); a CSV at an output path is korol's when its first line is one of them.
+CSV_HEADERS = frozenset({
+    "epoch,train_loss,val_loss",  # the controller's loss curve
+    "epoch,train_loss,val_loss,lr",  # Diffusion Policy's curves
+    "epoch,train_loss,val_plan_rms,lr",  # BC's and NDP's curves
+    "epoch,train_loss,val_loss,val_plan_rms,refit,spectral_radius,condition_number,images_per_s,lr",  # KOROL's
+    "task,method,mode,distribution,cases,successes,success_rate,ci95_low,ci95_high,margin_mean,"
+    "plan_rms_mean,plan_final_rms_mean,probe_r2_trained,probe_r2_untrained",  # report's results.csv
+    "task,method,mode,distribution,seed,cases,success_rate",  # a profile report's seeds CSV
+})
+
+# What an expert-runs file's ``meta`` names as its format (korol/evaluation/expert_runs.py).
+_NPZ_FORMATS = ("korol-expert-runs/",)
+
+
+def _is_checkpoint(path: Path) -> bool:
+    """A torch archive that ``torch.load(weights_only=True)`` reads as korol's (its marker key)."""
+    import torch
+
+    try:  # mmap: the tensors are not read, so a 140 MB checkpoint is checked in milliseconds
+        payload = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+    except Exception:  # noqa: BLE001  (torch raises several types for a foreign file)
+        return False
+    return isinstance(payload, dict) and "korol_checkpoint" in payload
+
+
+def _json_kind(path: Path) -> str | None:
+    """Return the korol JSON kind of the file ``path``, or None when it is not a korol output."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):  # UnicodeDecodeError is a ValueError
+        return None
+    if not isinstance(data, dict):
+        return None
+    marker = data.get(OUTPUT_MARKER)
+    if isinstance(marker, str) and marker in JSON_KINDS:
+        return marker
+    code = data.get("code")
+    if (isinstance(data.get("variant"), str) and isinstance(code, dict) and code
+            and all(isinstance(v, str) and re.fullmatch(r"[0-9a-f]{64}", v) for v in code.values())):
+        return "method-code"
+    return None
+
+
+def _is_csv(path: Path) -> bool:
+    try:
+        with open(path, encoding="utf-8", newline="") as f:
+            header = f.readline().rstrip("\r\n")
+    except (OSError, ValueError):
+        return False
+    return header in CSV_HEADERS
+
+
+def _is_npz(path: Path) -> bool:
     import zipfile
 
-    if kind in ("checkpoint", "npz"):  # torch.save and numpy's savez write zip archives
-        return zipfile.is_zipfile(path)
-    if kind in ("json", "csv"):
-        try:
-            text = path.read_text()
-        except (OSError, UnicodeDecodeError):
-            return False
-        if kind == "csv":
-            return True
-        try:
-            return isinstance(json.loads(text), dict)
-        except ValueError:
-            return False
-    raise ValueError(kind)
+    import numpy as np
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"])) if "meta" in z.files else None
+    except (OSError, ValueError, KeyError, zipfile.BadZipFile, EOFError):
+        return False
+    return isinstance(meta, dict) and str(meta.get("format", "")).startswith(_NPZ_FORMATS)
 
 
-def check_writable(*, checkpoints: tuple[str | Path | None, ...] = (), json_files: tuple[str | Path | None, ...] = (),
+def _owner_kind(path: Path, kind: str) -> tuple[bool, str]:
+    """Return (whether the existing file ``path`` may be replaced by an output of ``kind``, what
+    it is when it may not)."""
+    if kind == "checkpoint":
+        if _is_checkpoint(path):
+            return True, ""
+    elif kind == "npz":
+        if _is_npz(path):
+            return True, ""
+    elif kind == "csv":
+        if _is_csv(path):
+            return True, ""
+    else:  # a JSON kind
+        found = _json_kind(path)
+        if found == kind:
+            return True, ""
+        if found is not None:
+            return False, f"korol's {found} JSON, not a {kind} JSON"
+    return False, f"not a {_KIND_NAMES.get(kind, f'korol {kind} JSON')} that korol wrote"
+
+
+_KIND_NAMES = {"checkpoint": "checkpoint", "npz": "expert-runs file", "csv": "CSV file"}
+
+
+def check_writable(*, checkpoints: tuple[str | Path | None, ...] = (),
+                   json_files: Mapping[str | Path | None, str] | None = None,
                    csv_files: tuple[str | Path | None, ...] = (), folders: tuple[str | Path | None, ...] = (),
                    npz_files: tuple[str | Path | None, ...] = ()) -> None:
     """Raise ``KorolError`` before any work if an output could not be written, or would replace
-    a file of another kind: an existing checkpoint path must hold a torch checkpoint (a zip
-    archive), a JSON path a JSON object, a CSV path text; a folder is refused where a file goes
-    and the other way round. ``None`` entries are skipped; nothing is created."""
-    targets = [(p, kind) for kind, group in (("checkpoint", checkpoints), ("json", json_files),
-                                              ("csv", csv_files), ("folder", folders), ("npz", npz_files))
-               for p in group]
+    a file that korol cannot show to be its own output of that kind.
+
+    Ownership is proved, not guessed: a checkpoint must carry korol's marker (``save_checkpoint``),
+    a JSON file korol's marker with the same kind (``json_files`` maps each path to its kind, one of
+    ``JSON_KINDS``), a CSV one of korol's headers, an npz the expert-runs format. A folder is
+    refused where a file goes and the other way round. ``None`` entries are skipped; nothing is
+    created."""
+    targets = [(p, kind) for kind, group in (("checkpoint", checkpoints), ("csv", csv_files),
+                                              ("folder", folders), ("npz", npz_files)) for p in group]
+    targets += [(p, kind) for p, kind in (json_files or {}).items()]
     for target, kind in targets:
         if target is None:
             continue
+        if kind not in ("checkpoint", "csv", "folder", "npz") and kind not in JSON_KINDS:
+            raise ValueError(f"unknown output kind {kind!r}")
         target = Path(target)
         is_dir = kind == "folder"
-        if not is_dir and target.is_file() and not _is_kind(target, kind):
-            raise KorolError(f"{target}: exists and is not a {kind} file; refusing to replace it "
-                             "(pass another path, or remove it yourself)")
+        if not is_dir and target.is_file():
+            ok, what = _owner_kind(target, kind)
+            if not ok:
+                raise KorolError(f"{target}: exists and is {what}; refusing to replace it "
+                                 "(pass another path, or remove it yourself)")
         if not is_dir and target.is_dir():
             raise KorolError(f"{target}: is a folder, expected a file path; pass another path")
         if is_dir and target.exists() and not target.is_dir():
@@ -180,9 +270,12 @@ def write_text(path: str | Path, text: str) -> None:
 
 
 def write_csv(path: str | Path, rows: list[dict[str, Any]], fieldnames: list[str]) -> None:
-    """Write ``rows`` as CSV with a header atomically."""
+    """Write ``rows`` as CSV with a header (one of ``CSV_HEADERS``) atomically."""
     import csv
     import io
+
+    if ",".join(fieldnames) not in CSV_HEADERS:
+        raise ValueError(f"CSV header {fieldnames} is not in korol.atomic.CSV_HEADERS; add it there")
 
     text = io.StringIO(newline="")
     writer = csv.DictWriter(text, fieldnames=fieldnames)
@@ -205,7 +298,12 @@ def write_npz(path: str | Path, arrays: dict[str, Any]) -> None:
         os.fsync(f.fileno())
 
 
-def write_json(path: str | Path, data: Any, **dumps: Any) -> None:
-    """Write ``data`` as JSON (indent 1 unless given) atomically."""
+def write_json(path: str | Path, data: Any, kind: str | None = None, **dumps: Any) -> None:
+    """Write ``data`` as JSON (indent 1 unless given) atomically; with ``kind`` (one of
+    ``JSON_KINDS``), a stage's output, ``data`` gets korol's marker first (``OUTPUT_MARKER``)."""
+    if kind is not None:
+        if kind not in JSON_KINDS:
+            raise ValueError(f"unknown output kind {kind!r}")
+        data = {OUTPUT_MARKER: kind, **{k: v for k, v in data.items() if k != OUTPUT_MARKER}}
     with atomic_file(path) as tmp:
         tmp.write_text(json.dumps(data, **{"indent": 1, **dumps}))

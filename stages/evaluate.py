@@ -53,7 +53,7 @@ def evaluate(
     controller = controller or Path("models") / task / "controller.pt"
     video_dir = videos or (out.with_name(f"{out.stem}_videos") if out else Path("plots/rollouts") / task / method)
     out = out or Path("metrics") / task / f"{method}.json"
-    check_writable(json_files=(out,), folders=(video_dir,))
+    check_writable(json_files={out: "evaluate"}, folders=(video_dir,))
     if not model.is_file():
         raise KorolError(f"{model}: model checkpoint not found (run korol-stage train --task {task} --method {method})")
     if spec.actuation == "inverse_dynamics" and not controller.is_file():
@@ -103,7 +103,7 @@ def evaluate(
                 f"{res['ci95_low']:.1%}-{res['ci95_high']:.1%}; seeds {seeds[0]}..{seeds[-1]}, "
                 f"{execution}, {loop})"
             )
-        write_json(out, results)
+        write_json(out, results, kind="evaluate")
         tracker.log_artifact(out)
         for distribution in cfg.distributions:
             for video in results[distribution]["videos"]:

@@ -36,7 +36,7 @@ def method_code(
     for name in (list(p.methods) if all_ else [method]):
         path = out or out_dir / f"{name}.json"
         evaluate_path = evaluate_out or path.with_name(f"{path.stem}.evaluate.json")
-        check_writable(json_files=(path, evaluate_path))
+        check_writable(json_files={path: "method-code", evaluate_path: "method-code"})
         code = variant_code(p, name)
         for target, content in ((path, code), (evaluate_path, evaluate_settings(p, name))):
             text = json.dumps(content, indent=1, sort_keys=True) + "\n"

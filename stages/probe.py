@@ -42,7 +42,7 @@ def probe(
     spec = get_task(task)
     out = out or Path("metrics") / task / (f"probe_{'_'.join(method)}.json" if multi and method else
                                            "probe_multi.json" if multi else "probe.json")
-    check_writable(json_files=(out,))
+    check_writable(json_files={out: "probe"})
     variants = encoder_variants(p, task, models or (Path("models/multi") if multi else Path("models") / task),
                                 method, multi=multi)
     store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
@@ -80,7 +80,7 @@ def probe(
             tracker.log_metrics({f"probe_r2_{k}": res[k]["mean_r2"] for k in ("trained", "untrained")
                                  if res[k]["mean_r2"] is not None})
         lines.append(f"{name} trained {_fmt(res['trained']['mean_r2'])}, untrained {_fmt(res['untrained']['mean_r2'])}")
-    write_json(out, results)
+    write_json(out, results, kind="probe")
     typer.echo(f"{task}: linear probe R^2 of the object state on {results['val_episodes']} held-out "
                f"episodes: {'; '.join(lines) or 'no variant with an image encoder'} -> {out}")
 

@@ -40,7 +40,8 @@ def train(
     out = out or Path("models") / task / f"{method}.pt"
     metrics = metrics or Path("metrics") / task / f"{method}_train.json"
     plots = plots or Path("plots/train") / task
-    check_writable(checkpoints=(out,), json_files=(metrics,), folders=(plots,))
+    check_writable(checkpoints=(out,), json_files={metrics: "train"}, folders=(plots,),
+                   csv_files=(plots / f"{method}.csv",))
     store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
     name = variant.method.name
     with make_tracker(task, f"train-{method}", enabled=track, stage="train", method=method) as tracker:
@@ -50,6 +51,6 @@ def train(
         _, run = make_run(p, method, out, tracker, curves=plots / f"{method}.csv", task=task)  # again (cheap)
         summary = variant.method.fit(store, run)
         tracker.log_metrics(summary)
-    write_json(metrics, {"task": task, "method": method, "runs": name, **summary})
+    write_json(metrics, {"task": task, "method": method, "runs": name, **summary}, kind="train")
     shown = ", ".join(f"{k} {v:.4g}" for k, v in summary.items())
     typer.echo(f"{task}: {method} ({name}) model {out} ({shown})")

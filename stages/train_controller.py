@@ -41,10 +41,10 @@ def train_controller(
     out = out or Path("models") / task / "controller.pt"
     metrics = metrics or Path("metrics") / task / "controller.json"
     loss_csv = metrics.with_name(f"{metrics.stem}_loss.csv")
-    check_writable(checkpoints=(out,), json_files=(metrics,), csv_files=(loss_csv,))
+    check_writable(checkpoints=(out,), json_files={metrics: "train-controller"}, csv_files=(loss_csv,))
     if spec.actuation == "pose_tracking":
         save_controller(out, None, task)
-        write_json(metrics, {"task": task, "kind": "pose_tracking"})
+        write_json(metrics, {"task": task, "kind": "pose_tracking"}, kind="train-controller")
         write_text(loss_csv, "epoch,train_loss,val_loss\n")  # no curve: nothing is trained
         typer.echo(f"{task}: pose tracking executes plans directly; no controller to train ({out})")
         return
@@ -68,7 +68,7 @@ def train_controller(
             "replay_episodes": len(store.val_episodes),
         }
         tracker.log_metrics({k: v for k, v in summary.items() if isinstance(v, float)})
-    write_json(metrics, summary)
+    write_json(metrics, summary, kind="train-controller")
     write_csv(loss_csv, fit.history, ["epoch", "train_loss", "val_loss"])
     typer.echo(
         f"{task}: controller {out} (best epoch {fit.best_epoch} of {len(fit.history)}, val MSE "

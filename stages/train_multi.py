@@ -44,7 +44,8 @@ def train_multi(
     out = out or Path("models/multi") / f"{method}.pt"
     metrics = metrics or Path("metrics/multi") / f"{method}_train.json"
     plots = plots or Path("plots/train/multi")
-    check_writable(checkpoints=(out,), json_files=(metrics,), folders=(plots,))
+    check_writable(checkpoints=(out,), json_files={metrics: "train-multi"}, folders=(plots,),
+                   csv_files=(plots / f"{method}.csv",))
     encoder = getattr(variant.settings, "encoder", None)  # the frames an image method reads
     keys = () if encoder is None else ("rgbd", "dct") if encoder.channels == "rgbd+dct" else ("rgbd",)
     store = MultiStore([open_store(datasets / f"{t}.zarr", task=t) for t in tasks], specs, keys)
@@ -56,6 +57,6 @@ def train_multi(
         summary = variant.method.fit(store, run)
         tracker.log_metrics(summary)
     write_json(metrics, {"task": label, "method": method, "runs": variant.method.name,
-                         "episodes": store.n_episodes, "frames": store.n_frames, **summary})
+                         "episodes": store.n_episodes, "frames": store.n_frames, **summary}, kind="train-multi")
     shown = ", ".join(f"{k} {v:.4g}" for k, v in summary.items())
     typer.echo(f"{label}: {method} ({variant.method.name}) model {out} on {store.n_episodes} episodes ({shown})")

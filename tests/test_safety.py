@@ -21,7 +21,7 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from korol.atomic import check_writable, clean_leftovers
+from korol.atomic import check_writable, clean_leftovers, write_csv, write_json
 from korol.checkpoint import read_checkpoint, save_checkpoint
 from korol.config import load_params
 from korol.data.episodes import Episode, episode_path, write_episode
@@ -152,21 +152,79 @@ def test_generate_demos_refuses_another_tasks_demos_and_foreign_folders(tmp_path
 def test_outputs_are_checked_writable_before_any_work(tmp_path: Path, blob) -> None:
     (tmp_path / "file").write_text("x")
     with pytest.raises(KorolError, match="cannot be written"):
-        check_writable(json_files=(tmp_path / "file" / "m.json",))
+        check_writable(json_files={tmp_path / "file" / "m.json": "train"})
     with pytest.raises(KorolError, match="is a folder, expected a file path"):
         check_writable(checkpoints=(tmp_path,))
-    with pytest.raises(KorolError, match="file: exists and is not a checkpoint file; refusing to replace it"):
+    with pytest.raises(KorolError, match="file: exists and is not a checkpoint that korol wrote; refusing to replace"):
         check_writable(checkpoints=(tmp_path / "file",))  # e.g. train --out README.md
-    with pytest.raises(KorolError, match="exists and is not a json file"):
-        check_writable(json_files=(tmp_path / "file",))
-    (tmp_path / "ok.json").write_text('{"task": "door"}')
-    check_writable(json_files=(tmp_path / "ok.json",), csv_files=(tmp_path / "file",), folders=(tmp_path,))
+    with pytest.raises(KorolError, match="exists and is not a korol train JSON"):
+        check_writable(json_files={tmp_path / "file": "train"})
+    write_json(tmp_path / "ok.json", {"task": "door"}, kind="train")
+    write_csv(tmp_path / "ok.csv", [], ["epoch", "train_loss", "val_loss"])
+    check_writable(json_files={tmp_path / "ok.json": "train"}, csv_files=(tmp_path / "ok.csv",), folders=(tmp_path,))
     result = CliRunner().invoke(app, [
         "train", "--task", "door", "--method", "mean-plan", "--dataset", str(blob.path),
         "--out", str(tmp_path / "m.pt"), "--metrics", str(tmp_path / "file" / "m.json"),
         "--no-track", "--params", str(REPO / "params.yaml")])
     assert "cannot be written" in _one_line_error(result)
     assert not (tmp_path / "m.pt").exists()
+
+
+def _users_files(folder: Path) -> dict[str, Path]:
+    """Files a user may keep where an output path points: each looks like a korol output to a
+    guess by format (a zip, an npz, a JSON object, a CSV), none is korol's."""
+    folder.mkdir(parents=True, exist_ok=True)
+    with zipfile.ZipFile(folder / "backup.zip", "w") as z:
+        z.writestr("notes.txt", "my notes")
+    np.savez(folder / "episode_000001.npz", x=np.arange(3))
+    torch.save({"state_dict": {"w": torch.zeros(2)}}, folder / "theirs.pt")  # another program's checkpoint
+    (folder / "config.json").write_text('{"lr": 0.001, "task": "door"}\n')
+    (folder / "log.csv").write_text("epoch,loss\n0,1.0\n")
+    return {p.name: p for p in folder.iterdir()}
+
+
+def test_only_korols_own_outputs_are_replaced(tmp_path: Path) -> None:
+    files = _users_files(tmp_path / "user")
+    for name, kind in (("backup.zip", "checkpoint"), ("episode_000001.npz", "checkpoint"),
+                       ("theirs.pt", "checkpoint"), ("backup.zip", "npz"), ("episode_000001.npz", "npz")):
+        with pytest.raises(KorolError, match="refusing to replace it"):
+            check_writable(**{"checkpoints" if kind == "checkpoint" else "npz_files": (files[name],)})
+    for kind in ("train", "evaluate", "probe", "method-code"):
+        with pytest.raises(KorolError, match=f"config.json: exists and is not a korol {kind} JSON"):
+            check_writable(json_files={files["config.json"]: kind})
+    with pytest.raises(KorolError, match="log.csv: exists and is not a CSV file that korol wrote"):
+        check_writable(csv_files=(files["log.csv"],))
+    # an output of ours is not replaced by another kind of output either
+    ours = tmp_path / "ours"
+    save_checkpoint(ours / "m.pt", {"K": torch.eye(2)})
+    write_json(ours / "eval.json", {"task": "door"}, kind="evaluate")
+    check_writable(checkpoints=(ours / "m.pt",), json_files={ours / "eval.json": "evaluate"})
+    with pytest.raises(KorolError, match="is korol's evaluate JSON, not a train JSON"):
+        check_writable(json_files={ours / "eval.json": "train"})
+    with pytest.raises(KorolError, match="not a korol train JSON"):
+        check_writable(json_files={ours / "m.pt": "train"})
+    with pytest.raises(KorolError, match="not a checkpoint that korol wrote"):
+        check_writable(checkpoints=(ours / "eval.json",))
+
+
+@pytest.mark.parametrize("args", [
+    ["train", "--method", "mean-plan", "--out", "{user}/backup.zip"],
+    ["train", "--method", "mean-plan", "--out", "{user}/episode_000001.npz"],
+    ["train", "--method", "mean-plan", "--out", "{tmp}/m.pt", "--metrics", "{user}/config.json"],
+    ["evaluate", "--method", "mean-plan", "--out", "{user}/config.json"],
+    ["train-controller", "--out", "{tmp}/c.pt", "--metrics", "{user}/config.json"],
+    ["probe", "--out", "{user}/config.json"],
+])
+def test_a_stage_exits_2_and_leaves_a_users_file_byte_identical(tmp_path: Path, blob, args: list[str]) -> None:
+    files = _users_files(tmp_path / "user")
+    before = {name: p.read_bytes() for name, p in files.items()}
+    argv = [a.format(user=tmp_path / "user", tmp=tmp_path) for a in args]
+    dataset = [] if argv[0] == "evaluate" else ["--dataset", str(blob.path)]
+    result = CliRunner().invoke(app, [*argv, "--task", "door", *dataset, "--no-track",
+                                      "--params", str(REPO / "params.yaml")])
+    assert result.exit_code == 2, result.output
+    assert "refusing to replace it" in _one_line_error(result)
+    assert {name: p.read_bytes() for name, p in files.items()} == before
 
 
 def test_derived_outputs_follow_out(tmp_path: Path, blob, monkeypatch) -> None:
