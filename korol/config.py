@@ -52,7 +52,7 @@ class _Section(BaseModel):
 
 
 PositiveInt = Field(gt=0)
-Distribution = Literal["env", "paper"]  # korol.tasks.base.DISTRIBUTIONS
+Distribution = Literal["env", "paper", "reference"]  # korol.tasks.base.DISTRIBUTIONS
 
 
 class BaseParams(_Section):

@@ -62,8 +62,70 @@ def test_relocation_paper_fixes_the_ball_and_widens_the_target() -> None:
         env.close()
 
 
+# The reference's first three test cases (ep 0, 1, 2), computed by gym 0.13.0's own
+# ``seeding.np_random`` source and each ``*_v0.reset_model``'s draws (hychen-naza/KOROL).
+REFERENCE_CASES = {
+    "door": [(-0.2945639944, 0.3465390937, 0.3140037127), (-0.2192609564, 0.3014500072, 0.2707295788),
+             (-0.2153117130, 0.3150022470, 0.3130570535)],  # frame position
+    "tool": [(0.1081540084,), (0.2211085654,), (0.2270324306,)],  # nail board height
+    "relocation": [(-0.1782559775, 0.1861563749, 0.2765381891), (0.1229561743, 0.0058000288, 0.1882236302),
+                   (0.1387531482, 0.0600089880, 0.2746062316)],  # target position
+    "reorientation": [(0.80209, 0.46455, 0.37530), (0.02900, -0.57654, 0.81656),
+                      (0.29556, -0.61087, 0.73449)],  # goal direction
+}
+
+
+def _reference_draw(env, task: str) -> np.ndarray:
+    if task == "door":
+        return env.model.body("frame").pos.copy()
+    if task == "tool":
+        return env.model.body("nail_board").pos[2:].copy()
+    return env.goal()  # relocation: the target position; reorientation: the goal direction
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("task", ["door", "tool", "relocation", "reorientation"])
+def test_reference_distribution_is_the_reference_codes_test_cases(task: str) -> None:
+    """Case seed 100000 + ep is the reference's test case ep, value for value, and 200 cases stay
+    inside the reference's ranges (relocation: the ball at x = y = 0)."""
+    from korol.tasks.adroit import REFERENCE_FIRST_SEED, REFERENCE_RANGES
+
+    env = get_task(task).make_env(image_size=16, distribution="reference")
+    try:
+        for ep, expected in enumerate(REFERENCE_CASES[task]):
+            env.reset(REFERENCE_FIRST_SEED + ep)
+            np.testing.assert_allclose(_reference_draw(env, task), expected, atol=1e-5 if task == "reorientation" else 1e-9)
+        draws, balls = [], []
+        for ep in range(200):
+            env.reset(REFERENCE_FIRST_SEED + ep)
+            draws.append(_reference_draw(env, task))
+            balls.append(env.model.body("Object").pos[:2].copy() if task == "relocation" else np.zeros(2))
+            if ep == 3:
+                first = env.object_state()
+        env.reset(REFERENCE_FIRST_SEED + 3)
+        np.testing.assert_array_equal(env.object_state(), first)  # a case repeats
+    finally:
+        env.close()
+    draws = np.array(draws)
+    if task == "reorientation":  # the goal direction of Euler angles (a, b, 0), a, b U(-1, 1)
+        np.testing.assert_allclose(np.linalg.norm(draws, axis=1), 1.0, atol=1e-9)
+        assert draws[:, 2].min() > np.cos(np.sqrt(2.0)) - 1e-9
+    else:
+        lows, highs = np.array(REFERENCE_RANGES[task]).T
+        assert np.all(draws >= lows) and np.all(draws <= highs)
+        span = (draws.max(0) - draws.min(0)) / (highs - lows)
+        assert np.all(span > 0.9)  # the whole range is drawn, not a corner of it
+    assert np.all(np.array(balls) == 0.0)
+    assert get_task(task).drawn("reference") == "reference"
+
+
+def test_reference_cases_of_a_kinova_task_are_its_own_draw() -> None:
+    assert get_task("insertion").drawn("reference") == "env"
+    assert get_task("door").drawn("paper") == "paper" and get_task("tool").drawn("paper") == "env"
+
+
 def test_unknown_distribution_is_a_clear_error() -> None:
-    with pytest.raises(KorolError, match="unknown case distribution 'wide'; use one of env, paper"):
+    with pytest.raises(KorolError, match="unknown case distribution 'wide'; use one of env, paper, reference"):
         get_task("door").make_env(image_size=16, distribution="wide")
 
 

@@ -31,6 +31,23 @@ generator seeded by the case seed (``PAPER_RANGES``):
   reference fixed it (env: target x, y U(-0.2, 0.2), ball x U(-0.15, 0.15), y U(-0.15, 0.3));
 * tool (nail height U(0.1, 0.25)) and reorientation (goal pitch, yaw U(-1, 1)): the paper's ranges
   are the env's, so ``paper`` is the env's draw.
+
+``reference`` is the authors' own test cases, the ones the paper's numbers come from
+(hychen-naza/KOROL ``Korol/utils/gym_env.py``: ``env.seed(ep); env.reset()`` for ep = 0..199 on
+the ``*_v0`` envs it bundles, ``mj_envs/robohive/envs/hands``), reproduced value for value: gym
+0.13's ``seeding.np_random(ep)`` (``reference_rng``: sha512 of the seed, into a legacy
+``RandomState``), then the draws of each ``reset_model`` in their order. korol's case seed
+``REFERENCE_FIRST_SEED + ep`` is the reference's case ``ep``, so evaluate's default seeds
+(``evaluate.first_seed`` 100000, 200 cases) are exactly its 200 test cases:
+
+* door: the frame at x U(-0.3, -0.2), y U(0.25, 0.35), z U(0.252, 0.35) (the env's ranges);
+* tool: the nail board's height U(0.1, 0.25), x and y the model's (the env's range);
+* relocation: the ball at x = y = 0 (the reference's randomisation of it is commented out), the
+  target x, y U(-0.2, 0.2), z U(0.15, 0.35);
+* reorientation: the goal's Euler angles (U(-1, 1), U(-1, 1), 0), its quaternion by the
+  reference's ``euler2quat`` (gymnasium-robotics' is the same function).
+
+Nothing else is drawn there: the hand starts from the model's initial pose, as in every draw here.
 """
 
 from __future__ import annotations
@@ -54,6 +71,35 @@ HAND_JOINTS = ("WRJ1", "WRJ0") + tuple(
 PAPER_RANGES = {
     "door": ((-0.3, 0.0), (0.2, 0.35), (0.252, 0.402)),  # door (frame body) position
     "relocation": ((-0.25, 0.25), (-0.25, 0.25), (0.15, 0.35)),  # target site position
+}
+
+# korol's case seed of the reference's test case 0 (see the module docstring).
+REFERENCE_FIRST_SEED = 100_000
+
+
+def reference_rng(seed: int) -> np.random.RandomState:
+    """Return the generator the reference seeds for case ``seed - REFERENCE_FIRST_SEED``.
+
+    gym 0.13's ``seeding.np_random(ep)``: ``create_seed`` (ep mod 2**64), ``hash_seed`` (the first
+    8 bytes of sha512 of its decimal string, as little-endian 32-bit words) and
+    ``RandomState().seed(words)``; ``uniform(a, b)`` on it is the reference's draw."""
+    import hashlib
+
+    ep = (int(seed) - REFERENCE_FIRST_SEED) % 2**64
+    big = int.from_bytes(hashlib.sha512(str(ep).encode()).digest()[:8], "little")
+    words = [0] if big == 0 else []
+    while big > 0:  # gym's _int_list_from_bigint: no padding, the key's length matters
+        big, word = divmod(big, 2**32)
+        words.append(word)
+    return np.random.RandomState(words)
+
+
+# The reference's test ranges (low, high), in the order of its draws (see the module docstring).
+REFERENCE_RANGES = {
+    "door": ((-0.3, -0.2), (0.25, 0.35), (0.252, 0.35)),  # frame body position x, y, z
+    "tool": ((0.1, 0.25),),  # nail board height
+    "relocation": ((-0.2, 0.2), (-0.2, 0.2), (0.15, 0.35)),  # target site position x, y, z
+    "reorientation": ((-1.0, 1.0), (-1.0, 1.0)),  # goal Euler angles x, y (z = 0)
 }
 
 # Model fields the resets randomise (copied whole: cheap, and robust to which one a task uses).
@@ -95,10 +141,13 @@ class AdroitEnv(TaskEnv):
 
     def reset(self, seed: int) -> Measures:
         self.env.reset(seed=int(seed))
-        if self.distribution == "paper" and self.spec.paper_cases_differ:
+        if self.distribution != "env" and self.spec.drawn(self.distribution) != "env":
             import mujoco
 
-            self._draw_paper_case(np.random.default_rng(int(seed)))
+            if self.distribution == "reference":
+                self._draw_reference_case(reference_rng(seed))
+            else:
+                self._draw_paper_case(np.random.default_rng(int(seed)))
             mujoco.mj_forward(self.model, self.data)
         return self.measures()
 
@@ -131,10 +180,19 @@ class AdroitEnv(TaskEnv):
         """Overwrite the env's draw with the paper's ranges (tasks whose spec says they differ)."""
         raise NotImplementedError(f"{self.spec.name}: paper_cases_differ without a paper draw")
 
+    def _draw_reference_case(self, rng: np.random.RandomState) -> None:
+        """Overwrite the env's draw with the reference's test case (``reference_rng``)."""
+        raise NotImplementedError(f"{self.spec.name}: no reference draw")
+
     @staticmethod
     def _uniform(rng: np.random.Generator, ranges) -> np.ndarray:
         lows, highs = np.array(ranges, np.float64).T
         return rng.uniform(lows, highs)
+
+    @staticmethod
+    def _reference_uniform(rng: np.random.RandomState, ranges) -> np.ndarray:
+        """One ``rng.uniform(low, high)`` per range, in order, as the reference calls it."""
+        return np.array([rng.uniform(low, high) for low, high in ranges])
 
     def step(self, action: np.ndarray) -> Measures:
         action = np.asarray(action, dtype=np.float64)
@@ -230,6 +288,9 @@ class DoorEnv(AdroitEnv):
     def _draw_paper_case(self, rng: np.random.Generator) -> None:
         self.model.body("frame").pos[:] = self._uniform(rng, PAPER_RANGES["door"])
 
+    def _draw_reference_case(self, rng: np.random.RandomState) -> None:
+        self.model.body("frame").pos[:] = self._reference_uniform(rng, REFERENCE_RANGES["door"])
+
     def measures(self) -> dict[str, float]:
         return {"hinge": float(self.data.qpos[self._hinge_qpos])}
 
@@ -255,6 +316,9 @@ class ToolEnv(AdroitEnv):
             self._site("S_target"),
         ])
 
+    def _draw_reference_case(self, rng: np.random.RandomState) -> None:
+        self.model.body("nail_board").pos[2] = self._reference_uniform(rng, REFERENCE_RANGES["tool"])[0]
+
     def measures(self) -> dict[str, float]:
         return {"nail_dist": float(np.linalg.norm(self._site("S_target") - self._site("nail_goal")))}
 
@@ -278,6 +342,10 @@ class RelocationEnv(AdroitEnv):
     def _draw_paper_case(self, rng: np.random.Generator) -> None:
         self.model.body("Object").pos[:2] = 0.0
         self.model.site("target").pos[:] = self._uniform(rng, PAPER_RANGES["relocation"])
+
+    def _draw_reference_case(self, rng: np.random.RandomState) -> None:
+        self.model.body("Object").pos[:2] = 0.0
+        self.model.site("target").pos[:] = self._reference_uniform(rng, REFERENCE_RANGES["relocation"])
 
     def object_state(self) -> np.ndarray:
         return np.concatenate([
@@ -321,6 +389,12 @@ class ReorientationEnv(AdroitEnv):
 
     def goal(self) -> np.ndarray:
         return self._direction("target_top", "target_bottom")
+
+    def _draw_reference_case(self, rng: np.random.RandomState) -> None:
+        from gymnasium_robotics.utils.rotations import euler2quat
+
+        pitch, yaw = self._reference_uniform(rng, REFERENCE_RANGES["reorientation"])
+        self.model.body("target").quat[:] = euler2quat(np.array([pitch, yaw, 0.0]))
 
     def measures(self) -> dict[str, float]:
         vel = self.data.qvel[-6:]

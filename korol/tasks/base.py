@@ -18,8 +18,9 @@ Measures = Mapping[str, float]
 # Where a case's initial object state is drawn from (issue "results that mean something"):
 # ``env``: the simulator's own reset; ``paper``: the ranges of the paper's appendix "Task State
 # Space Design" (where a task's ranges equal the simulator's, or the paper gives none, the two
-# are the same draw).
-DISTRIBUTIONS = ("env", "paper")
+# are the same draw); ``reference``: the authors' own test cases, value for value (ADROIT:
+# korol.tasks.adroit; a Kinova task is korol's own build, so its reference cases are its env draw).
+DISTRIBUTIONS = ("env", "paper", "reference")
 
 
 class TaskEnv(ABC):

@@ -65,8 +65,14 @@ class TaskSpec:
 
     def drawn(self, distribution: str) -> str:
         """The distribution whose draw ``distribution``'s cases are (``env`` for ``paper`` where
-        the paper gives no ranges of its own): runs of one draw are shared by both names."""
-        return distribution if self.paper_cases_differ else "env"
+        the paper gives no ranges of its own, and for ``reference`` on the Kinova tasks, which are
+        korol's own build: the reference code has no cases of them): runs of one draw are shared
+        by both names."""
+        if distribution == "reference":
+            return "reference" if self.suite == "adroit" else "env"
+        if distribution == "paper":
+            return "paper" if self.paper_cases_differ else "env"
+        return distribution
 
     def make_env(self, image_size: int = 64, **overrides: Any) -> TaskEnv:
         """Return a new env adapter for this task (imports the simulator now)."""
