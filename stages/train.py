@@ -23,6 +23,8 @@ def train(
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
     track: TrackOpt = True,
+    keep_resume: Annotated[bool, typer.Option(
+        help="Keep the resume checkpoint <out>.ckpt/latest.pt after a finished run (KOROL; removed by default).")] = False,
 ) -> None:
     """Train a method variant's model (KOROL: feature extractor and Koopman operator)."""
     from korol.atomic import check_writable, write_json
@@ -48,7 +50,8 @@ def train(
         settings = variant.settings.model_dump(mode="json")
         tracker.log_params({"settings": settings, "base.seed": p.base.seed, "task": task,
                             "variant": method, "method": name})
-        _, run = make_run(p, method, out, tracker, curves=plots / f"{method}.csv", task=task)  # again (cheap)
+        _, run = make_run(p, method, out, tracker, curves=plots / f"{method}.csv", task=task,
+                          keep_resume=keep_resume)  # again (cheap)
         summary = variant.method.fit(store, run)
         tracker.log_metrics(summary)
     write_json(metrics, {"task": task, "method": method, "runs": name, **summary}, kind="train")

@@ -20,6 +20,8 @@ def train_multi(
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
     track: TrackOpt = True,
+    keep_resume: Annotated[bool, typer.Option(
+        help="Keep the resume checkpoint <out>.ckpt/latest.pt after a finished run (KOROL; removed by default).")] = False,
 ) -> None:
     """Train a multi-task variant (its settings' tasks) on the union of its tasks' stores."""
     from korol.atomic import check_writable, write_json
@@ -53,7 +55,7 @@ def train_multi(
     with make_tracker("multi", f"train-{method}", enabled=track, stage="train", method=method) as tracker:
         tracker.log_params({"settings": variant.settings.model_dump(mode="json"), "base.seed": p.base.seed,
                             "tasks": label, "variant": method, "method": variant.method.name})
-        _, run = make_run(p, method, out, tracker, curves=plots / f"{method}.csv")
+        _, run = make_run(p, method, out, tracker, curves=plots / f"{method}.csv", keep_resume=keep_resume)
         summary = variant.method.fit(store, run)
         tracker.log_metrics(summary)
     write_json(metrics, {"task": label, "method": method, "runs": variant.method.name,

@@ -262,13 +262,16 @@ def test_resume_is_refused_after_the_store_or_the_code_changed(tmp_path: Path, c
     # the training code changed since latest.pt was written
     saved["fingerprint"]["code"]["korol.koopman"] = "0" * 64
     save_checkpoint(latest, saved)
-    train_korol(rebuilt, make_run(params, "korol", tmp_path / "k.pt")[1], checkpoint_dir=ckpt)
+    train_korol(rebuilt, make_run(params, "korol", tmp_path / "k.pt", keep_resume=True)[1], checkpoint_dir=ckpt)
     assert "not resumed, the training code changed" in capsys.readouterr().out
     assert len(read_checkpoint(latest, "", "")["state"]["history"]) == 3  # epochs 0, 1, 2 of one run
 
-    # the same run again resumes (nothing left to train), a corrupt latest.pt says what to delete
+    # the same run again resumes (nothing left to train) and, finished, removes latest.pt; a
+    # corrupt latest.pt says what to delete
     train_korol(rebuilt, make_run(params, "korol", tmp_path / "k.pt")[1], checkpoint_dir=ckpt)
     assert "resuming KOROL training" in capsys.readouterr().out
+    assert not ckpt.exists() and (tmp_path / "k.pt").is_file()
+    train_korol(rebuilt, make_run(params, "korol", tmp_path / "k.pt")[1], checkpoint_dir=ckpt, stop_after=1)
     data = bytearray(latest.read_bytes())
     data[len(data) // 2: len(data) // 2 + 64] = bytes(64)
     latest.write_bytes(bytes(data))

@@ -128,10 +128,15 @@ class EncoderSettings(Settings):
     feature_size: int = Field(gt=0)
     backbone: Literal["resnet18", "resnet34", "resnet50", "reference"]  # reference: the KOROL code's own
     channels: str = Field(pattern="^(rgbd|rgbd\\+dct)$")  # rgbd+dct: the paper's 8 channels
-    stages: Literal[3, 4]  # 3: stop at the 256-channel stage (the reference's CAM network)
+    stages: Literal[1, 2, 3, 4]  # 3: stop at the 256-channel stage (the reference's CAM network); 2: 8x8 at 64 px
     head: Literal["mlp", "linear"]  # pooled -> 128 -> ReLU -> m | one linear layer (exact CAM)
     norm: Literal["batch", "group"]  # BatchNorm (the reference) | GroupNorm, the same in train and eval
     precision: Literal["float32", "bfloat16"]  # bfloat16: the trunk under bf16 autocast, channels-last
+    # what the head reads of the last map: its channel means (the reference) | a spatial soft-argmax,
+    # the expected (x, y) of each of ``keypoints`` softmax maps [and its depth] (robomimic's head)
+    pool: Literal["average", "keypoints"] = "average"
+    keypoints: int = Field(default=16, gt=0)
+    keypoint_depth: bool = False
 
 
 @dataclass
@@ -147,6 +152,7 @@ class FitRun:
     tracker: Any  # what ``fit`` logs its curves to: ``log_metrics(metrics, step)`` (korol.tracking)
     curves: Path | None = None
     module: str | None = None  # the variant's ``module:``, recorded so that load finds the method
+    keep_resume: bool = False  # keep the resume checkpoint (``<out>.ckpt/latest.pt``) after a finished run
 
     def header(self, store: Any, method: str) -> dict[str, Any]:
         """Return what every checkpoint of this run records: method, variant, resolved settings,
@@ -388,15 +394,16 @@ class _Untracked:
 
 
 def make_run(params: Any, name: str, out: str | Path, tracker: Any = None,
-             curves: str | Path | None = None, task: str | None = None) -> tuple[Variant, FitRun]:
+             curves: str | Path | None = None, task: str | None = None,
+             keep_resume: bool = False) -> tuple[Variant, FitRun]:
     """Return variant ``name`` of ``params`` (with ``task``'s ``per_task`` settings) and the
     ``FitRun`` that trains it into ``out`` (seed and device from ``base``; no tracking unless a
-    tracker is given)."""
+    tracker is given; ``keep_resume``: leave the resume checkpoint after a finished run)."""
     variant = resolve_variant(params, name, task)
     run = FitRun(variant=name, settings=variant.settings, seed=params.base.seed, device=params.base.device,
                  out=Path(out), tracker=tracker if tracker is not None else _Untracked(),
                  curves=Path(curves) if curves is not None else None,
-                 module=params.methods[name].get("module"))
+                 module=params.methods[name].get("module"), keep_resume=keep_resume)
     return variant, run
 
 

@@ -42,6 +42,8 @@ them differs and starts from the beginning.
 
 from __future__ import annotations
 
+import contextlib
+
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -79,7 +81,8 @@ def resolve_device(name: str) -> torch.device:
 def new_encoder(cfg: EncoderSettings, size: int, goal_dim: int) -> ObjectEncoder:
     """Return a fresh, unstandardised encoder of these settings for ``size`` px images."""
     return ObjectEncoder(8 if cfg.channels == "rgbd+dct" else 4, cfg.feature_size, size, goal_dim, cfg.backbone,
-                         stages=cfg.stages, head=cfg.head, norm=cfg.norm, precision=cfg.precision)
+                         stages=cfg.stages, head=cfg.head, norm=cfg.norm, precision=cfg.precision,
+                         pool=cfg.pool, keypoints=cfg.keypoints, keypoint_depth=cfg.keypoint_depth)
 
 
 def build_encoder(cfg: EncoderSettings, store: Store) -> ObjectEncoder:
@@ -387,7 +390,8 @@ def train_korol(store: Store, run: FitRun, checkpoint_dir: Path | None = None,
                 stop_after: int | None = None, method: str = "korol",
                 extra: dict[str, Any] | None = None) -> dict[str, float]:
     """Run Algorithm 1 with ``run.settings`` (resuming from ``checkpoint_dir/latest.pt`` when it
-    matches) and write ``run.out`` (encoder + K + config) and the curves ``run.curves``; return
+    matches) and write ``run.out`` (encoder + K + config) and the curves ``run.curves``, then
+    remove ``latest.pt`` unless ``run.keep_resume``; return
     the final metrics. ``stop_after`` ends the run after that many epochs in total without
     writing ``run.out`` (to test resuming; latest.pt is written at that epoch); ``method`` is the one the checkpoint names (its
     loader), ``extra`` more of what it records (a multi-task model's layout)."""
@@ -437,6 +441,10 @@ def train_korol(store: Store, run: FitRun, checkpoint_dir: Path | None = None,
                      "encoder_config": trainer.encoder.config, "K": K, "channels": cfg.encoder.channels,
                      "depth_clip": store.depth_clip, "epochs": trainer.epoch, "selected_epoch": epoch,
                      **(extra or {})})
+    if not run.keep_resume:  # the model is written: the resume state (about 3x its size) has done its job
+        latest.unlink(missing_ok=True)
+        with contextlib.suppress(OSError):
+            checkpoint_dir.rmdir()  # only when empty: a folder the user passed keeps what else it holds
     final = trainer.history[-1]
     refits = sum(1 for r in trainer.history if r["refit"])
     return {"final_train_loss": final["train_loss"], "final_val_loss": final["val_loss"],
