@@ -113,6 +113,20 @@ methods:
   korol-no-refit:
     <<: *korol
     refit_every: 0
+  # Image encoders that keep where things are (korol/models/encoder.py): ResNet-18 stopped after
+  # layer2 (an 8x8 map at 64 px), GroupNorm, and a spatial soft-argmax of 16 keypoints in place of
+  # the average pool, each with its expected depth (a 3-D point); KOROL's settings otherwise.
+  # Not in base.methods: korol-stage train --task door --method korol-keypoints (docs/training.md
+  # has what it measured).
+  korol-keypoints: &korol_keypoints
+    <<: *korol
+    encoder:
+      <<: *encoder
+      stages: 2
+      norm: group
+      pool: keypoints
+      keypoints: 16
+      keypoint_depth: true
   # The paper's multi-tasking K_multi (korol/methods/korol_multi.py): one encoder and one K on
   # the four ADROIT tasks' stores together, robot states padded to their 30 joints; trained by
   # korol-stage train-multi, evaluated per task with the task's controller. KOROL's settings at

@@ -215,3 +215,21 @@ def test_export_cam_refuses_a_folder_that_is_not_its_output(tiny_korol, repo: Pa
         assert "is not a CAM export folder; refusing to replace it" in line
     assert (demos / "episode_000000.npz").read_bytes() == b"a demo"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["demos"]
+
+
+def test_a_keypoint_encoders_cam_is_its_attention_weighted_by_the_head() -> None:
+    """CAM_j = sum_k |d feature_j / d keypoint_k| S_k: each map's mass is sum_k |J_jk| (the softmax
+    maps sum to one), and it lies where the keypoints attend."""
+    torch.manual_seed(0)
+    enc = ObjectEncoder(4, 3, 64, 0, "resnet18", stages=2, pool="keypoints", keypoints=5,
+                        keypoint_depth=True).double().eval()
+    image = torch.rand(2, 4, 64, 64, dtype=torch.float64)
+    cams, feature = linearised_cam(enc, image)
+    assert cams.shape == (2, 3, 8, 8) and torch.allclose(feature, enc(image))
+    with torch.no_grad():
+        fmap = enc.feature_map(image)
+        J, _ = head_jacobian(enc, enc.pool(fmap, image))  # (2, 3, 15)
+        attention = enc.keypoints.attention(fmap)
+    weight = J.reshape(2, 3, 5, 3).abs().sum(-1)
+    torch.testing.assert_close(cams.sum(dim=(-2, -1)), weight.sum(-1))
+    torch.testing.assert_close(cams, torch.einsum("bjk,bkhw->bjhw", weight, attention))

@@ -258,3 +258,53 @@ def test_a_bfloat16_encoder_computes_the_float32_function_to_bf16_precision(tmp_
     assert not ObjectEncoder(**older).bf16
     with pytest.raises(Exception, match="precision float32 or bfloat16"):
         ObjectEncoder(4, 8, 32, precision="float16")
+
+
+def test_spatial_soft_argmax_returns_the_position_of_a_peak() -> None:
+    """Known answer: a map that peaks at one cell puts its keypoint at that cell's centre, and the
+    depth under it; a flat map puts it at the centre of the image."""
+    from korol.models.encoder import SpatialSoftArgmax
+
+    head = SpatialSoftArgmax(1, 1, 8, 8)
+    with torch.no_grad():
+        head.proj.weight.fill_(1.0)
+        head.proj.bias.zero_()
+        head.log_temperature.fill_(-5.0)  # T = e^-5: the softmax is all but an argmax
+    for row, col in ((0, 0), (2, 5), (7, 3)):
+        fmap = torch.zeros(1, 1, 8, 8)
+        fmap[0, 0, row, col] = 1.0
+        depth = torch.arange(64, dtype=torch.float32).reshape(1, 1, 8, 8)
+        x, y, d = head(fmap, depth)[0, 0].tolist()
+        assert (x, y) == pytest.approx(((col + 0.5) / 4 - 1, (row + 0.5) / 4 - 1), abs=1e-4)
+        assert d == pytest.approx(row * 8 + col, abs=1e-2)
+    assert head(torch.zeros(1, 1, 8, 8))[0, 0].tolist() == pytest.approx([0.0, 0.0], abs=1e-6)
+
+
+def test_a_keypoint_encoder_keeps_an_8x8_map_at_64_px_and_reads_points() -> None:
+    torch.manual_seed(0)
+    enc = ObjectEncoder(4, 8, 64, 3, "resnet18", stages=2, pool="keypoints", keypoints=16,
+                        keypoint_depth=True, norm="group").eval()
+    image = torch.rand(2, 4, 64, 64)
+    fmap = enc.feature_map(image)
+    assert fmap.shape == (2, 128, 8, 8)
+    points = enc.pool(fmap, image)
+    assert points.shape == (2, 16 * 3) and points.reshape(2, 16, 3)[..., :2].abs().max() <= 1
+    assert enc(image, torch.zeros(2, 3)).shape == (2, 8)
+    assert enc.config["pool"] == "keypoints" and ObjectEncoder(**enc.config).keypoints is not None
+    assert "pool" not in ObjectEncoder(4, 8, 64).config  # average pooling's config is as it was
+
+
+def test_keypoints_follow_an_object_that_moves() -> None:
+    """A bright square moved across black frames moves the soft-argmax of an untrained keypoint
+    encoder's soft-argmax with it in x, nearly linearly (what the Koopman lift needs of a feature)."""
+    torch.manual_seed(0)
+    enc = ObjectEncoder(4, 8, 64, 0, "resnet18", stages=2, pool="keypoints", keypoints=4, norm="group").eval()
+    with torch.no_grad():
+        enc.keypoints.log_temperature.fill_(-3.0)
+    xs, lefts = [], list(range(4, 48, 4))
+    for left in lefts:
+        image = torch.zeros(1, 4, 64, 64)
+        image[:, :3, 24:40, left:left + 12] = 1.0
+        with torch.no_grad():
+            xs.append(enc.pool(enc.feature_map(image), image).reshape(4, 2)[:, 0].mean().item())
+    assert np.corrcoef(lefts, xs)[0, 1] > 0.95 and xs[-1] - xs[0] > 0.5, xs

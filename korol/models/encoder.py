@@ -19,6 +19,17 @@ exact); ``mlp`` is the 128-unit ReLU MLP of the training networks. ``norm = grou
 GroupNorm (8 groups) where BatchNorm is, so that training and evaluation compute the same
 function (BatchNorm normalises by each batch's statistics in train mode and by its running
 averages in eval mode).
+
+``pool = keypoints`` replaces the global average pool, which keeps where things are only by
+accident, with a spatial soft-argmax (Levine, Finn et al., "End-to-End Training of Deep
+Visuomotor Policies", 2016; robomimic's ``SpatialSoftmax``): a 1x1 conv gives ``keypoints`` maps
+a_k of the last stage, each a softmax over its h x w positions with a learned temperature, and its
+expected image coordinates (x_k, y_k) = sum_ij softmax(a_k)_ij (x_j, y_i), on a [-1, 1] grid of
+cell centres. A keypoint moves with what it fires on, nearly linearly in image space, which is
+what a Koopman lift that is linear in the object state wants. ``keypoint_depth`` adds each
+keypoint's expected depth under the same softmax, from the input's depth channel average-pooled to
+the map (standardised as the input is), so that a keypoint is a 3-D point. ``stages = 2`` stops
+ResNet-18 after layer2: an 8x8 map at 64 px (the 4-stage network's is 2x2).
 """
 
 from __future__ import annotations
@@ -29,7 +40,7 @@ from torch import nn
 
 from korol.errors import KorolError
 
-__all__ = ["HarmonicEmbedding", "ObjectEncoder"]
+__all__ = ["HarmonicEmbedding", "ObjectEncoder", "SpatialSoftArgmax"]
 
 BACKBONES = {"resnet18": 512, "resnet34": 512, "resnet50": 2048, "reference": 512}
 GROUPS = 8  # GroupNorm's groups with norm = group
@@ -96,6 +107,34 @@ class HarmonicEmbedding(nn.Module):
         return torch.cat([embed.sin(), embed.cos(), x], dim=-1)
 
 
+class SpatialSoftArgmax(nn.Module):
+    """Feature map (B, C, h, w) [+ depth (B, 1, h, w)] -> keypoints (B, K, 2 or 3): the expected
+    (x, y) [and depth] of each of K softmax maps over the positions; ``attention`` gives the maps."""
+
+    def __init__(self, in_channels: int, keypoints: int, height: int, width: int) -> None:
+        super().__init__()
+        self.proj = nn.Conv2d(in_channels, keypoints, kernel_size=1)
+        self.log_temperature = nn.Parameter(torch.zeros(()))  # softmax(a / T), T = exp(.) learned
+        ys = (torch.arange(height, dtype=torch.float32) + 0.5) / height * 2 - 1  # cell centres in [-1, 1]
+        xs = (torch.arange(width, dtype=torch.float32) + 0.5) / width * 2 - 1
+        grid_y, grid_x = torch.meshgrid(ys, xs, indexing="ij")
+        self.register_buffer("grid", torch.stack([grid_x, grid_y]).reshape(2, -1))  # (2, h*w): x, y
+
+    def attention(self, fmap: torch.Tensor) -> torch.Tensor:
+        """Return the K softmax maps (B, K, h, w), each summing to 1."""
+        logits = self.proj(fmap)  # (B, K, h, w)
+        b, k, h, w = logits.shape
+        weights = torch.softmax(logits.reshape(b, k, h * w) / self.log_temperature.exp(), dim=-1)
+        return weights.reshape(b, k, h, w)
+
+    def forward(self, fmap: torch.Tensor, depth: torch.Tensor | None = None) -> torch.Tensor:
+        weights = self.attention(fmap).flatten(-2)  # (B, K, h*w)
+        points = weights @ self.grid.T  # (B, K, 2)
+        if depth is not None:
+            points = torch.cat([points, weights @ depth.flatten(-2).transpose(1, 2)], dim=-1)  # (B, K, 3)
+        return points
+
+
 class ObjectEncoder(nn.Module):
     """f_theta: image (B, C, H, W) [+ goal (B, g)] -> object feature (B, m).
 
@@ -114,6 +153,9 @@ class ObjectEncoder(nn.Module):
         head: str = "mlp",
         norm: str = "batch",
         precision: str = "float32",
+        pool: str = "average",
+        keypoints: int = 16,
+        keypoint_depth: bool = False,
     ) -> None:
         super().__init__()
         if precision not in ("float32", "bfloat16"):
@@ -122,12 +164,15 @@ class ObjectEncoder(nn.Module):
             raise KorolError(f"unknown backbone {backbone!r}; known: {', '.join(BACKBONES)}")
         if in_channels not in (4, 8):
             raise KorolError(f"the encoder takes 4 (RGB-D) or 8 (RGB-D + DCT) channels, got {in_channels}")
-        if stages not in (3, 4) or head not in ("mlp", "linear") or norm not in ("batch", "group"):
-            raise KorolError(f"encoder: stages 3 or 4, head mlp or linear, norm batch or group "
-                             f"(got {stages}, {head}, {norm})")
+        if (stages not in (1, 2, 3, 4) or head not in ("mlp", "linear") or norm not in ("batch", "group")
+                or pool not in ("average", "keypoints") or keypoints < 1):
+            raise KorolError(f"encoder: stages 1-4, head mlp or linear, norm batch or group, pool average or "
+                             f"keypoints, keypoints >= 1 (got {stages}, {head}, {norm}, {pool}, {keypoints})")
         self.config = {"in_channels": in_channels, "feature_size": feature_size, "image_size": image_size,
                        "goal_dim": goal_dim, "backbone": backbone, "head_hidden": head_hidden,
                        "stages": stages, "head": head, "norm": norm, "precision": precision}
+        if pool == "keypoints":  # recorded only when set: checkpoints of average pooling keep their config
+            self.config.update(pool=pool, keypoints=keypoints, keypoint_depth=keypoint_depth)
         self.bf16 = precision == "bfloat16"
         if backbone == "reference":
             self.stem, trunk = _reference_trunk(in_channels, _norm(norm))
@@ -137,6 +182,13 @@ class ObjectEncoder(nn.Module):
         self.harmonic = HarmonicEmbedding(2) if goal_dim else None
         goal_embed = self.harmonic.output_dim(goal_dim) if self.harmonic is not None else 0
         pooled = _stage_channels(backbone, stages)
+        self.keypoints: SpatialSoftArgmax | None = None
+        self.keypoint_depth = keypoint_depth
+        if pool == "keypoints":
+            with torch.no_grad():
+                side = self.stages(self.stem(torch.zeros(1, in_channels, image_size, image_size))).shape[-1]
+            self.keypoints = SpatialSoftArgmax(pooled, keypoints, side, side)
+            pooled = keypoints * (3 if keypoint_depth else 2)
         if head == "linear":
             self.head = nn.Sequential(nn.Linear(pooled + goal_embed, feature_size))
         else:
@@ -170,8 +222,19 @@ class ObjectEncoder(nn.Module):
             y = self.stages(self.stem(x.contiguous(memory_format=torch.channels_last)))
         return y.float().contiguous()
 
+    def pool(self, fmap: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
+        """Return what the head reads of the map (B, P): its channel means (``average``), or the
+        keypoints flattened (``keypoints``: x_1, y_1 [, d_1], x_2, ...)."""
+        if self.keypoints is None:
+            return fmap.mean(dim=(-2, -1))  # (B, C_last)
+        depth = None
+        if self.keypoint_depth:  # channel 3 is depth, standardised as the trunk sees it
+            d = (image[:, 3:4] - self.input_mean[3:4]) / self.input_std[3:4]
+            depth = nn.functional.adaptive_avg_pool2d(d, fmap.shape[-2:])
+        return self.keypoints(fmap, depth).flatten(1)
+
     def forward(self, image: torch.Tensor, goal: torch.Tensor | None = None) -> torch.Tensor:
-        pooled = self.feature_map(image).mean(dim=(-2, -1))  # (B, C_last)
+        pooled = self.pool(self.feature_map(image), image)
         if self.harmonic is not None:
             if goal is None:
                 raise KorolError("this encoder was built for a task with a goal: pass the goal")

@@ -17,6 +17,15 @@ signed sum would let features cancel. We sum the per-feature maps clipped at 0,
 ``sum_j relu(CAM_j)``: where anything in the image drives some feature up. The map is upsampled
 bilinearly to the image, and normalised by one scale per strip (the maximum over all frames of the
 episode), so its intensity is comparable across time; the scale is reported in ``cam.json``.
+
+A keypoint encoder (``pool = keypoints``) reads positions, not a pooled map, so the head's
+Jacobian is per keypoint coordinate instead: with ``J = d feature / d keypoints`` (m, K, 2 or 3)
+and ``S_k`` the k-th keypoint's softmax map,
+
+    CAM_j(y, x) = sum_k |J_jk| S_k(y, x),
+
+each keypoint's attention weighted by how much feature j moves with it (a position has no sign
+to clip, so the magnitude counts); its spatial sum is ``sum_k |J_jk|``.
 """
 
 from __future__ import annotations
@@ -46,7 +55,7 @@ def head_jacobian(encoder: ObjectEncoder, pooled: torch.Tensor,
                   goal: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Return ``(J, feature)``: d feature / d pooled (B, m, C) and the feature (B, m).
 
-    ``pooled`` (B, C) is the globally averaged last stage; the goal (B, g), for encoders built
+    ``pooled`` (B, C) is what the head reads (``ObjectEncoder.pool``); the goal (B, g), for encoders built
     with one, enters the head as in ``ObjectEncoder.forward`` and is held fixed.
     """
     pooled = pooled.detach().requires_grad_(True)
@@ -71,8 +80,15 @@ def linearised_cam(encoder: ObjectEncoder, image: torch.Tensor,
     """
     with torch.no_grad():
         fmap = encoder.feature_map(image)  # (B, C, h, w)
-    J, feature = head_jacobian(encoder, fmap.mean(dim=(-2, -1)), goal)
-    return torch.einsum("bjc,bchw->bjhw", J, fmap), feature
+        pooled = encoder.pool(fmap, image)  # (B, C) | (B, K * 2 or 3)
+    J, feature = head_jacobian(encoder, pooled, goal)
+    if encoder.keypoints is None:
+        return torch.einsum("bjc,bchw->bjhw", J, fmap), feature
+    with torch.no_grad():
+        attention = encoder.keypoints.attention(fmap)  # (B, K, h, w)
+    b, m, _ = J.shape
+    weight = J.reshape(b, m, attention.shape[1], -1).abs().sum(-1)  # (B, m, K)
+    return torch.einsum("bjk,bkhw->bjhw", weight, attention), feature
 
 
 def combine_cams(cams: torch.Tensor) -> torch.Tensor:
