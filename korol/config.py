@@ -262,14 +262,23 @@ def load_params(path: str | Path = "params.yaml", overrides: Sequence[str] = ())
     """Return the validated params of a YAML file, with ``--set``-style overrides applied."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(f"{path}: params file not found (pass --params PATH)") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{path}: is a folder, not a params file (pass --params PATH)") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"{path}: not a UTF-8 text file (byte {exc.start}); pass a params YAML file") from None
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot be read ({exc.strerror}); pass a readable params file") from None
     try:
         raw = yaml.safe_load(text)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
         raise ConfigError(f"{path}: not valid YAML{where}") from None
+    if raw is not None and not isinstance(raw, dict):  # before --set, which walks a mapping
+        raise ConfigError(f"{path}: expected a mapping of sections (base:, methods:, ...), got a YAML "
+                          f"{type(raw).__name__}; pass a params file like params.yaml")
     source = str(path) + (" with --set " + " ".join(overrides) if overrides else "")
     return parse_params(apply_overrides(raw or {}, overrides), source=source)

@@ -136,3 +136,16 @@ def test_the_paper_profile_is_the_papers_scale_on_the_reference_schedule(repo: P
     k = resolve_variant(p, "korol-reference", "door").settings
     assert (k.lr, k.ridge, k.first_frame_fraction, k.sampling, k.epochs) == (1e-4, 0, 0, "demos", 201)
     assert (k.loss_weights, k.select, k.encoder.channels) == ("none", "last", "rgbd+dct")
+
+
+@pytest.mark.parametrize("overrides", [(), ("base.seed=1",)])
+def test_a_params_file_that_is_not_utf8_yaml_of_a_mapping_is_one_line(tmp_path: Path, overrides) -> None:
+    junk = tmp_path / "junk.yaml"
+    junk.write_bytes(bytes(range(128, 256)) * 4)
+    assert "not a UTF-8 text file" in _one_line_error(junk, overrides)
+    for text, kind in (("just a string\n", "str"), ("[1, 2]\n", "list"), ("3\n", "int")):
+        other = tmp_path / f"{kind}.yaml"
+        other.write_text(text)
+        assert f"expected a mapping of sections (base:, methods:, ...), got a YAML {kind}" in \
+            _one_line_error(other, overrides)
+    assert "is a folder, not a params file" in _one_line_error(tmp_path, overrides)

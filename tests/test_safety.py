@@ -456,3 +456,40 @@ def test_evaluation_refuses_the_models_demo_seeds_whatever_the_flags(tmp_path: P
                      controller_state="predicted", image_size=16)
     with pytest.raises(KorolError, match="include 3 seeds of the demos .* set evaluate.first_seed >= 8"):
         evaluate(cfg, [5, 6, 7, 8, 9], progress=False)
+
+
+def _forge_nan(src: Path, dst: Path, episode_of: str) -> tuple[int, int]:
+    """Copy the store ``src`` to ``dst`` with a NaN in frame 3 of its first training or validation
+    episode (a store a user brings, not one build-dataset wrote); return (episode, seed)."""
+    import shutil
+
+    import zarr
+
+    shutil.copytree(src, dst)
+    store = open_store(dst)
+    episode = int((store.train_episodes if episode_of == "train" else store.val_episodes)[0])
+    from korol.data.store import _seal
+
+    root = zarr.open_group(str(dst), mode="r+")
+    root["data/robot_state"][int(store.episode_starts[episode]) + 3, 0] = np.nan
+    _seal(root, dst, {f"meta/{n}": root[f"meta/{n}"][:] for n in root["meta"].array_keys()})  # sealed anew
+    return episode, int(store.episode_seeds[episode])
+
+
+@pytest.mark.parametrize("episode_of", ["train", "val"])
+@pytest.mark.parametrize("stage", [["train", "--method", "kodex", "--out", "{tmp}/m.pt"],
+                                   ["train", "--method", "korol", "--out", "{tmp}/m.pt"],
+                                   ["train-controller", "--out", "{tmp}/c.pt"]])
+def test_a_store_with_nan_in_any_episode_is_one_line_naming_it(tmp_path: Path, blob, stage, episode_of) -> None:
+    episode, seed = _forge_nan(blob.path, tmp_path / "nan.zarr", episode_of)
+    result = CliRunner().invoke(app, [*(a.format(tmp=tmp_path) for a in stage), "--task", "door",
+                                      "--dataset", str(tmp_path / "nan.zarr"), "--no-track",
+                                      "--params", str(REPO / "params.yaml")])
+    line = _one_line_error(result)
+    assert f"data/robot_state holds a non-finite value at episode {episode} (seed {seed}), frame 3" in line
+    assert not list(tmp_path.glob("*.pt"))
+
+
+def test_an_array_the_store_lacks_is_named_not_called_corrupt(blob) -> None:
+    with pytest.raises(KorolError, match=r"no array 'robot_sate' in this store \(it holds action, "):
+        blob.read("robot_sate")

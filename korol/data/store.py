@@ -366,16 +366,35 @@ class Store(EpisodeIndex):
         return f"data/{key}" in self.root
 
     def array(self, key: str) -> Any:
-        """Return the zarr array ``data/<key>`` (lazy; ``read`` gives checked numpy)."""
+        """Return the zarr array ``data/<key>`` (lazy; ``read`` gives checked numpy); a name the
+        store does not hold is a ``KorolError`` that lists the ones it does."""
+        if not self.has(key):
+            held = ", ".join(sorted(self.root["data"].array_keys()))
+            raise KorolError(f"{self.path}: no array {key!r} in this store (it holds {held})")
         return self.root[f"data/{key}"]
 
     def read(self, key: str, start: int | None = None, end: int | None = None) -> np.ndarray:
         """Return frames ``start:end`` of ``data/<key>``; a chunk failing its crc32c is a
         ``KorolError`` that names the array."""
+        array = self.array(key)
         try:
-            return np.asarray(self.array(key)[start:end])
+            data = np.asarray(array[start:end])
         except Exception as exc:  # zarr raises several types for a corrupt chunk
             _fail(self.path, f"a chunk of data/{key} is corrupt ({exc})")
+        if data.dtype.kind == "f" and not np.isfinite(data).all():
+            self._non_finite(key, data, start)
+        return data
+
+    def _non_finite(self, key: str, data: np.ndarray, start: int | None) -> None:
+        """Raise a ``KorolError`` naming the first frame of ``data/<key>`` (read from ``start``)
+        that holds a NaN or an infinity: its episode, that episode's seed and the frame in it."""
+        bad = int(np.argmax(~np.isfinite(data.reshape(len(data), -1)).all(axis=1)))
+        frame = (start or 0) + bad
+        episode = int(np.searchsorted(self.episode_ends, frame, side="right"))
+        seed = int(self.episode_seeds[episode]) if episode < len(self.episode_seeds) else -1
+        raise KorolError(f"{self.path}: data/{key} holds a non-finite value at episode {episode} (seed {seed}), "
+                         f"frame {frame - int(self.episode_starts[episode])}; korol trains only on finite "
+                         "data: rebuild the store with korol-stage build-dataset, or fix its source")
 
     def episode(self, index: int, key: str) -> np.ndarray:
         """Return the frames of one episode of ``data/<key>``."""
