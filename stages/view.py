@@ -28,6 +28,7 @@ def view(
     """Write frames, depth, robot state (planned and executed), object state, learned feature
     and CAM of one episode on one timeline; open it with `rerun <file>.rrd`."""
     from korol.errors import KorolError
+    from korol.evaluation.evaluate import check_case_seeds
     from korol.methods import load_agent
     from korol.tasks import get_task
     from korol.viz.viewer import demo_episode, evaluation_episode, write_recording
@@ -50,6 +51,10 @@ def view(
         if spec.actuation == "inverse_dynamics" and not controller.is_file():
             raise KorolError(f"{controller}: controller not found (run korol-stage train-controller --task {task})")
         cfg = p.evaluate
+        check_case_seeds([cfg.first_seed + case],  # as evaluate refuses them
+                         (model, "model checkpoint", f"run korol-stage train --task {task} --method {method}"),
+                         (controller if spec.actuation == "inverse_dynamics" else None, "controller",
+                          f"run korol-stage train-controller --task {task}"))
         replan, controller_state, agent_settings = run_settings(p, method, task, closed_loop)  # as evaluate does
         shown = evaluation_episode(
             task, method, model, controller if spec.actuation == "inverse_dynamics" else None,

@@ -90,3 +90,8 @@ def test_view_errors_are_one_line(trained: Path) -> None:
     assert ".rrd" in said and not (trained / "x.gif").exists()
     said = _invoke(["view", "--task", "door", "--method", "korol", "--model", str(trained / "none.pt"), *SMALL], code=2)
     assert "model checkpoint not found" in said
+    # a demo seed of the model is refused, as evaluate refuses it
+    said = _invoke(["view", "--task", "door", "--method", "korol", "--model", str(trained / "korol.pt"),
+                    "--controller", str(trained / "controller.pt"), "--case", "1", *SMALL,
+                    "--set", "evaluate.first_seed=0", "--set", "generate_demos.first_seed=300"], code=2)
+    assert "include 1 seeds of the demos" in said and "set evaluate.first_seed >=" in said
