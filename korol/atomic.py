@@ -3,7 +3,7 @@ stage replaces only what it made.
 
 Every stage writes through these:
 
-* a file goes to ``<name>.tmp`` beside it and is renamed over the target when complete
+* a file goes to ``<name>.tmp-<pid>`` beside it and is renamed over the target when complete
   (``atomic_file``, ``write_json``);
 * a folder (a Zarr store, a CAM export) is built as ``.<name>.tmp-<pid>``; when complete the old
   folder is renamed aside to ``.<name>.old-<pid>``, the new one renamed in, and only then is the
@@ -25,9 +25,10 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from korol.errors import KorolError
+from korol.errors import KorolError, os_error_message
 
-__all__ = ["CSV_HEADERS", "JSON_KINDS", "OUTPUT_MARKER", "TMP_SUFFIX", "atomic_dir", "atomic_file", "check_writable", "write_csv", "write_json", "write_text"]
+__all__ = ["CSV_HEADERS", "JSON_KINDS", "OUTPUT_MARKER", "TMP_SUFFIX", "atomic_dir", "atomic_file", "check_writable",
+           "is_temporary", "output_lock", "stale_temporaries", "write_csv", "write_json", "write_text"]
 
 TMP_SUFFIX = ".tmp"
 
@@ -38,14 +39,54 @@ def atomic_file(path: str | Path) -> Iterator[Path]:
     path = Path(path)
     if path.is_dir():
         raise KorolError(f"{path}: is a folder, expected a file path; pass another path")
+    created = _missing_parents(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + TMP_SUFFIX)
+    tmp = path.with_name(f"{path.name}{TMP_SUFFIX}-{os.getpid()}")  # per process: writers never share one
     try:
         yield tmp
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         tmp.unlink(missing_ok=True)
+        _remove_empty(created)  # a failed write leaves no folder it made
+        _raise_with_path(exc, path)
         raise
+
+
+_FILE_TMP = re.compile(rf"^(.+){re.escape(TMP_SUFFIX)}(?:-(\d+))?$")
+
+
+def is_temporary(path: str | Path) -> bool:
+    """Return whether ``path`` is the temporary of an ``atomic_file`` write (``<name>.tmp-<pid>``,
+    or ``<name>.tmp`` of an older korol)."""
+    return _FILE_TMP.match(Path(path).name) is not None
+
+
+def stale_temporaries(folder: str | Path) -> list[Path]:
+    """Return the ``atomic_file`` temporaries in ``folder`` whose writing process is gone (a live
+    writer's temporary is its own)."""
+    stale = []
+    for entry in sorted(Path(folder).iterdir()):
+        match = _FILE_TMP.match(entry.name)
+        if match and entry.is_file() and (match.group(2) is None or not _pid_alive(int(match.group(2)))):
+            stale.append(entry)
+    return stale
+
+
+def _missing_parents(path: Path) -> list[Path]:
+    """Return the folders above ``path`` that do not exist yet, deepest first."""
+    missing, parent = [], path.parent
+    while not parent.exists() and parent != parent.parent:
+        missing.append(parent)
+        parent = parent.parent
+    return missing
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    for folder in folders:  # deepest first
+        try:
+            folder.rmdir()
+        except OSError:
+            return
 
 
 def _pid_alive(pid: int) -> bool:
@@ -116,10 +157,18 @@ def atomic_dir(path: str | Path, owned: Callable[[Path], bool], what: str) -> It
         if path.exists():
             os.replace(path, old)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         shutil.rmtree(tmp, ignore_errors=True)
+        _raise_with_path(exc, path)
         raise
     shutil.rmtree(old, ignore_errors=True)
+
+
+def _raise_with_path(exc: BaseException, path: Path) -> None:
+    """Re-raise an ``OSError`` that names no file (zarr's and numpy's writes) as one naming the
+    output being written, so its one line says where the disk filled up."""
+    if isinstance(exc, OSError) and exc.filename is None and exc.errno is not None:
+        raise OSError(exc.errno, exc.strerror or str(exc), str(path)) from exc
 
 
 # The key every metrics JSON of a stage carries, with the stage's kind as its value: what proves
@@ -146,6 +195,38 @@ CSV_HEADERS = frozenset({
 
 # What an expert-runs file's ``meta`` names as its format (korol/evaluation/expert_runs.py).
 _NPZ_FORMATS = ("korol-expert-runs/",)
+
+
+@contextmanager
+def output_lock(path: str | Path) -> Iterator[None]:
+    """Hold ``.<name>.lock`` beside ``path`` while a stage writes it: a second writer of the same
+    output is refused in one line instead of racing the first (a lock whose process is gone is
+    taken over)."""
+    path = Path(path)
+    lock = path.with_name(f".{path.name}.lock")
+    created = _missing_parents(lock)
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    for _ in range(3):
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            try:
+                pid = int(lock.read_text().strip() or 0)
+            except (OSError, ValueError):
+                pid = 0
+            if pid and pid != os.getpid() and _pid_alive(pid):
+                _remove_empty(created)
+                raise KorolError(f"{path}: another korol process (pid {pid}) is writing it; wait for it to "
+                                 f"finish, or pass another --out") from None
+            lock.unlink(missing_ok=True)  # its writer is gone
+            continue
+        os.write(fd, str(os.getpid()).encode())
+        os.close(fd)
+        break
+    try:
+        yield
+    finally:
+        lock.unlink(missing_ok=True)
 
 
 def _is_checkpoint(path: Path) -> bool:
@@ -259,8 +340,23 @@ def check_writable(*, checkpoints: tuple[str | Path | None, ...] = (),
             parent = parent.parent
         if not parent.is_dir():
             raise KorolError(f"{target}: cannot be written, {parent} is a file; pass another path")
-        if not os.access(parent, os.W_OK | os.X_OK) or (target.exists() and not os.access(target, os.W_OK)):
-            raise KorolError(f"{target}: not writable (permission denied in {parent}); pass another path")
+        _probe_write(parent, target)  # the filesystem's own answer: read-only, permission, ...
+        if target.exists() and not os.access(target, os.W_OK):
+            raise KorolError(f"{target}: not writable (permission denied); pass another path")
+
+
+def _probe_write(folder: Path, target: Path) -> None:
+    """Create and remove a file in ``folder``: what ``os.access`` cannot tell (a read-only
+    filesystem, for root too) is a one-line ``KorolError`` before the work."""
+    probe = folder / f".korol-write-probe-{os.getpid()}"
+    try:
+        fd = os.open(probe, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o600)
+    except FileExistsError:
+        return
+    except OSError as exc:
+        raise KorolError(os_error_message(exc, target)) from None
+    os.close(fd)
+    probe.unlink(missing_ok=True)
 
 
 def write_text(path: str | Path, text: str) -> None:

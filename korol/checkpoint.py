@@ -75,10 +75,18 @@ def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> None:
     """``torch.save`` ``payload`` with its format version and checksum, atomically."""
     import torch
 
+    import io
+    import os
+
     full = {**payload, "korol_checkpoint": FORMAT_VERSION}
     full["checksum"] = payload_digest(full)
-    with atomic_file(path) as tmp:  # a failure removes the temporary, the old file stays
-        torch.save(full, tmp)
+    buffer = io.BytesIO()
+    torch.save(full, buffer)  # in memory first: a full disk is then Python's OSError (ENOSPC), not
+    # torch's "basic_ios::clear" from inside its zip writer
+    with atomic_file(path) as tmp, open(tmp, "wb") as f:  # a failure removes the temporary, the old file stays
+        f.write(buffer.getbuffer())
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def _first_line(exc: BaseException) -> str:

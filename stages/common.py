@@ -11,7 +11,7 @@ from typing import Annotated, Any, TypeVar
 import typer
 
 from korol.config import Params, load_params
-from korol.errors import KorolError
+from korol.errors import KorolError, os_error_message
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -47,7 +47,8 @@ def read_params(params: Path, overrides: list[str] | None) -> Params:
 
 
 def handle_errors(func: F) -> F:
-    """Turn a ``KorolError`` raised by a stage into a one-line message and exit code 2."""
+    """Turn a ``KorolError`` raised by a stage, or an ``OSError`` of the machine (permissions, a
+    full disk, a read-only filesystem), into a one-line message and exit code 2."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -55,6 +56,8 @@ def handle_errors(func: F) -> F:
             return func(*args, **kwargs)
         except KorolError as exc:
             fail(str(exc))
+        except OSError as exc:
+            fail(os_error_message(exc))
         except KeyboardInterrupt:
             typer.echo("interrupted", err=True)
             sys.exit(130)

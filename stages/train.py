@@ -27,7 +27,7 @@ def train(
         help="Keep the resume checkpoint <out>.ckpt/latest.pt after a finished run (KOROL; removed by default).")] = False,
 ) -> None:
     """Train a method variant's model (KOROL: feature extractor and Koopman operator)."""
-    from korol.atomic import check_writable, write_json
+    from korol.atomic import check_writable, output_lock, write_json
     from korol.data.store import open_store
     from korol.methods import make_run, resolve_variant
     from korol.tasks import get_task, list_tasks
@@ -44,16 +44,17 @@ def train(
     plots = plots or Path("plots/train") / task
     check_writable(checkpoints=(out,), json_files={metrics: "train"}, folders=(plots,),
                    csv_files=(plots / f"{method}.csv",))
-    store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
-    name = variant.method.name
-    with make_tracker(task, f"train-{method}", enabled=track, stage="train", method=method) as tracker:
-        settings = variant.settings.model_dump(mode="json")
-        tracker.log_params({"settings": settings, "base.seed": p.base.seed, "task": task,
-                            "variant": method, "method": name})
-        _, run = make_run(p, method, out, tracker, curves=plots / f"{method}.csv", task=task,
-                          keep_resume=keep_resume)  # again (cheap)
-        summary = variant.method.fit(store, run)
-        tracker.log_metrics(summary)
-    write_json(metrics, {"task": task, "method": method, "runs": name, **summary}, kind="train")
+    with output_lock(out):  # a second train of the same --out is refused, not raced
+        store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
+        name = variant.method.name
+        with make_tracker(task, f"train-{method}", enabled=track, stage="train", method=method) as tracker:
+            settings = variant.settings.model_dump(mode="json")
+            tracker.log_params({"settings": settings, "base.seed": p.base.seed, "task": task,
+                                "variant": method, "method": name})
+            _, run = make_run(p, method, out, tracker, curves=plots / f"{method}.csv", task=task,
+                              keep_resume=keep_resume)  # again (cheap)
+            summary = variant.method.fit(store, run)
+            tracker.log_metrics(summary)
+        write_json(metrics, {"task": task, "method": method, "runs": name, **summary}, kind="train")
     shown = ", ".join(f"{k} {v:.4g}" for k, v in summary.items())
     typer.echo(f"{task}: {method} ({name}) model {out} ({shown})")

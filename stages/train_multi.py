@@ -24,7 +24,7 @@ def train_multi(
         help="Keep the resume checkpoint <out>.ckpt/latest.pt after a finished run (KOROL; removed by default).")] = False,
 ) -> None:
     """Train a multi-task variant (its settings' tasks) on the union of its tasks' stores."""
-    from korol.atomic import check_writable, write_json
+    from korol.atomic import check_writable, output_lock, write_json
     from korol.data.multi import MultiStore
     from korol.data.store import open_store
     from korol.errors import KorolError
@@ -50,15 +50,16 @@ def train_multi(
                    csv_files=(plots / f"{method}.csv",))
     encoder = getattr(variant.settings, "encoder", None)  # the frames an image method reads
     keys = () if encoder is None else ("rgbd", "dct") if encoder.channels == "rgbd+dct" else ("rgbd",)
-    store = MultiStore([open_store(datasets / f"{t}.zarr", task=t) for t in tasks], specs, keys)
-    label = "+".join(tasks)
-    with make_tracker("multi", f"train-{method}", enabled=track, stage="train", method=method) as tracker:
-        tracker.log_params({"settings": variant.settings.model_dump(mode="json"), "base.seed": p.base.seed,
-                            "tasks": label, "variant": method, "method": variant.method.name})
-        _, run = make_run(p, method, out, tracker, curves=plots / f"{method}.csv", keep_resume=keep_resume)
-        summary = variant.method.fit(store, run)
-        tracker.log_metrics(summary)
-    write_json(metrics, {"task": label, "method": method, "runs": variant.method.name,
-                         "episodes": store.n_episodes, "frames": store.n_frames, **summary}, kind="train-multi")
+    with output_lock(out):  # a second train-multi of the same --out is refused, not raced
+        store = MultiStore([open_store(datasets / f"{t}.zarr", task=t) for t in tasks], specs, keys)
+        label = "+".join(tasks)
+        with make_tracker("multi", f"train-{method}", enabled=track, stage="train", method=method) as tracker:
+            tracker.log_params({"settings": variant.settings.model_dump(mode="json"), "base.seed": p.base.seed,
+                                "tasks": label, "variant": method, "method": variant.method.name})
+            _, run = make_run(p, method, out, tracker, curves=plots / f"{method}.csv", keep_resume=keep_resume)
+            summary = variant.method.fit(store, run)
+            tracker.log_metrics(summary)
+        write_json(metrics, {"task": label, "method": method, "runs": variant.method.name,
+                             "episodes": store.n_episodes, "frames": store.n_frames, **summary}, kind="train-multi")
     shown = ", ".join(f"{k} {v:.4g}" for k, v in summary.items())
     typer.echo(f"{label}: {method} ({variant.method.name}) model {out} on {store.n_episodes} episodes ({shown})")

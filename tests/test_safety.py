@@ -308,6 +308,25 @@ def test_a_checkpoint_with_flipped_bytes_is_refused(tmp_path: Path, blob) -> Non
         read_model(tmp_path / "plain.pt", "kodex", "door")
 
 
+@pytest.mark.sim
+def test_a_checksum_valid_checkpoint_without_a_key_its_method_reads_is_one_line(tmp_path: Path, blob) -> None:
+    from korol.tasks import get_task
+
+    out = tmp_path / "kodex.pt"
+    fit_variant(_params(), "kodex", blob, out)
+    payload = read_checkpoint(out, "", "")
+    del payload["K"]
+    save_checkpoint(out, payload)  # its checksum is valid: only the key is missing
+    message = "a kodex checkpoint without the key 'K', which its method reads; remake it with korol-stage train --task door --method kodex"
+    with pytest.raises(KorolError, match=message):
+        load_agent(out, "kodex", get_task("door"))
+    cfg = EvalConfig(task="door", method="kodex", model=str(out), controller=None,
+                     controller_state="predicted", image_size=16)
+    for workers in (1, 2):  # from workers the same line, not a remote traceback
+        with pytest.raises(KorolError, match=message):
+            evaluate(cfg, [100_000, 100_001], workers=workers, progress=False)
+
+
 @pytest.mark.parametrize(("what", "message"), [
     ("std", "meta/stats/robot_state/std does not match its checksum"),
     ("episode end", "meta/episode_ends does not match its checksum"),
@@ -493,3 +512,88 @@ def test_a_store_with_nan_in_any_episode_is_one_line_naming_it(tmp_path: Path, b
 def test_an_array_the_store_lacks_is_named_not_called_corrupt(blob) -> None:
     with pytest.raises(KorolError, match=r"no array 'robot_sate' in this store \(it holds action, "):
         blob.read("robot_sate")
+
+
+# --- failures of the machine: a read-only filesystem and a full disk, real ones ---------------------
+@pytest.fixture
+def small_fs(tmp_path: Path):
+    """Mount a tmpfs under ``tmp_path`` (root only; skipped where the kernel refuses): return a
+    function (name, size, read_only) -> its folder, unmounted after the test."""
+    mounted: list[Path] = []
+
+    def mount(name: str, size: str = "256k", read_only: bool = False) -> Path:
+        folder = tmp_path / name
+        folder.mkdir()
+        options = f"size={size}" + (",ro" if read_only else "")
+        result = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(folder)],
+                                capture_output=True, text=True)
+        if result.returncode != 0:
+            pytest.skip(f"cannot mount a tmpfs here ({result.stderr.strip() or 'mount failed'})")
+        mounted.append(folder)
+        return folder
+
+    yield mount
+    for folder in reversed(mounted):
+        subprocess.run(["umount", "-l", str(folder)], capture_output=True)
+
+
+def _stage(args: list[str]) -> str:
+    """Run a stage that must fail; return its one error line (progress bars aside)."""
+    track = [] if args[0] == "report" else ["--no-track"]
+    result = CliRunner().invoke(app, [*args, *track, "--params", str(REPO / "params.yaml")])
+    errors = [line for line in result.output.splitlines() if line.startswith("error: ")]
+    assert result.exit_code == 2 and len(errors) == 1 and "Traceback" not in result.output, result.output
+    return errors[0]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="mounts a tmpfs")
+def test_a_read_only_filesystem_is_one_line_before_any_work(tmp_path: Path, blob, small_fs) -> None:
+    ro = small_fs("ro", read_only=True)
+    demos = blob.path.parent / "demos"
+    for args in (["train", "--task", "door", "--method", "mean-plan", "--dataset", str(blob.path), "--out", str(ro / "m.pt")],
+                 ["build-dataset", "--task", "door", "--demos", str(demos), "--out", str(ro / "s.zarr")],
+                 ["generate-demos", "--task", "door", "--out", str(ro / "demos")],
+                 ["train-controller", "--task", "door", "--dataset", str(blob.path), "--out", str(ro / "c.pt")],
+                 ["report", "--metrics", str(REPO / "metrics"), "--out", str(ro / "reports"),
+                  "--chart", str(ro / "success.png"), "--curves", str(tmp_path / "none"),
+                  "--loss-chart", str(ro / "loss.png")]):
+        line = _stage(args)
+        assert "read-only file system" in line and "pass a path on a writable one" in line, (args[0], line)
+    assert not any(ro.iterdir())
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="mounts a tmpfs")
+def test_a_full_disk_is_one_line_and_leaves_nothing_behind(tmp_path: Path, blob, small_fs) -> None:
+    full = small_fs("full", size="192k")
+    demos = blob.path.parent / "demos"
+    line = _stage(["build-dataset", "--task", "door", "--demos", str(demos), "--out", str(full / "s.zarr")])
+    assert f"{full / 's.zarr'}: no space left on device; free space on that filesystem" in line, line
+    assert not any(full.iterdir())
+    line = _stage(["train", "--task", "door", "--method", "korol", "--dataset", str(blob.path), "--out", str(full / "m.pt"),
+                   "--set", "methods.korol.epochs=1", "--set", "methods.korol.iterations_per_epoch=1",
+                   "--set", "methods.korol.horizon=6", "--set", "methods.korol.batch_size=2"])
+    assert "no space left on device" in line, line
+    assert not any(full.iterdir()), sorted(p.name for p in full.iterdir())  # no model, no curves, no latest.pt
+
+
+def test_a_second_writer_of_the_same_model_is_refused_and_temporaries_are_per_process(tmp_path: Path, blob) -> None:
+    from korol.atomic import atomic_file, output_lock
+
+    out = tmp_path / "m.pt"
+    holder = subprocess.Popen(  # another process training into m.pt: it holds the lock
+        [sys.executable, "-c", "import sys, time; from korol.atomic import output_lock\n"
+         f"with output_lock({str(out)!r}):\n    print('held', flush=True); time.sleep(60)"],
+        stdout=subprocess.PIPE, text=True, cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)})
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        line = _stage(["train", "--task", "door", "--method", "mean-plan", "--dataset", str(blob.path), "--out", str(out)])
+        assert f"another korol process (pid {holder.pid}) is writing it; wait for it" in line
+        assert not out.exists()
+    finally:
+        holder.kill()
+        holder.wait()
+    with output_lock(out):  # the killed holder's lock is stale: taken over
+        with atomic_file(out) as tmp:
+            assert tmp.name == f"m.pt.tmp-{os.getpid()}"
+            tmp.write_bytes(b"x")
+    assert out.read_bytes() == b"x" and not (tmp_path / ".m.pt.lock").exists()

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from korol.atomic import TMP_SUFFIX, write_json
+from korol.atomic import is_temporary, stale_temporaries, write_json
 from korol.data.episodes import (Episode, depth_to_mm, episode_path, read_episode, read_episode_info,
                                  write_episode)
 from korol.errors import KorolError
@@ -164,7 +164,7 @@ def _is_demo_file(path: Path) -> bool:
     """Return whether ``path`` is something ``generate_demos`` writes (an episode file, the
     manifest, a temporary of a killed writer)."""
     return path.is_file() and bool(re.fullmatch(r"episode_\d+\.npz", path.name) or path.name == MANIFEST
-                                   or path.name.endswith(TMP_SUFFIX))
+                                   or is_temporary(path))
 
 
 def _refuse_other_task(out: Path, owner: Any, task: str) -> None:
@@ -189,7 +189,7 @@ def _prepare_folder(out: Path, task: str, fingerprint: dict[str, Any]) -> tuple[
         owner = read_episode_info(files[0]).task
     _refuse_other_task(out, owner or task, task)
     out.mkdir(parents=True, exist_ok=True)
-    for tmp in out.glob(f"*{TMP_SUFFIX}"):  # left by a killed run
+    for tmp in stale_temporaries(out):  # left by a killed run
         tmp.unlink()
     if manifest is not None and manifest.get("fingerprint") != fingerprint:
         print(f"{out}: episodes were generated with other settings; regenerating them")

@@ -375,8 +375,16 @@ def agent_from_payload(payload: Mapping[str, Any], spec: Any, agent: Mapping[str
     module = payload.get("module")
     if module:
         importlib.import_module(str(module))
+    remedy = (f"remake it with korol-stage train --task {payload.get('task', spec.name)} "
+              f"--method {payload.get('variant', '<variant>')}")
+    if "method" not in payload:
+        raise KorolError(f"a checkpoint without the key 'method' (which method loads it); {remedy}")
     method = get_method(str(payload["method"]))
-    loaded = method.load(payload, spec)
+    try:
+        loaded = method.load(payload, spec)
+    except KeyError as exc:  # checksum-valid, yet written without what this method reads
+        raise KorolError(f"a {method.name} checkpoint without the key {exc.args[0]!r}, which its method "
+                         f"reads; {remedy}") from None
     if agent is not None:
         if method.AgentSettings is None:
             raise KorolError(f"the {method.name} method has no evaluate-time settings (got {dict(agent)})")
