@@ -9,14 +9,13 @@ A checkpoint is still a ``torch.save`` of plain data (state dicts, tensors, numb
   ``torch.load`` still reads is refused instead of planning with garbage.
 
 ``provenance(store)`` gives what every method checkpoint records of its training data (the
-store's content fingerprint and the demo seeds, which evaluation must not reuse), and
-``code_fingerprint`` the hash of the modules that determine a training result (for resuming).
+store's content fingerprint and the demo seeds, which evaluation must not reuse). What a resumed
+training must share is in ``korol.training.korol`` (its code is the method's, ``korol.methods._code``).
 """
 
 from __future__ import annotations
 
 import hashlib
-import importlib
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -26,7 +25,7 @@ from korol.errors import KorolError
 if TYPE_CHECKING:
     from korol.data.store import Store
 
-__all__ = ["FORMAT_VERSION", "code_fingerprint", "payload_digest", "provenance", "read_checkpoint",
+__all__ = ["FORMAT_VERSION", "payload_digest", "provenance", "read_checkpoint",
            "save_checkpoint"]
 
 FORMAT_VERSION = 1
@@ -129,12 +128,3 @@ def provenance(store: Store) -> dict[str, Any]:
     """Return what a checkpoint records of the store it was trained on."""
     return {"store_fingerprint": store.fingerprint,
             "demo_seeds": [int(s) for s in store.episode_seeds]}
-
-
-def code_fingerprint(*modules: str) -> dict[str, str]:
-    """Return ``{module: sha256 of its source file}`` for importable module names."""
-    out = {}
-    for name in modules:
-        module = importlib.import_module(name)
-        out[name] = hashlib.sha256(Path(module.__file__).read_bytes()).hexdigest()
-    return out

@@ -32,6 +32,7 @@ from korol.experts.generate import DemoConfig, generate_demos
 from korol.tracking import NullTracker
 from korol.training.korol import train_korol
 from korol.methods import fit_variant, load_agent, make_run, read_model, resolve_variant
+from korol.methods._code import variant_code
 from stages.cli import app
 from tests.synthetic import make_blob_store
 
@@ -259,11 +260,14 @@ def test_resume_is_refused_after_the_store_or_the_code_changed(tmp_path: Path, c
     saved = read_checkpoint(latest, "resume checkpoint", "")
     assert saved["state"]["epoch"] == 1 and saved["fingerprint"]["store"] == rebuilt.fingerprint
 
-    # the training code changed since latest.pt was written
-    saved["fingerprint"]["code"]["korol.koopman"] = "0" * 64
+    # the training code changed since latest.pt was written: the fingerprint is the method's code
+    # hash, the one DVC reruns the stage on, so the store's standardisation counts too
+    assert saved["fingerprint"]["code"] == variant_code(params, "korol")["code"]
+    assert "korol.data.store" in saved["fingerprint"]["code"]
+    saved["fingerprint"]["code"]["korol.data.store"] = "0" * 64
     save_checkpoint(latest, saved)
     train_korol(rebuilt, make_run(params, "korol", tmp_path / "k.pt", keep_resume=True)[1], checkpoint_dir=ckpt)
-    assert "not resumed, the training code changed" in capsys.readouterr().out
+    assert "not resumed, the training code (korol.data.store) changed" in capsys.readouterr().out
     assert len(read_checkpoint(latest, "", "")["state"]["history"]) == 3  # epochs 0, 1, 2 of one run
 
     # the same run again resumes (nothing left to train) and, finished, removes latest.pt; a

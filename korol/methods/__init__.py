@@ -153,6 +153,7 @@ class FitRun:
     curves: Path | None = None
     module: str | None = None  # the variant's ``module:``, recorded so that load finds the method
     keep_resume: bool = False  # keep the resume checkpoint (``<out>.ckpt/latest.pt``) after a finished run
+    code: dict[str, str] | None = None  # the method's code hashes (``_code.method_code``): what a resume must share
 
     def header(self, store: Any, method: str) -> dict[str, Any]:
         """Return what every checkpoint of this run records: method, variant, resolved settings,
@@ -407,11 +408,15 @@ def make_run(params: Any, name: str, out: str | Path, tracker: Any = None,
     """Return variant ``name`` of ``params`` (with ``task``'s ``per_task`` settings) and the
     ``FitRun`` that trains it into ``out`` (seed and device from ``base``; no tracking unless a
     tracker is given; ``keep_resume``: leave the resume checkpoint after a finished run)."""
+    from korol.code_hash import method_code
+
     variant = resolve_variant(params, name, task)
+    module = params.methods[name].get("module")
     run = FitRun(variant=name, settings=variant.settings, seed=params.base.seed, device=params.base.device,
                  out=Path(out), tracker=tracker if tracker is not None else _Untracked(),
                  curves=Path(curves) if curves is not None else None,
-                 module=params.methods[name].get("module"), keep_resume=keep_resume)
+                 module=module, keep_resume=keep_resume,
+                 code=method_code(type(variant.method).__module__, module))
     return variant, run
 
 

@@ -35,7 +35,8 @@ the rollout of a Koopman operator K that is refitted on its features every M epo
 checksum) is written after the first epoch that ends ``CHECKPOINT_EVERY_S`` seconds or more after
 the last write, and after the last epoch: a kill loses at most that much training, and a ResNet-18
 run no longer spends 0.65 s an epoch on it (door's 60 epochs: 39 s of 239). A rerun resumes from it only when the store's content
-fingerprint, the train params, seed and device and the training code (``TRAINING_CODE``) all
+fingerprint, the train params, seed and device and the method's code (``FitRun.code``: the hashes
+of every module the method imports, the same that the variant's ``method_code`` file gives DVC) all
 match, and then ends with the same weights as an uninterrupted run; otherwise it says which of
 them differs and starts from the beginning.
 """
@@ -53,7 +54,7 @@ import numpy as np
 import torch
 
 from korol.atomic import write_csv
-from korol.checkpoint import code_fingerprint, read_checkpoint, save_checkpoint
+from korol.checkpoint import read_checkpoint, save_checkpoint
 from korol.data.dct import model_input
 from korol.data.sampler import window_index
 from korol.data.store import Store
@@ -348,16 +349,14 @@ def _rng_from_state(d: dict[str, Any]) -> np.random.Generator:
     return rng
 
 
-# The modules whose code determines a training result: a change to any of them starts afresh.
-TRAINING_CODE = ("korol.training.korol", "korol.training.schedule", "korol.koopman", "korol.models.encoder",
-                 "korol.data.dct", "korol.data.sampler")
-
-
 def _fingerprint(run: FitRun, store: Store, device: torch.device) -> dict[str, Any]:
     """What a resumed run must share with the one that wrote latest.pt: the store's content,
-    the variant's resolved settings, seed and device, and the training code."""
+    the variant's resolved settings, seed and device, and the method's code: every module it
+    imports, so that a change which makes DVC rerun the stage also refuses the resume."""
+    from korol.code_hash import method_code
+
     return {"store": store.fingerprint, "train": run.settings.model_dump(), "seed": run.seed,
-            "device": device.type, "code": code_fingerprint(*TRAINING_CODE)}
+            "device": device.type, "code": run.code or method_code(__name__)}
 
 
 _WHAT_DIFFERS = {"store": "the store's content", "train": "the variant's settings", "seed": "base.seed",
@@ -372,6 +371,10 @@ def _resume_state(latest: Path, fingerprint: dict[str, Any]) -> dict[str, Any] |
     saved = read_checkpoint(latest, "resume checkpoint", f"delete {latest} to train from the start")
     theirs = saved.get("fingerprint", {})
     differs = [what for key, what in _WHAT_DIFFERS.items() if theirs.get(key) != fingerprint[key]]
+    if theirs.get("code") != fingerprint["code"]:
+        old = theirs.get("code") or {}
+        changed = sorted(m for m in set(old) | set(fingerprint["code"]) if old.get(m) != fingerprint["code"].get(m))
+        differs[differs.index(_WHAT_DIFFERS["code"])] += f" ({', '.join(changed[:3])}{', ...' if len(changed) > 3 else ''})"
     if differs:
         print(f"{latest}: not resumed, {' and '.join(differs)} changed since it was written; "
               "training from the start")
