@@ -18,9 +18,13 @@ def build_dataset(
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
     track: TrackOpt = True,
+    allow_incomplete: Annotated[bool, typer.Option(
+        "--allow-incomplete", help="Build from a demos folder whose generate-demos run did not finish.")] = False,
 ) -> None:
     """Write the task's Zarr store: states, actions, RGB-D, precomputed DCT channels."""
     from korol.data.store import build_store, open_store
+    from korol.errors import KorolError
+    from korol.experts.generate import unfinished_demos
     from korol.tasks import get_task
     from korol.tracking import make_tracker
 
@@ -29,6 +33,12 @@ def build_dataset(
     get_task(task)
     demos = demos or Path("data/demos") / task
     out = out or Path("data/datasets") / f"{task}.zarr"
+    unfinished = unfinished_demos(demos) if demos.is_dir() else None
+    if unfinished and not allow_incomplete:
+        raise KorolError(f"{demos}: {unfinished}; rerun korol-stage generate-demos --task {task} to finish it, "
+                         "or pass --allow-incomplete to build from what is there")
+    if unfinished:
+        typer.echo(f"warning: {demos}: {unfinished}; building from it (--allow-incomplete)", err=True)
     with make_tracker(task, "build-dataset", enabled=track, stage="build-dataset") as tracker:
         tracker.log_params({"build_dataset": cfg.model_dump(), "base.seed": p.base.seed, "task": task})
         report = build_store(task, demos, out, depth_clip=cfg.depth_clip, chunk_frames=cfg.chunk_frames,

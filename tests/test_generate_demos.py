@@ -66,10 +66,10 @@ def test_a_killed_run_resumes_with_the_missing_episodes_only(tmp_path: Path, rep
            "--set", "generate_demos.workers=1", "--set", f"generate_demos.expert_dir={dapg_dir}",
            "--set", "generate_demos.distribution=env"]
     # korol-stage's own entry point, with the episode writer made to SIGKILL the process (no
-    # cleanup runs) as it is about to write the second episode: the same point every run
+    # cleanup runs) as it is about to write the third episode: the same point every run
     kill = ("import os, signal, sys; import korol.experts.generate as g; write = g.write_episode; done = []\n"
             "def killing(out, episode):\n"
-            "    if done: os.kill(os.getpid(), signal.SIGKILL)\n"
+            "    if len(done) == 2: os.kill(os.getpid(), signal.SIGKILL)\n"
             "    done.append(write(out, episode))\n"
             "g.write_episode = killing\n"
             "from stages.cli import main; sys.argv = ['korol-stage'] + sys.argv[1:]; main()")
@@ -77,14 +77,29 @@ def test_a_killed_run_resumes_with_the_missing_episodes_only(tmp_path: Path, rep
                           stderr=subprocess.DEVNULL, env={**os.environ, "MUJOCO_GL": "egl"}, cwd=repo)
     assert proc.returncode == -signal.SIGKILL
     before = {f.name for f in out.glob("episode_*.npz")}
-    assert before == {"episode_000000.npz"}, before
-    (out / "episode_000002.npz.tmp").write_bytes(b"half")  # what a killed writer leaves
+    assert before == {"episode_000000.npz", "episode_000001.npz"}, before
+
+    # build-dataset refuses the unfinished folder, or builds from it when told to, and says so
+    build = [cmd[0], "build-dataset", "--task", "door", "--demos", str(out), "--out", str(tmp_path / "d.zarr"),
+             "--params", str(repo / "params.yaml"), "--no-track"]
+    refused = subprocess.run(build, capture_output=True, text=True, cwd=repo)
+    assert refused.returncode == 2 and not (tmp_path / "d.zarr").exists(), refused.stderr
+    assert refused.stderr.strip().splitlines() == [
+        f"error: {out}: its generate-demos run did not finish (2 episodes written; killed or still running); "
+        "rerun korol-stage generate-demos --task door to finish it, or pass --allow-incomplete to build from "
+        "what is there"], refused.stderr
+    built = subprocess.run([*build, "--allow-incomplete"], capture_output=True, text=True, cwd=repo)
+    assert built.returncode == 0 and "building from it (--allow-incomplete)" in built.stderr, built.stderr
+    assert "holds 2 episodes" in built.stdout
+    (out / "episode_000003.npz.tmp").write_bytes(b"half")  # what a killed writer leaves
 
     report = generate_demos("door", out, _cfg(dapg_dir, num_demos=3), progress=False)
     assert report.kept == [0, 1, 2] and report.generated == 3 - len(before)
     assert not list(out.glob("*.tmp"))
     for seed in report.kept:
         assert read_episode(out / f"episode_{seed:06d}.npz").success
+    finished = subprocess.run(build, capture_output=True, text=True, cwd=repo)  # complete now
+    assert finished.returncode == 0 and "holds 3 episodes" in finished.stdout, finished.stderr
 
 
 def test_changed_settings_regenerate_and_a_lower_count_trims(tmp_path: Path, dapg_dir: Path) -> None:

@@ -601,3 +601,52 @@ def test_a_second_writer_of_the_same_model_is_refused_and_temporaries_are_per_pr
             assert tmp.name == f"m.pt.tmp-{os.getpid()}"
             tmp.write_bytes(b"x")
     assert out.read_bytes() == b"x" and not (tmp_path / ".m.pt.lock").exists()
+
+
+# --- tracking never costs the outputs --------------------------------------------------------------
+def _tracked_stage(args: list[str], env: dict[str, str], cwd: Path | None = None) -> subprocess.CompletedProcess:
+    """Run ``korol-stage`` with tracking on (a process of its own: the env and working folder are
+    the user's), params from the repo."""
+    return subprocess.run([str(Path(sys.executable).parent / "korol-stage"), *args, "--params", str(REPO / "params.yaml")],
+                          capture_output=True, text=True, cwd=cwd or REPO, timeout=300,
+                          env={**os.environ, "PYTHONPATH": str(REPO), **env})
+
+
+def _one_error(result: subprocess.CompletedProcess) -> str:
+    errors = [line for line in result.stderr.splitlines() + result.stdout.splitlines() if line.startswith("error: ")]
+    assert result.returncode == 2 and len(errors) == 1 and "Traceback" not in result.stderr, result.stderr
+    return errors[0]
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="mounts a tmpfs")
+def test_a_broken_tracking_store_is_one_line_before_any_work(tmp_path: Path, blob, small_fs) -> None:
+    train = ["train", "--task", "door", "--method", "mean-plan", "--dataset", str(blob.path),
+             "--out", str(tmp_path / "m.pt"), "--metrics", str(tmp_path / "m.json")]
+    notes = tmp_path / "notes.db"
+    notes.write_text("my notes, not a database\n")
+    before = notes.read_bytes()
+    line = _one_error(_tracked_stage(train, {"KOROL_TRACKING": "on", "MLFLOW_TRACKING_URI": f"sqlite:///{notes}"}))
+    assert f"MLFLOW_TRACKING_URI=sqlite:///{notes}: {notes} is not an SQLite database" in line, line
+    assert "KOROL_TRACKING=off" in line and notes.read_bytes() == before
+
+    ro = small_fs("ro", read_only=True)
+    line = _one_error(_tracked_stage(train, {"KOROL_TRACKING": "on", "MLFLOW_TRACKING_URI": f"sqlite:///{ro}/mlflow.db"}))
+    assert "not writable (cannot create files in" in line and "Read-only file system" in line, line
+
+    line = _one_error(_tracked_stage(train, {"KOROL_TRACKING": "on", "MLFLOW_TRACKING_URI": f"file://{tmp_path}/mlruns",
+                                             "MLFLOW_ALLOW_FILE_STORE": ""}))
+    assert "MLflow refuses file stores" in line and "MLFLOW_ALLOW_FILE_STORE=true" in line, line
+
+    # a tracking server that is not there: MLflow's retries bounded (2 of 15 s at most, not 7 of 120)
+    line = _one_error(_tracked_stage(train, {"KOROL_TRACKING": "on", "MLFLOW_TRACKING_URI": "http://127.0.0.1:9"}))
+    assert line.startswith("error: MLFLOW_TRACKING_URI=http://127.0.0.1:9: cannot start a run") and "KOROL_TRACKING=off" in line
+
+    # spooling from a folder that cannot be written fails before the work, not after it
+    line = _one_error(_tracked_stage(train, {"KOROL_TRACKING": "spool"}, cwd=ro))
+    assert f"cannot spool to mlruns/.spool" in line and "Read-only file system" in line, line
+    assert not (tmp_path / "m.pt").exists() and not (tmp_path / "m.json").exists() and not any(ro.iterdir())
+
+    # and a store that works takes the run
+    result = _tracked_stage(train, {"KOROL_TRACKING": "on", "MLFLOW_TRACKING_URI": f"sqlite:///{tmp_path}/ok.db"})
+    assert result.returncode == 0, result.stderr
+    assert (tmp_path / "m.pt").is_file() and (tmp_path / "m.json").is_file()

@@ -160,6 +160,22 @@ def _read_manifest(out: Path) -> dict[str, Any] | None:
         return {}  # unreadable: treat as foreign, regenerate
 
 
+def unfinished_demos(folder: str | Path) -> str | None:
+    """Return why the generate-demos run that wrote ``folder`` did not finish (killed, or too few
+    successes), or None if it finished or the folder is not generate-demos' (no manifest: episodes
+    brought from elsewhere)."""
+    folder = Path(folder)
+    manifest = _read_manifest(folder)
+    if manifest is None:
+        return None
+    episodes = len(list(folder.glob("episode_*.npz")))
+    if manifest.get("complete") is True:
+        return None
+    if "complete" not in manifest:
+        return f"its generate-demos run did not finish ({episodes} episodes written; killed or still running)"
+    return f"its generate-demos run kept only {episodes} episodes, fewer than it was asked for"
+
+
 def _is_demo_file(path: Path) -> bool:
     """Return whether ``path`` is something ``generate_demos`` writes (an episode file, the
     manifest, a temporary of a killed writer)."""
