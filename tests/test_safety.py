@@ -580,6 +580,18 @@ def test_a_full_disk_is_one_line_and_leaves_nothing_behind(tmp_path: Path, blob,
     assert not any(full.iterdir()), sorted(p.name for p in full.iterdir())  # no model, no curves, no latest.pt
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="mounts a tmpfs")
+def test_generate_demos_on_a_full_disk_is_one_line_and_keeps_no_partial_episode(small_fs, dapg_dir: Path) -> None:
+    full = small_fs("full", size="16k")  # the manifest fits, a 16-px door episode does not
+    line = _stage(["generate-demos", "--task", "door", "--out", str(full / "demos"),
+                   "--set", "generate_demos.num_demos=1", "--set", "generate_demos.image_size=16",
+                   "--set", "generate_demos.workers=1", "--set", "generate_demos.distribution=env",
+                   "--set", f"generate_demos.expert_dir={dapg_dir}"])
+    assert f"{full / 'demos'}" in line and "no space left on device" in line, line
+    left = sorted(p.name for p in (full / "demos").iterdir()) if (full / "demos").exists() else []
+    assert not [name for name in left if name.startswith("episode_")], left  # no half-written episode
+
+
 def test_a_second_writer_of_the_same_model_is_refused_and_temporaries_are_per_process(tmp_path: Path, blob) -> None:
     from korol.atomic import atomic_file, output_lock
 
