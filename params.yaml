@@ -127,6 +127,20 @@ methods:
       pool: keypoints
       keypoints: 16
       keypoint_depth: true
+  # korol-keypoints with random-shift augmentation in training (each frame padded by 4 px and
+  # cropped back at a random offset) and two coordinate channels beside RGB-D (CoordConv). Not in
+  # base.methods (docs/training.md has what it measured).
+  korol-keypoints-shift:
+    <<: *korol_keypoints
+    encoder:
+      <<: *encoder
+      stages: 2
+      norm: group
+      pool: keypoints
+      keypoints: 16
+      keypoint_depth: true
+      coords: true
+      shift: 4
   # The paper's multi-tasking K_multi (korol/methods/korol_multi.py): one encoder and one K on
   # the four ADROIT tasks' stores together, robot states padded to their 30 joints; trained by
   # korol-stage train-multi, evaluated per task with the task's controller. KOROL's settings at

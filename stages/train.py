@@ -25,10 +25,15 @@ def train(
     track: TrackOpt = True,
     keep_resume: Annotated[bool, typer.Option(
         help="Keep the resume checkpoint <out>.ckpt/latest.pt after a finished run (KOROL; removed by default).")] = False,
+    snapshot: Annotated[list[int] | None, typer.Option(
+        help="Also save the model as it is after this epoch, as <out stem>.epoch-<N>.pt (KOROL; repeatable: "
+             "the reference's selection on its test cases evaluates epochs 50, 100, 150, 200).")] = None,
 ) -> None:
     """Train a method variant's model (KOROL: feature extractor and Koopman operator)."""
     from korol.atomic import check_writable, output_lock, write_json
     from korol.data.store import open_store
+    from korol.errors import KorolError
+    from korol.training.korol import snapshot_path
     from korol.methods import make_run, resolve_variant
     from korol.tasks import get_task, list_tasks
     from korol.tracking import make_tracker
@@ -42,7 +47,13 @@ def train(
     out = out or Path("models") / task / f"{method}.pt"
     metrics = metrics or Path("metrics") / task / f"{method}_train.json"
     plots = plots or Path("plots/train") / task
-    check_writable(checkpoints=(out,), json_files={metrics: "train"}, folders=(plots,),
+    snapshots = sorted(set(snapshot or ()))
+    if snapshots and variant.method.name != "korol":
+        raise KorolError(f"--snapshot: only KOROL variants save epoch snapshots ({method} is {variant.method.name})")
+    if snapshots and not 1 <= snapshots[0] <= snapshots[-1] <= variant.settings.epochs:
+        raise KorolError(f"--snapshot {snapshots}: epochs of the run are 1..{variant.settings.epochs}")
+    snapshot_paths = {n: snapshot_path(out, n) for n in snapshots}
+    check_writable(checkpoints=(out, *snapshot_paths.values()), json_files={metrics: "train"}, folders=(plots,),
                    csv_files=(plots / f"{method}.csv",))
     with output_lock(out):  # a second train of the same --out is refused, not raced
         store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
@@ -53,6 +64,7 @@ def train(
                                 "variant": method, "method": name})
             _, run = make_run(p, method, out, tracker, curves=plots / f"{method}.csv", task=task,
                               keep_resume=keep_resume)  # again (cheap)
+            run.snapshots = snapshot_paths
             summary = variant.method.fit(store, run)
             tracker.log_metrics(summary)
         write_json(metrics, {"task": task, "method": method, "runs": name, **summary}, kind="train")

@@ -308,3 +308,67 @@ def test_keypoints_follow_an_object_that_moves() -> None:
         with torch.no_grad():
             xs.append(enc.pool(enc.feature_map(image), image).reshape(4, 2)[:, 0].mean().item())
     assert np.corrcoef(lefts, xs)[0, 1] > 0.95 and xs[-1] - xs[0] > 0.5, xs
+
+
+def test_random_shift_is_a_crop_of_the_edge_padded_frame_within_the_pad() -> None:
+    """Known answer: every shifted image is the H x W window at some offset in [0, 2 pad] of its
+    edge-padded original, the offsets vary over a batch, and pad 0 is the identity."""
+    from korol.models.encoder import random_shift
+
+    gen = torch.Generator().manual_seed(0)
+    image = torch.rand(32, 4, 16, 16, generator=gen)
+    assert torch.equal(random_shift(image, 0), image)
+    out = random_shift(image, 3, generator=gen)
+    padded = torch.nn.functional.pad(image, (3, 3, 3, 3), mode="replicate")
+    offsets = set()
+    for b in range(32):
+        found = [(dy, dx) for dy in range(7) for dx in range(7)
+                 if torch.equal(out[b], padded[b, :, dy:dy + 16, dx:dx + 16])]
+        assert found, b
+        offsets.add(found[0])
+    assert len(offsets) > 10
+
+
+def test_a_shifting_encoder_shifts_in_training_only_and_coords_reach_the_stem() -> None:
+    torch.manual_seed(0)
+    enc = ObjectEncoder(4, 8, 32, 0, "resnet18", stages=2, norm="group", coords=True, shift=4)
+    assert enc.stem[0].in_channels == 6  # RGB-D and the two coordinate channels
+    assert enc.config["coords"] is True and enc.config["shift"] == 4
+    rebuilt = ObjectEncoder(**enc.config)
+    rebuilt.load_state_dict(enc.state_dict())
+    image = torch.rand(4, 4, 32, 32)
+    enc.eval()
+    with torch.no_grad():
+        assert torch.equal(enc(image), enc(image)) and torch.allclose(rebuilt.eval()(image), enc(image))
+        enc.train()
+        assert not torch.allclose(enc(image), enc(image))  # two draws of the shift
+    # the defaults record nothing new: checkpoints of the other encoders keep their config
+    assert "coords" not in ObjectEncoder(4, 8, 32).config and "shift" not in ObjectEncoder(4, 8, 32).config
+
+
+def test_epoch_snapshots_are_the_model_as_it_was_after_that_epoch(blob_store, tmp_path: Path) -> None:
+    """train --snapshot N: the snapshot of the last epoch is the saved model itself (select last),
+    an earlier one is the same model as a run that stopped there, and each loads as an agent."""
+    from typer.testing import CliRunner
+
+    from korol.training.korol import snapshot_path
+    from stages.cli import app
+
+    params = _params(tmp_path, "methods.korol.epochs=2", "methods.korol.refit_every=1")
+    _, run = make_run(params, "korol", tmp_path / "k.pt")
+    run.snapshots = {n: snapshot_path(run.out, n) for n in (1, 2)}
+    train_korol(blob_store, run)
+    final, first, last = (torch.load(p, weights_only=True) for p in (tmp_path / "k.pt", *run.snapshots.values()))
+    assert run.snapshots[1].name == "k.epoch-1.pt" and first["epochs"] == 1 and last["epochs"] == 2
+    assert torch.equal(final["K"], last["K"]) and not torch.equal(final["K"], first["K"])
+    short = _params(tmp_path, "methods.korol.epochs=1", "methods.korol.refit_every=1")
+    train_korol(blob_store, make_run(short, "korol", tmp_path / "one.pt")[1])
+    one = torch.load(tmp_path / "one.pt", weights_only=True)
+    assert torch.equal(one["K"], first["K"])  # a 2-epoch run's snapshot after epoch 1 = the 1-epoch run
+    from korol.tasks import get_task
+
+    load_agent(run.snapshots[1], "korol", get_task("door"))
+    repo = Path(__file__).resolve().parents[1]
+    result = CliRunner().invoke(app, ["train", "--task", "door", "--method", "kodex", "--snapshot", "50",
+                                      "--params", str(repo / "params.yaml"), "--no-track"])
+    assert result.exit_code == 2 and "only KOROL variants save epoch snapshots" in result.output

@@ -39,7 +39,7 @@ import importlib
 import importlib.util
 import pkgutil
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
@@ -137,6 +137,8 @@ class EncoderSettings(Settings):
     pool: Literal["average", "keypoints"] = "average"
     keypoints: int = Field(default=16, gt=0)
     keypoint_depth: bool = False
+    coords: bool = False  # two coordinate channels (x, y on [-1, 1]) beside the input (CoordConv)
+    shift: int = Field(default=0, ge=0)  # random-shift augmentation in training: pad and crop back, pixels
 
 
 @dataclass
@@ -154,6 +156,7 @@ class FitRun:
     module: str | None = None  # the variant's ``module:``, recorded so that load finds the method
     keep_resume: bool = False  # keep the resume checkpoint (``<out>.ckpt/latest.pt``) after a finished run
     code: dict[str, str] | None = None  # the method's code hashes (``_code.method_code``): what a resume must share
+    snapshots: dict[int, Path] = field(default_factory=dict)  # KOROL: epoch -> where the model after it goes
 
     def header(self, store: Any, method: str) -> dict[str, Any]:
         """Return what every checkpoint of this run records: method, variant, resolved settings,

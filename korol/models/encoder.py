@@ -30,6 +30,14 @@ what a Koopman lift that is linear in the object state wants. ``keypoint_depth``
 keypoint's expected depth under the same softmax, from the input's depth channel average-pooled to
 the map (standardised as the input is), so that a keypoint is a 3-D point. ``stages = 2`` stops
 ResNet-18 after layer2: an 8x8 map at 64 px (the 4-stage network's is 2x2).
+
+``coords`` appends two coordinate channels (x and y on [-1, 1], Liu et al.'s CoordConv, 2018) to
+the standardised input, so that the first convolution can tell where it is. ``shift`` is random-
+shift augmentation in training (DrQ, Kostrikov et al., 2020; Diffusion Policy's random crop):
+each image of a batch is padded by ``shift`` pixels (edge values repeated) and cropped back at a
+random offset, in train mode only; evaluation, planning and the CAM see the frame as it is. A
+shift moves every keypoint with the image, so what the head learns from it is to read positions
+relative to the scene, not to the pixel grid.
 """
 
 from __future__ import annotations
@@ -40,7 +48,7 @@ from torch import nn
 
 from korol.errors import KorolError
 
-__all__ = ["HarmonicEmbedding", "ObjectEncoder", "SpatialSoftArgmax"]
+__all__ = ["HarmonicEmbedding", "ObjectEncoder", "SpatialSoftArgmax", "random_shift"]
 
 BACKBONES = {"resnet18": 512, "resnet34": 512, "resnet50": 2048, "reference": 512}
 GROUPS = 8  # GroupNorm's groups with norm = group
@@ -85,6 +93,22 @@ def _torchvision_trunk(backbone: str, in_channels: int, norm_kind: str) -> tuple
     net = getattr(torchvision.models, backbone)(weights=None, **kwargs)
     net.conv1 = nn.Conv2d(in_channels, 64, kernel_size=7, stride=2, padding=3, bias=False)
     return nn.Sequential(net.conv1, net.bn1, net.relu, net.maxpool), [net.layer1, net.layer2, net.layer3, net.layer4]
+
+
+def random_shift(image: torch.Tensor, pad: int, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Return each image of the batch (B, C, H, W) padded by ``pad`` pixels (edges repeated) and
+    cropped back to H x W at a uniformly drawn offset in [0, 2 pad] per axis: a shift of up to
+    ``pad`` pixels in each direction."""
+    if pad <= 0:
+        return image
+    b, _, h, w = image.shape
+    padded = nn.functional.pad(image, (pad, pad, pad, pad), mode="replicate")
+    oy, ox = (torch.randint(0, 2 * pad + 1, (b,), generator=generator, device=image.device) for _ in range(2))
+    rows = (oy[:, None] + torch.arange(h, device=image.device))[:, None, :, None]  # (B, 1, H, 1)
+    cols = (ox[:, None] + torch.arange(w, device=image.device))[:, None, None, :]  # (B, 1, 1, W)
+    batch = torch.arange(b, device=image.device)[:, None, None, None]
+    channels = torch.arange(image.shape[1], device=image.device)[None, :, None, None]
+    return padded[batch, channels, rows, cols]
 
 
 def _stage_channels(backbone: str, stages: int) -> int:
@@ -156,6 +180,8 @@ class ObjectEncoder(nn.Module):
         pool: str = "average",
         keypoints: int = 16,
         keypoint_depth: bool = False,
+        coords: bool = False,
+        shift: int = 0,
     ) -> None:
         super().__init__()
         if precision not in ("float32", "bfloat16"):
@@ -165,19 +191,26 @@ class ObjectEncoder(nn.Module):
         if in_channels not in (4, 8):
             raise KorolError(f"the encoder takes 4 (RGB-D) or 8 (RGB-D + DCT) channels, got {in_channels}")
         if (stages not in (1, 2, 3, 4) or head not in ("mlp", "linear") or norm not in ("batch", "group")
-                or pool not in ("average", "keypoints") or keypoints < 1):
+                or pool not in ("average", "keypoints") or keypoints < 1 or shift < 0):
             raise KorolError(f"encoder: stages 1-4, head mlp or linear, norm batch or group, pool average or "
-                             f"keypoints, keypoints >= 1 (got {stages}, {head}, {norm}, {pool}, {keypoints})")
+                             f"keypoints, keypoints >= 1, shift >= 0 (got {stages}, {head}, {norm}, {pool}, "
+                             f"{keypoints}, {shift})")
         self.config = {"in_channels": in_channels, "feature_size": feature_size, "image_size": image_size,
                        "goal_dim": goal_dim, "backbone": backbone, "head_hidden": head_hidden,
                        "stages": stages, "head": head, "norm": norm, "precision": precision}
         if pool == "keypoints":  # recorded only when set: checkpoints of average pooling keep their config
             self.config.update(pool=pool, keypoints=keypoints, keypoint_depth=keypoint_depth)
+        if coords:
+            self.config["coords"] = True
+        if shift:
+            self.config["shift"] = shift
+        self.coords, self.shift = coords, shift
         self.bf16 = precision == "bfloat16"
+        stem_in = in_channels + (2 if coords else 0)
         if backbone == "reference":
-            self.stem, trunk = _reference_trunk(in_channels, _norm(norm))
+            self.stem, trunk = _reference_trunk(stem_in, _norm(norm))
         else:
-            self.stem, trunk = _torchvision_trunk(backbone, in_channels, norm)
+            self.stem, trunk = _torchvision_trunk(backbone, stem_in, norm)
         self.stages = nn.Sequential(*trunk[:stages])
         self.harmonic = HarmonicEmbedding(2) if goal_dim else None
         goal_embed = self.harmonic.output_dim(goal_dim) if self.harmonic is not None else 0
@@ -186,7 +219,7 @@ class ObjectEncoder(nn.Module):
         self.keypoint_depth = keypoint_depth
         if pool == "keypoints":
             with torch.no_grad():
-                side = self.stages(self.stem(torch.zeros(1, in_channels, image_size, image_size))).shape[-1]
+                side = self.stages(self.stem(torch.zeros(1, stem_in, image_size, image_size))).shape[-1]
             self.keypoints = SpatialSoftArgmax(pooled, keypoints, side, side)
             pooled = keypoints * (3 if keypoint_depth else 2)
         if head == "linear":
@@ -216,6 +249,11 @@ class ObjectEncoder(nn.Module):
         channels-last tensors (the input standardisation, the head and everything after the
         encoder, the Koopman fit and rollout included, stay float32 or float64)."""
         x = (image - self.input_mean) / self.input_std
+        if self.coords:
+            b, _, h, w = x.shape
+            ys = torch.linspace(-1.0, 1.0, h, device=x.device, dtype=x.dtype).view(1, 1, h, 1).expand(b, 1, h, w)
+            xs = torch.linspace(-1.0, 1.0, w, device=x.device, dtype=x.dtype).view(1, 1, 1, w).expand(b, 1, h, w)
+            x = torch.cat([x, xs, ys], dim=1)
         if not self.bf16:
             return self.stages(self.stem(x))
         with torch.autocast(device_type=x.device.type, dtype=torch.bfloat16):
@@ -234,6 +272,8 @@ class ObjectEncoder(nn.Module):
         return self.keypoints(fmap, depth).flatten(1)
 
     def forward(self, image: torch.Tensor, goal: torch.Tensor | None = None) -> torch.Tensor:
+        if self.training and self.shift:
+            image = random_shift(image, self.shift)  # the keypoints' depth is read from the same shifted frame
         pooled = self.pool(self.feature_map(image), image)
         if self.harmonic is not None:
             if goal is None:

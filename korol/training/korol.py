@@ -83,7 +83,8 @@ def new_encoder(cfg: EncoderSettings, size: int, goal_dim: int) -> ObjectEncoder
     """Return a fresh, unstandardised encoder of these settings for ``size`` px images."""
     return ObjectEncoder(8 if cfg.channels == "rgbd+dct" else 4, cfg.feature_size, size, goal_dim, cfg.backbone,
                          stages=cfg.stages, head=cfg.head, norm=cfg.norm, precision=cfg.precision,
-                         pool=cfg.pool, keypoints=cfg.keypoints, keypoint_depth=cfg.keypoint_depth)
+                         pool=cfg.pool, keypoints=cfg.keypoints, keypoint_depth=cfg.keypoint_depth,
+                         coords=cfg.coords, shift=cfg.shift)
 
 
 def build_encoder(cfg: EncoderSettings, store: Store) -> ObjectEncoder:
@@ -389,6 +390,20 @@ HISTORY_FIELDS = ["epoch", "train_loss", "val_loss", "val_plan_rms", "refit", "s
 CHECKPOINT_EVERY_S = 30.0  # seconds of training between two writes of latest.pt
 
 
+def snapshot_path(out: str | Path, epoch: int) -> Path:
+    """Where ``train --snapshot N`` saves the model after epoch N: ``<out stem>.epoch-<N>.pt``."""
+    out = Path(out)
+    return out.with_name(f"{out.stem}.epoch-{epoch}{out.suffix}")
+
+
+def _model_payload(trainer: KorolTrainer, run: FitRun, store: Store, method: str, encoder: dict[str, Any],
+                   K: torch.Tensor, epoch: int, extra: dict[str, Any] | None) -> dict[str, Any]:
+    """Return the model checkpoint of (``encoder``, ``K``) as of ``epoch``."""
+    return {**run.header(store, method), "n": trainer.n, "encoder": encoder,
+            "encoder_config": trainer.encoder.config, "K": K, "channels": run.settings.encoder.channels,
+            "depth_clip": store.depth_clip, "epochs": trainer.epoch, "selected_epoch": epoch, **(extra or {})}
+
+
 def train_korol(store: Store, run: FitRun, checkpoint_dir: Path | None = None,
                 stop_after: int | None = None, method: str = "korol",
                 extra: dict[str, Any] | None = None) -> dict[str, float]:
@@ -431,6 +446,10 @@ def train_korol(store: Store, run: FitRun, checkpoint_dir: Path | None = None,
         row = _row(trainer.epoch, train_loss, val_loss, val_plan_rms, refit, info, images_per_s, lr)
         trainer.record(row)
         tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=trainer.epoch)
+        if trainer.epoch in run.snapshots:  # the model as it is now (train --snapshot)
+            save_checkpoint(run.snapshots[trainer.epoch], _model_payload(
+                trainer, run, store, method, trainer.encoder.state_dict(), trainer.K.detach().cpu().double(),
+                trainer.epoch, extra))
         if (time.perf_counter() - last_write >= CHECKPOINT_EVERY_S or trainer.epoch in (cfg.epochs, stop_after)):
             save_checkpoint(latest, {"fingerprint": fingerprint, "state": trainer.state()})
             last_write = time.perf_counter()
@@ -440,10 +459,7 @@ def train_korol(store: Store, run: FitRun, checkpoint_dir: Path | None = None,
         encoder, K, epoch = trainer.best["encoder"], trainer.best["K"], trainer.best["epoch"]
     else:
         encoder, K, epoch = trainer.encoder.state_dict(), trainer.K.detach().cpu().double(), trainer.epoch
-    save_checkpoint(out, {**run.header(store, method), "n": trainer.n, "encoder": encoder,
-                     "encoder_config": trainer.encoder.config, "K": K, "channels": cfg.encoder.channels,
-                     "depth_clip": store.depth_clip, "epochs": trainer.epoch, "selected_epoch": epoch,
-                     **(extra or {})})
+    save_checkpoint(out, _model_payload(trainer, run, store, method, encoder, K, epoch, extra))
     if not run.keep_resume:  # the model is written: the resume state (about 3x its size) has done its job
         latest.unlink(missing_ok=True)
         with contextlib.suppress(OSError):
