@@ -60,7 +60,7 @@ def evaluate(
         raise KorolError(f"{controller}: controller not found (run korol-stage train-controller --task {task})")
     run_name = f"evaluate-{method}" + (f"-replan{replan_every}" if replan_every else "")
     results = {"task": task, "method": method, "runs": variant.method.name,
-               "reference": variant.method.reference, "distributions": list(cfg.distributions),
+               "reference_method": variant.method.reference, "distributions": list(cfg.distributions),
                "demo_distribution": p.generate_demos.distribution}
     ran: dict[str, str] = {}  # drawn distribution -> the name it ran under
     execution = (f"controller sees the {controller_state} state"

@@ -177,16 +177,28 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
         label = row.method.rpartition(" (")[2].rstrip(")") if row.method.endswith(")") else ""
         return label if label in labels else labels[0]
 
-    def keep(row, seed: int) -> bool:
+    # (task, variant, mode, distribution, seed) measured now: a run that evaluated a variant on some
+    # case distributions (only `reference`, say) keeps the committed rates of the others
+    measured = {(r.task, _variant(r.method), r.mode, r.distribution, s) for r in rows for s in r.rates}
+
+    def whole(row, seed: int) -> bool:
+        """The run of ``seed`` did not evaluate ``row``'s variant on its task at all."""
         done = ran.get(prof.experiment_name(seed, point_of(row)), {}).get(row.task, ())  # what that run evaluated
-        not_here = not done or (_variant(row.method) not in done and row.mode != "expert")  # the expert: with any
-        return (seed in prof.seeds and not_here and row.task in p.base.tasks
+        return not done or (_variant(row.method) not in done and row.mode != "expert")  # the expert: with any
+
+    def profiled(row, seed: int) -> bool:
+        return (seed in prof.seeds and row.task in p.base.tasks
                 and _variant(row.method) in (*p.base.methods, *p.base.closed_loop, "expert"))
+
+    def keep(row, seed: int) -> bool:
+        return profiled(row, seed) and (
+            whole(row, seed) or (row.task, _variant(row.method), row.mode, row.distribution, seed) not in measured)
 
     kept = set()
     if recorded_csv.is_file():
         recorded = seeds.read_csv(recorded_csv)
-        kept = {prof.experiment_name(s, point_of(r)) for r in recorded for s in r.rates if keep(r, s)}
+        kept = {prof.experiment_name(s, point_of(r)) for r in recorded for s in r.rates
+                if profiled(r, s) and whole(r, s)}
         rows = seeds.fill_in(rows, recorded, keep)
     # a --run folder's gaps: what its params name that neither it nor the committed CSV gave a rate
     have = {(r.task, _variant(r.method), seed) for r in rows for seed in r.rates}

@@ -23,7 +23,7 @@ seed = yaml.safe_load(open("params.yaml"))["base"]["seed"]
 method = sys.argv[1] if len(sys.argv) > 1 else "korol"
 out = Path(f"metrics/door/{method}.json"); out.parent.mkdir(parents=True, exist_ok=True)
 rate = {"cases": 200, "successes": 20 * (seed + 1), "success_rate": 0.1 * (seed + 1), "replan_every": 0}
-out.write_text(json.dumps({"task": "door", "method": method, "reference": False,
+out.write_text(json.dumps({"task": "door", "method": method, "reference_method": False,
                            "distributions": ["paper"], "paper": rate}))
 """
 
@@ -46,7 +46,7 @@ def _report(root: Path, *args: str):
 def _metrics(folder: Path, task: str, method: str, rates: dict[str, float]) -> None:
     path = folder / task / f"{method}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({"task": task, "method": method, "reference": False, "distributions": list(rates),
+    path.write_text(json.dumps({"task": task, "method": method, "reference_method": False, "distributions": list(rates),
                                 **{d: {"cases": 200, "success_rate": r, "replan_every": 0} for d, r in rates.items()}}))
 
 
@@ -220,13 +220,13 @@ def test_current_outputs_are_the_files_a_real_dvc_repro_made_for_these_params(tm
     assert door not in current_outputs(tmp_path)
 
 
-def _lock_for(root: Path, files: list[str]) -> None:
+def _lock_for(root: Path, files: list[str], seed: int = 1) -> None:
     """A dvc.lock that vouches for ``files`` under ``root`` (what dvc repro writes after a stage)."""
     import hashlib
 
     import yaml
 
-    stages = {f"evaluate@{n}": {"cmd": "korol-stage evaluate", "params": {"params.yaml": {"base.seed": 1}},
+    stages = {f"evaluate@{n}": {"cmd": "korol-stage evaluate", "params": {"params.yaml": {"base.seed": seed}},
                                 "outs": [{"path": f, "hash": "md5", "md5": hashlib.md5((root / f).read_bytes()).hexdigest()}]}
               for n, f in enumerate(files)}
     (root / "dvc.lock").write_text(yaml.safe_dump({"schema": "2.0", "stages": stages}))
@@ -274,6 +274,33 @@ def test_a_run_folder_of_a_seed_adds_the_tasks_it_has_finished(repo: Path, tmp_p
                          (f"1={tmp_path / 'none'}", "expected a metrics folder")):
         result = _report(tmp_path, "--run", bad)
         assert result.exit_code != 0 and message in result.output, (bad, result.output)
+
+
+def test_a_run_of_one_case_distribution_keeps_the_committed_rates_of_the_others(repo: Path, tmp_path: Path) -> None:
+    """A run of seed 0 that evaluated door's kodex on the ``reference`` cases alone adds that row
+    and leaves the committed seed-0 rates of the ``paper`` and ``env`` cases as they were; a
+    distribution it did evaluate takes the new rate."""
+    import yaml
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    shutil.copytree(repo / "profiles", tmp_path / "profiles")
+    shutil.copy(repo / "params.yaml", tmp_path / "params.yaml")
+    (tmp_path / "reports").mkdir()
+    committed = [SeedRow("door", "kodex", "open loop", d, {0: rate, 1: rate / 2}, 200)
+                 for d, rate in (("paper", 0.6), ("env", 0.9))]
+    write_csv(committed, tmp_path / "reports" / "paper-10.csv")
+    run = tmp_path / "seed0"
+    run.mkdir()
+    (run / "params.yaml").write_text(yaml.safe_dump({"base": {"seed": 0, "methods": ["kodex"]}}))
+    _metrics(run / "metrics", "door", "kodex", {"reference": 0.8, "env": 0.7})
+    _lock_for(run, ["metrics/door/kodex.json"], seed=0)
+    result = _report(tmp_path, "--run", f"0={run / 'metrics'}")
+    assert result.exit_code == 0, result.output
+    rows = {(r.task, r.method, r.distribution): r.rates for r in read_csv(tmp_path / "reports" / "paper-10.csv")}
+    assert rows[("door", "kodex", "paper")] == {0: 0.6, 1: 0.3}
+    assert rows[("door", "kodex", "env")] == {0: 0.7, 1: 0.45}
+    assert rows[("door", "kodex", "reference")] == {0: 0.8}
+    modes = {r.mode for r in read_csv(tmp_path / "reports" / "paper-10.csv")}
+    assert modes == {"open loop"}  # the `reference` distribution is not the flag of a reference method
 
 
 def test_an_experiment_of_fewer_variants_keeps_the_committed_seed_of_the_rest(repo: Path, tmp_path: Path) -> None:

@@ -85,7 +85,7 @@ def collect(metrics: Path, tasks: Sequence[str], methods: Sequence[str],
                     raise KorolError(f"{path}: no 'distributions' key (written by an older "
                                      "korol-stage evaluate); rerun evaluate")
                 replan = data[dists[0]].get("replan_every", 0)
-                mode = ("reference" if data.get("reference") else
+                mode = ("reference" if _reference_method(data) else
                         f"closed loop ({replan})" if replan else "open loop")
                 row = Row(task, method, mode, {d: _summary(data[d]) for d in dists})
                 found = probe.get("variants", {}).get(method)
@@ -101,6 +101,15 @@ def collect(metrics: Path, tasks: Sequence[str], methods: Sequence[str],
         if expert is not None:
             rows.append(expert)
     return rows, missing
+
+
+def _reference_method(data: dict) -> bool:
+    """Whether a metrics file is a reference method's (mean-plan, nearest-demo). The flag is
+    ``reference_method``; files written before the ``reference`` case distribution existed call it
+    ``reference``, a key that now names that distribution's results."""
+    if "reference_method" in data:
+        return bool(data["reference_method"])
+    return data.get("reference") is True
 
 
 def _pct(v: float | None) -> str:
