@@ -3,8 +3,15 @@
 Each row is one result of the paper (``PARTS``) beside what korol measured for it here, read
 from the report CSVs (``reports/results.csv`` of the default profile, ``reports/<profile>.csv``
 of a profile's experiments). A row whose files are absent says so; it never shows a number that
-was not measured. Success rates are the ``paper`` case distribution's (the paper's test ranges),
-in percent; a profile's value is the mean over the seeds that ran, their count beside it.
+was not measured. Success rates are in percent, on two case distributions: ``reference`` (the
+reference code's own test cases, where the paper's numbers come from; the headline and the gap)
+and ``paper`` (the appendix's ranges). A profile's value is the mean over the seeds that ran,
+their count beside it.
+
+Where a task's reference cases are drawn from the same ranges as the simulator's own (``env``:
+door, tool and reorientation; ``tests/test_tasks.py`` checks each draw) and a variant was not
+evaluated on the reference cases, its ``env`` rate stands in, marked ``*``: other cases of the
+same ranges. On the Kinova tasks the reference cases are the env cases (``TaskSpec.drawn``).
 """
 
 from __future__ import annotations
@@ -140,6 +147,25 @@ def _rates(path: Path, variant: str, distribution: str = "paper") -> tuple[dict[
     return {t: statistics.fmean(v) for t, v in by_task.items()}, {t: len(v) for t, v in by_task.items()}
 
 
+# Tasks whose reference cases come from the env's ranges, by another draw (the reference seeds
+# its own RandomState): their env rates stand in for reference rates not measured.
+ENV_RANGES = ("door", "tool", "reorientation")
+
+
+def _reference_rates(path: Path, variant: str) -> tuple[dict[str, float], dict[str, int], set[str]]:
+    """``_rates`` on the reference cases, the env's standing in where they may (``ENV_RANGES``;
+    the Kinova tasks' reference cases are their env cases), and the tasks whose value stands in."""
+    rates, seeds = _rates(path, variant, "reference")
+    env, env_seeds = _rates(path, variant, "env")
+    standing = set()
+    for task, value in env.items():
+        if task not in rates and (task in ENV_RANGES or task in KINOVA):
+            rates[task], seeds[task] = value, env_seeds[task]
+            if task in ENV_RANGES:
+                standing.add(task)
+    return rates, seeds, standing
+
+
 def _seed_count(columns: tuple[str, ...], seeds: dict[str, int]) -> str:
     """`` (2 seeds)``, or the count of each column where they differ (a run part-way through)."""
     counts = [seeds[c] for c in columns if c in seeds]
@@ -148,44 +174,59 @@ def _seed_count(columns: tuple[str, ...], seeds: dict[str, int]) -> str:
     return " (seeds: " + " / ".join(str(seeds[c]) if c in seeds else "-" for c in columns) + ")"
 
 
-def _cells(tasks: tuple[str, ...], values: dict[str, float] | None) -> str:
+def _cells(tasks: tuple[str, ...], values: dict[str, float] | None, marked: set[str] = frozenset()) -> str:
     if not values:
         return "-"
-    return " / ".join(f"{values[t]:.1f}" if t in values else "-" for t in tasks)
+    return " / ".join(f"{values[t]:.1f}{'*' if t in marked else ''}" if t in values else "-" for t in tasks)
+
+
+def _measured(path: Path, part: Part, distribution: str) -> tuple[dict[str, float], dict[str, int], set[str]]:
+    """A part's rates on one case distribution (``reference`` or ``paper``), keyed by its columns
+    (tasks, or a sweep's points on its task), their seed counts and the columns stood in by env."""
+    def one(variant: str):
+        return _reference_rates(path, variant) if distribution == "reference" else (*_rates(path, variant), set())
+
+    if not part.points:
+        return one(part.source[1])
+    rates, seeds, standing = {}, {}, set()
+    for point in part.points:
+        by_task, n, env = one(f"{part.source[1]} ({point})")
+        if part.tasks[0] in by_task:
+            rates[point], seeds[point] = by_task[part.tasks[0]], n[part.tasks[0]]
+            if part.tasks[0] in env:
+                standing.add(point)
+    return rates, seeds, standing
 
 
 def markdown(reports: Path) -> str:
     """Return the table of ``PARTS`` with what ``reports`` (the folder of the CSVs) holds."""
     lines = [
-        "Success %, the paper's case ranges (tasks in the order of the second column). Written by "
+        "Success %, tasks in the order of the second column, on the reference code's own test cases "
+        "(the gap is theirs) and on the paper's appendix ranges; * marks the env's cases standing in "
+        "for the reference's where both draw from the same ranges (door, tool, reorientation). Written by "
         "`korol-stage report --readme README.md` from `reports/*.csv`.",
         "",
-        "| part of the paper | tasks | paper | korol, measured here | gap (points) | how |",
-        "| --- | --- | --- | --- | --- | --- |",
+        "| part of the paper | tasks | paper | korol, reference cases | gap (points) | korol, paper ranges | how |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
     ]
     for part in PARTS:
-        measured, gap, how = "-", "-", part.note
+        cells, gap, how = {"reference": "-", "paper": "-"}, "-", part.note
         path = reports / f"{part.source[0]}.csv" if part.source else None
         columns = part.points or part.tasks
         if path is not None and path.is_file():
-            if part.points:  # one sweep point a column, on the part's task
-                rates, seeds = {}, {}
-                for point in part.points:
-                    by_task, n = _rates(path, f"{part.source[1]} ({point})")
-                    if part.tasks[0] in by_task:
-                        rates[point], seeds[point] = by_task[part.tasks[0]], n[part.tasks[0]]
-            else:
-                rates, seeds = _rates(path, part.source[1])
-            if rates:
-                measured = _cells(columns, rates)
+            for distribution in cells:
+                rates, seeds, standing = _measured(path, part, distribution)
+                if not rates:
+                    continue
+                cells[distribution] = _cells(columns, rates, standing)
                 if part.source[0] != "results":
-                    measured += _seed_count(columns, seeds)
-                if part.paper:
+                    cells[distribution] += _seed_count(columns, seeds)
+                if distribution == "reference" and part.paper:
                     gap = _cells(columns, {t: rates[t] - part.paper[t] for t in rates if t in part.paper})
-            else:
+            if cells == {"reference": "-", "paper": "-"}:
                 how = f"{how}; not in {path.name} yet"
         elif path is not None:
             how = f"{how}; {path.name} not made yet"
         lines.append(f"| {part.label} | {', '.join(part.tasks)} | {_cells(columns, part.paper)} | "
-                     f"{measured} | {gap} | {how} |")
+                     f"{cells['reference']} | {gap} | {cells['paper']} | {how} |")
     return "\n".join(lines) + "\n"
