@@ -19,6 +19,11 @@ def probe(
     models: Annotated[Path | None, typer.Option(help="Folder of the checkpoints (default: models/<task>).")] = None,
     dataset: Annotated[Path | None, typer.Option(help="Zarr store (default: data/datasets/<task>.zarr).")] = None,
     out: Annotated[Path | None, typer.Option(help="Metrics JSON (default: metrics/<task>/probe.json; --multi: probe_<method>.json, or probe_multi.json).")] = None,
+    first_frames: Annotated[int, typer.Option(
+        "--first-frames", help="Also probe the first frame's feature of this many evaluation cases (evaluate's "
+        "case seeds) for the object state that defines each case, cross-validated over the cases (0: no).")] = 0,
+    distribution: Annotated[str | None, typer.Option(
+        help="The case distribution of --first-frames (default: the first of evaluate.distributions).")] = None,
     multi: Annotated[bool, typer.Option("--multi", help="Probe the multi-task variants' shared encoders (models/multi; --method, else base.multi_task); one without an image encoder gives an empty result.")] = False,
     params: ParamsOpt = Path("params.yaml"),
     set_: SetOpt = None,
@@ -31,7 +36,8 @@ def probe(
 
     from korol.atomic import check_writable, write_json
     from korol.data.store import open_store
-    from korol.evaluation.probe import encode_episodes, linear_probe
+    from korol.errors import KorolError
+    from korol.evaluation.probe import case_frames, encode_episodes, encode_frames, first_frame_probe, linear_probe
     from korol.methods import EncoderSettings
     from korol.models.encoder import ObjectEncoder
     from korol.tasks import get_task
@@ -46,6 +52,12 @@ def probe(
     variants = encoder_variants(p, task, models or (Path("models/multi") if multi else Path("models") / task),
                                 method, multi=multi)
     store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
+    if first_frames < 0:
+        raise KorolError(f"--first-frames {first_frames}: expected 0 (no first-frame probe) or a number of cases")
+    distribution = distribution or p.evaluate.distributions[0]
+    if distribution not in ("env", "paper", "reference"):
+        raise KorolError(f"--distribution {distribution!r}: expected env, paper or reference")
+    frames: dict[tuple[int, float], tuple] = {}  # (image size, depth clip) -> the cases' first frames
     results = {"task": task, "ridge": p.evaluate.probe_ridge, "train_episodes": len(store.train_episodes),
                "val_episodes": len(store.val_episodes), "variants": {}}
     lines = []
@@ -59,6 +71,18 @@ def probe(
         return linear_probe(train_x, train_y, val_x, val_y, p.evaluate.probe_ridge,
                             names=spec.object_state_names).as_dict()
 
+    def first_frame_probe_of(encoder: ObjectEncoder, with_dct: bool, image) -> dict:
+        key = (image.size, image.depth_clip)
+        if key not in frames:
+            seeds = list(range(p.evaluate.first_seed, p.evaluate.first_seed + first_frames))
+            frames[key] = case_frames(spec, distribution, seeds, image.size, image.depth_clip)
+        rgbd, goal, objects = frames[key]
+        return first_frame_probe(encode_frames(encoder, rgbd, goal, with_dct), objects, p.evaluate.probe_ridge,
+                                 names=spec.object_state_names).as_dict()
+
+    if first_frames:
+        results["first_frames"] = {"distribution": distribution, "cases": first_frames, "folds": 5,
+                                   "first_seed": p.evaluate.first_seed, "variants": {}}
     for name, agent, payload in variants:
         trained, with_dct = agent.feature_encoder()
         res = {"method": payload["method"], "trained": probe_of(trained, with_dct)}
@@ -75,6 +99,17 @@ def probe(
                 untrained_probes[key] = probe_of(untrained, with_dct)
             res["untrained"] = untrained_probes[key]
         results["variants"][name] = res
+        if first_frames:
+            torch.manual_seed(int(payload["seed"]))
+            initial = (build_encoder(EncoderSettings(**payload["settings"]["encoder"]), store)
+                       if "multi_task" not in payload else None)
+            first = {"trained": first_frame_probe_of(trained, with_dct, agent.image)}
+            if initial is not None:
+                first["untrained"] = first_frame_probe_of(initial, with_dct, agent.image)
+            results["first_frames"]["variants"][name] = first
+            lines.append(f"{name} first frames of {first_frames} {distribution} cases "
+                         f"{_fmt(first['trained']['mean_r2'])} (untrained "
+                         f"{_fmt(first.get('untrained', {}).get('mean_r2'))})")
         with make_tracker(task, f"probe-{name}", enabled=track, stage="probe", method=name) as tracker:
             tracker.log_params({"probe_ridge": p.evaluate.probe_ridge, "task": task, "method": name})
             tracker.log_metrics({f"probe_r2_{k}": res[k]["mean_r2"] for k in ("trained", "untrained")

@@ -160,6 +160,10 @@ def test_train_multi_then_evaluate_each_task(tmp_path: Path) -> None:
         invoke(["probe", "--task", task, "--multi", "--models", str(tmp_path / "multi"),
                 "--dataset", str(tmp_path / "datasets" / f"{task}.zarr"), "--out", str(out), "--no-track",
                 "--set", "base.multi_task=[korol-multi]", "--set", "base.multi_tasks=[door,tool]",
-                "--set", "methods.korol-multi.tasks=[door,tool]"])
-        probe = json.loads(out.read_text())["variants"]
-        assert list(probe) == ["korol-multi"] and {"trained", "untrained"} <= probe["korol-multi"].keys()
+                "--set", "methods.korol-multi.tasks=[door,tool]", "--first-frames", "10", "--distribution", "reference"])
+        probe = json.loads(out.read_text())
+        assert list(probe["variants"]) == ["korol-multi"]
+        assert {"trained", "untrained"} <= probe["variants"]["korol-multi"].keys()
+        first = probe["first_frames"]  # the first frames of 10 reference cases, cross-validated
+        assert (first["distribution"], first["cases"]) == ("reference", 10)
+        assert set(first["variants"]["korol-multi"]["trained"]["r2"]) == set(get_task(task).object_state_names)

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 from korol.data.store import open_store
 from korol.errors import KorolError
 from korol.evaluation.evaluate import CaseResult, _plan_errors, summarise
-from korol.evaluation.probe import linear_probe
+from korol.evaluation.probe import first_frame_probe, linear_probe
 from korol.evaluation.report import BEGIN, END, collect, curve_points, markdown, replace_block
 from korol.tasks import get_task
 from korol.methods import Observation, fit_variant, load_agent
@@ -192,6 +192,21 @@ def test_linear_probe_known_answers() -> None:
     assert linear_probe(noise[:300], y[:300], noise[300:], y[300:]).mean_r2 < 0.05
     with pytest.raises(KorolError, match="non-finite"):
         linear_probe(np.full((4, 2), np.nan), y[:4], x[:4, :2], y[:4])
+
+
+def test_first_frame_probe_is_cross_validated_over_the_cases() -> None:
+    """A feature linear in the state scores ~1 on every case although no probe saw its own case;
+    noise scores below 0.05; a probe fitted and scored on the same cases would not show that."""
+    rng = np.random.default_rng(1)
+    y = rng.normal(size=(200, 3))
+    y[:, 2] = 0.25  # the relocation ball of the reference cases: fixed, no score
+    x = y @ rng.normal(size=(3, 8)) + 0.01 * rng.normal(size=(200, 8))
+    res = first_frame_probe(x, y, ridge=1e-6, names=["a", "b", "c"])
+    assert res.r2[0] > 0.999 and res.r2[1] > 0.999 and res.r2[2] is None
+    noise = rng.normal(size=(200, 40))  # 40 dims for 160 cases: fitting alone would find ~0.2
+    assert first_frame_probe(noise, y).mean_r2 < 0.05
+    with pytest.raises(KorolError, match="at least 10 cases for 5 folds"):
+        first_frame_probe(x[:9], y[:9])
 
 
 # --- the report ------------------------------------------------------------------------------

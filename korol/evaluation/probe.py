@@ -11,6 +11,12 @@ R^2 = 1: the dimension is a linear function of the feature; <= 0: the feature sa
 constant would not. Dimensions that do not vary over the held-out frames (e.g. a fixed target)
 get no score. The same probe on the *untrained* encoder (the training run's own initialisation)
 says what training added.
+
+``first_frame_probe`` asks what a plan is made from: the feature of the *first* frame of unseen
+evaluation cases (the same case seeds and distribution evaluate runs), against the object state
+that defines each case (the door's position, the relocation target). Its R^2 is cross-validated
+over the cases (fold k holds the cases i with i % folds == k; every case is predicted by a probe
+that did not see it), so it needs no training demos and is not limited by how few they are.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ from korol.data.store import Store
 from korol.errors import KorolError
 from korol.models.encoder import ObjectEncoder
 
-__all__ = ["ProbeResult", "encode_episodes", "linear_probe"]
+__all__ = ["ProbeResult", "case_frames", "encode_episodes", "encode_frames", "first_frame_probe", "linear_probe"]
 
 
 @dataclass
@@ -56,6 +62,11 @@ def linear_probe(train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray,
         raise KorolError("the linear probe needs at least 2 training and 2 held-out frames")
     if not (np.all(np.isfinite(train_x)) and np.all(np.isfinite(test_x))):
         raise KorolError("the object features hold non-finite values: the encoder diverged")
+    return _score(test_y, _fit_predict(train_x, train_y, test_x, ridge), names)
+
+
+def _fit_predict(train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray, ridge: float) -> np.ndarray:
+    """The ridge probe's predictions of ``test_x`` (standardised by the training rows, a bias)."""
     mean, std = train_x.mean(0), train_x.std(0)
     std = np.where(std > 1e-12, std, 1.0)
 
@@ -66,7 +77,11 @@ def linear_probe(train_x: np.ndarray, train_y: np.ndarray, test_x: np.ndarray,
     reg = ridge * np.eye(X.shape[1])
     reg[-1, -1] = 0.0  # the bias is not shrunk
     W = np.linalg.solve(X.T @ X / len(X) + reg, X.T @ train_y / len(X))
-    pred = design(test_x) @ W
+    return design(test_x) @ W
+
+
+def _score(test_y: np.ndarray, pred: np.ndarray, names: Sequence[str] | None) -> ProbeResult:
+    """R^2 of each dimension of ``pred`` against ``test_y`` (None where ``test_y`` is constant)."""
     sst = ((test_y - test_y.mean(0)) ** 2).sum(0)
     sse = ((test_y - pred) ** 2).sum(0)
     scale = np.maximum(np.abs(test_y).max(0), 1.0)
@@ -97,3 +112,54 @@ def encode_episodes(encoder: ObjectEncoder, store: Store, episodes: Sequence[int
             features.append(encoder(image, g).double().numpy())
         objects.append(store.episode(int(e), "object_state"))
     return np.concatenate(features), np.concatenate(objects).astype(np.float64)
+
+
+def first_frame_probe(x: np.ndarray, y: np.ndarray, ridge: float = 1e-3, folds: int = 5,
+                      names: Sequence[str] | None = None) -> ProbeResult:
+    """Cross-validated R^2 of the ridge probe from the first-frame features ``x`` (N, m) of N
+    cases to their object states ``y`` (N, d): fold k is the cases i with i % folds == k, each
+    predicted by the probe fitted on the other folds."""
+    x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    if folds < 2 or len(x) < 2 * folds:
+        raise KorolError(f"the first-frame probe needs at least {2 * max(folds, 2)} cases for {folds} folds, "
+                         f"got {len(x)}; evaluate more cases (--cases)")
+    if not np.all(np.isfinite(x)):
+        raise KorolError("the object features hold non-finite values: the encoder diverged")
+    fold = np.arange(len(x)) % folds
+    pred = np.empty_like(y)
+    for k in range(folds):
+        pred[fold == k] = _fit_predict(x[fold != k], y[fold != k], x[fold == k], ridge)
+    return _score(y, pred, names)
+
+
+def case_frames(spec, distribution: str, seeds: Sequence[int], image_size: int,
+                depth_clip: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return the first frame (N, 4, H, W) uint8, goal (N, g) and object state (N, d) of each
+    case seed of ``distribution``, as evaluate resets and renders them."""
+    from korol.data.store import rgbd_from_render
+
+    env = spec.make_env(image_size=image_size, distribution=distribution)
+    frames, goals, objects = [], [], []
+    for seed in seeds:
+        env.reset(int(seed))
+        rgb, depth = env.render()
+        frames.append(rgbd_from_render(rgb, depth, depth_clip))
+        goals.append(np.asarray(env.goal(), np.float32).reshape(-1))
+        objects.append(np.asarray(env.object_state(), np.float64))
+    return np.stack(frames), np.stack(goals), np.stack(objects)
+
+
+@torch.no_grad()
+def encode_frames(encoder: ObjectEncoder, rgbd: np.ndarray, goal: np.ndarray, with_dct: bool,
+                  batch: int = 64) -> np.ndarray:
+    """Return the features (N, m) of live frames ``rgbd`` (N, 4, H, W) uint8 with goals (N, g)."""
+    encoder.eval()
+    wanted = int(encoder.config.get("goal_dim", goal.shape[1]))
+    if wanted > goal.shape[1]:  # a multi-task encoder: zeros where this task has no goal
+        goal = np.pad(goal, ((0, 0), (0, wanted - goal.shape[1])))
+    out = []
+    for start in range(0, len(rgbd), batch):
+        sl = slice(start, start + batch)
+        g = torch.from_numpy(np.asarray(goal[sl], np.float32)) if goal.shape[1] else None
+        out.append(encoder(torch.from_numpy(model_input(rgbd[sl], with_dct=with_dct)), g).double().numpy())
+    return np.concatenate(out)
