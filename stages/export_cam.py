@@ -25,7 +25,7 @@ def export_cam(
     track: TrackOpt = True,
 ) -> None:
     """Overlay CAMs of the object features on a validation episode's frames, per variant."""
-    from korol.atomic import atomic_dir
+    from korol.atomic import atomic_dir, check_writable
     from korol.data.store import open_store
     from korol.tracking import make_tracker
     from korol.training.korol import resolve_device
@@ -36,6 +36,7 @@ def export_cam(
     p = read_params(params, set_)
     cfg = p.export_cam
     out = out or Path("plots/cam") / task
+    check_writable(folders=(out,))  # a folder that cannot be made or written: one line before the models load
     variants = encoder_variants(p, task, models or Path("models") / task, method)
     store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
     validation_episode(store, cfg.episode)  # a bad export_cam.episode: its one-line error before any work

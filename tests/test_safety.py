@@ -558,6 +558,8 @@ def test_a_read_only_filesystem_is_one_line_before_any_work(tmp_path: Path, blob
                  ["build-dataset", "--task", "door", "--demos", str(demos), "--out", str(ro / "s.zarr")],
                  ["generate-demos", "--task", "door", "--out", str(ro / "demos")],
                  ["train-controller", "--task", "door", "--dataset", str(blob.path), "--out", str(ro / "c.pt")],
+                 ["export-cam", "--task", "door", "--models", str(tmp_path / "models"), "--dataset", str(blob.path),
+                  "--demos", str(demos), "--out", str(ro / "cam")],
                  ["report", "--metrics", str(REPO / "metrics"), "--out", str(ro / "reports"),
                   "--chart", str(ro / "success.png"), "--curves", str(tmp_path / "none"),
                   "--loss-chart", str(ro / "loss.png")]):
