@@ -127,9 +127,20 @@ methods:
       pool: keypoints
       keypoints: 16
       keypoint_depth: true
-  # korol-keypoints with random-shift augmentation in training (each frame padded by 4 px and
-  # cropped back at a random offset) and two coordinate channels beside RGB-D (CoordConv). Not in
-  # base.methods (docs/training.md has what it measured).
+  # korol-keypoints with two coordinate channels beside RGB-D (CoordConv); not in base.methods
+  korol-keypoints-coords:
+    <<: *korol_keypoints
+    encoder:
+      <<: *encoder
+      stages: 2
+      norm: group
+      pool: keypoints
+      keypoints: 16
+      keypoint_depth: true
+      coords: true
+  # korol-keypoints-coords with random-shift augmentation in training (each frame padded by 4 px
+  # and cropped back at a random offset). Not in base.methods (docs/training.md has what each
+  # step of keypoints -> coords -> shift measured).
   korol-keypoints-shift:
     <<: *korol_keypoints
     encoder:

@@ -20,7 +20,8 @@ from korol.models.encoder import ObjectEncoder
 from korol.methods import fit_variant, make_run
 from korol.training.korol import train_korol
 from korol.viz.cam import (
-    centroid, combine_cams, export_episode_cam, head_jacobian, linearised_cam, render_episode, upsample,
+    centroid, combine_cams, draw_keypoints, episode_keypoints, export_episode_cam, head_jacobian, linearised_cam,
+    render_episode, upsample,
 )
 from stages.cli import app
 from stages.common import EXIT_BAD_INPUT
@@ -233,3 +234,22 @@ def test_a_keypoint_encoders_cam_is_its_attention_weighted_by_the_head() -> None
     weight = J.reshape(2, 3, 5, 3).abs().sum(-1)
     torch.testing.assert_close(cams.sum(dim=(-2, -1)), weight.sum(-1))
     torch.testing.assert_close(cams, torch.einsum("bjk,bkhw->bjhw", weight, attention))
+
+
+def test_keypoints_are_drawn_where_the_encoder_puts_them() -> None:
+    """episode_keypoints gives the soft-argmax positions and the head's weight of each keypoint;
+    draw_keypoints marks each at its pixel: a keypoint at (-1, -1) + half a cell lands top left."""
+    torch.manual_seed(0)
+    enc = ObjectEncoder(4, 3, 64, 0, "resnet18", stages=2, pool="keypoints", keypoints=5).eval()
+    images = np.random.default_rng(0).random((3, 4, 64, 64)).astype(np.float32)
+    points, weights = episode_keypoints(enc, images)
+    with torch.no_grad():
+        x = torch.from_numpy(images)
+        expected = enc.pool(enc.feature_map(x), x).reshape(3, 5, 2).double().numpy()
+    np.testing.assert_allclose(points, expected, rtol=1e-6)
+    assert weights.shape == (3, 5) and np.all(weights > 0)
+    assert episode_keypoints(ObjectEncoder(4, 3, 64, 0, "resnet18").eval(), images) is None
+    canvas = np.zeros((256, 256, 3), np.uint8)
+    drawn = draw_keypoints(canvas, np.array([[-1 + 1 / 8, -1 + 1 / 8], [0.5, 0.0]]), np.array([1.0, 0.0]))
+    assert drawn[16, 16].tolist() == [255, 255, 255] and drawn[128, 192].tolist() == [255, 255, 255]
+    assert drawn[128, 128].tolist() == [0, 0, 0] and not canvas.any()  # elsewhere untouched, a copy

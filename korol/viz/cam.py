@@ -25,7 +25,10 @@ and ``S_k`` the k-th keypoint's softmax map,
     CAM_j(y, x) = sum_k |J_jk| S_k(y, x),
 
 each keypoint's attention weighted by how much feature j moves with it (a position has no sign
-to clip, so the magnitude counts); its spatial sum is ``sum_k |J_jk|``.
+to clip, so the magnitude counts); its spatial sum is ``sum_k |J_jk|``. The strip of such an
+encoder also marks each keypoint where it is, on the overlay row: a white disc with a black rim,
+its radius growing with the keypoint's weight ``sum_j |J_jk|`` (its share of the frame's total),
+and ``cam.json`` records every strip frame's keypoints (``keypoints``: x, y in pixels and weight).
 """
 
 from __future__ import annotations
@@ -46,8 +49,8 @@ from korol.models.encoder import ObjectEncoder
 from korol.viz.parts import PARTS, cam_part_shares
 
 __all__ = [
-    "centroid", "combine_cams", "episode_cams", "export_episode_cam", "head_jacobian",
-    "linearised_cam", "overlay", "render_episode", "strip_image", "upsample", "validation_episode",
+    "centroid", "combine_cams", "draw_keypoints", "episode_cams", "episode_keypoints", "export_episode_cam",
+    "head_jacobian", "linearised_cam", "overlay", "render_episode", "strip_image", "upsample", "validation_episode",
 ]
 
 
@@ -119,6 +122,43 @@ def episode_cams(encoder: ObjectEncoder, images: np.ndarray, goal: np.ndarray | 
         cams.append(combine_cams(per_feature).double().cpu().numpy())
         features.append(feature.double().cpu().numpy())
     return np.concatenate(cams), np.concatenate(features)
+
+
+@torch.no_grad()
+def episode_keypoints(encoder: ObjectEncoder, images: np.ndarray, goal: np.ndarray | None = None,
+                      batch: int = 64) -> tuple[np.ndarray, np.ndarray] | None:
+    """Return a keypoint encoder's keypoints (T, K, 2), x and y on [-1, 1] (the image's edges),
+    and each one's weight (T, K) ``sum_j |d feature_j / d keypoint_k|``; None for another encoder."""
+    if encoder.keypoints is None:
+        return None
+    encoder.eval()
+    device = next(encoder.parameters()).device
+    points, weights = [], []
+    for start in range(0, len(images), batch):
+        x = torch.from_numpy(images[start:start + batch]).to(device)
+        g = torch.from_numpy(goal[start:start + batch]).to(device) if goal is not None else None
+        pooled = encoder.pool(encoder.feature_map(x), x)  # (B, K * 2 or 3)
+        J, _ = head_jacobian(encoder, pooled, g)  # (B, m, K * 2 or 3)
+        k = encoder.keypoints.proj.out_channels
+        points.append(pooled.reshape(len(x), k, -1)[..., :2].double().cpu().numpy())
+        weights.append(J.reshape(len(x), J.shape[1], k, -1).abs().sum(dim=(1, 3)).double().cpu().numpy())
+    return np.concatenate(points), np.concatenate(weights)
+
+
+def draw_keypoints(image: np.ndarray, points: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Return ``image`` (S, S, 3) uint8 with keypoints (K, 2) on [-1, 1] drawn as white discs with
+    a black rim, radius S/128 to S/40 by each one's share of ``weights`` (K,)."""
+    import cv2
+
+    out = np.ascontiguousarray(image.copy())
+    size = image.shape[0]
+    share = weights / weights.sum() if weights.sum() > 0 else np.full(len(weights), 1.0 / len(weights))
+    for (x, y), w in sorted(zip(points, share), key=lambda item: item[1]):  # the heaviest on top
+        centre = (int(round((x + 1) / 2 * size - 0.5)), int(round((y + 1) / 2 * size - 0.5)))
+        radius = int(round(size / 128 + (size / 40 - size / 128) * min(1.0, w * len(share) / 4)))
+        cv2.circle(out, centre, radius + 1, (0, 0, 0), -1, lineType=cv2.LINE_AA)
+        cv2.circle(out, centre, radius, (255, 255, 255), -1, lineType=cv2.LINE_AA)
+    return out
 
 
 def centroid(heat: np.ndarray) -> list[float] | None:
@@ -233,10 +273,21 @@ def _export(store: Store, encoder: ObjectEncoder, with_dct: bool, val_index: int
         raise KorolError(f"export_cam.frames={n_frames} exceeds the {len(rgbd)} frames of episode {episode}")
     dct = store.episode(episode, "dct") if with_dct else None
     goal = store.episode(episode, "goal") if encoder.harmonic is not None else None
-    cams, _ = episode_cams(encoder, model_input(rgbd, dct, with_dct=with_dct), goal)
+    images = model_input(rgbd, dct, with_dct=with_dct)
+    cams, _ = episode_cams(encoder, images, goal)
     strip_frames = np.linspace(0, len(rgbd) - 1, n_frames).round().astype(int)
     rgb = np.moveaxis(rgbd[:, :3], 1, -1)  # (T, H, W, 3)
     strip, gif_frames, stats = render_episode(rgb, cams, strip_frames, display_scale)
+    tracks = episode_keypoints(encoder, images, goal)
+    if tracks is not None:  # mark the keypoints on the strip's overlay row and on every GIF frame
+        points, weights = tracks
+        size = gif_frames[0].shape[0]
+        gif_frames = [draw_keypoints(f, points[t], weights[t]) for t, f in enumerate(gif_frames)]
+        strip[size:] = np.concatenate([gif_frames[t] for t in strip_frames], axis=1)
+        pixel = rgbd.shape[-1] / 2
+        stats["keypoints"] = [{"frame": int(t), "x_px": ((points[t, :, 0] + 1) * pixel - 0.5).round(2).tolist(),
+                               "y_px": ((points[t, :, 1] + 1) * pixel - 0.5).round(2).tolist(),
+                               "weight": weights[t].round(6).tolist()} for t in strip_frames]
     summary = {
         "task": store.task, "episode": episode, "validation_index": val_index,
         "seed": int(store.episode_seeds[episode]), "episode_frames": len(rgbd),
