@@ -69,7 +69,10 @@ methods:
   # stores and 200 cases (docs/training.md, 2026-12-19): door 56 / 76% against 35 / 44%,
   # relocation 45.5 against 25, reorientation 53 against 37, tool 100 both (seed 1: door 51.5 /
   # 63 against 31.5 / 53, relocation 40 against 23.5, reorientation 49.5 against 48).
-  korol: &korol
+  # korol-average is that recipe with ResNet-18's global average pool before the head: KOROL's
+  # encoder until the keypoint encoder of `korol` below measured better (docs/training.md,
+  # "Encoders that keep where things are"); the profiles' rows measured before then are its rows.
+  korol-average: &korol_average
     method: korol
     encoder: &encoder      # shared by the image methods (korol/methods/__init__.py EncoderSettings)
       feature_size: 8
@@ -107,19 +110,13 @@ methods:
                            # the curves only with select: last (1: door 0.5 s an epoch of 3.3, same weights)
     select: last           # last: the last epoch; best: the epoch with the lowest val_plan_rms
                            # (best chooses among the validated epochs: set validate_every 1 with it)
-  # the paper's ablation "no refit of K" (M = infinity): KOROL's settings, K fitted once before
-  # training. Not in base.methods (a run costs what korol's does): korol-stage train --task door
-  # --method korol-no-refit, or add it there.
-  korol-no-refit:
-    <<: *korol
-    refit_every: 0
-  # Image encoders that keep where things are (korol/models/encoder.py): ResNet-18 stopped after
-  # layer2 (an 8x8 map at 64 px), GroupNorm, and a spatial soft-argmax of 16 keypoints in place of
-  # the average pool, each with its expected depth (a 3-D point); KOROL's settings otherwise.
-  # Not in base.methods: korol-stage train --task door --method korol-keypoints (docs/training.md
-  # has what it measured).
+  # Image encoders that keep where things are (korol/models/encoder.py), one step at a time on
+  # korol-average's recipe: ResNet-18 stopped after layer2 (an 8x8 map at 64 px), GroupNorm, and a
+  # spatial soft-argmax of 16 keypoints in place of the average pool, each with its expected depth
+  # (a 3-D point); then two coordinate channels beside RGB-D (CoordConv); then random-shift
+  # augmentation (korol). Not in base.methods; docs/training.md has what each step measured.
   korol-keypoints: &korol_keypoints
-    <<: *korol
+    <<: *korol_average
     encoder:
       <<: *encoder
       stages: 2
@@ -127,7 +124,6 @@ methods:
       pool: keypoints
       keypoints: 16
       keypoint_depth: true
-  # korol-keypoints with two coordinate channels beside RGB-D (CoordConv); not in base.methods
   korol-keypoints-coords:
     <<: *korol_keypoints
     encoder:
@@ -138,10 +134,11 @@ methods:
       keypoints: 16
       keypoint_depth: true
       coords: true
-  # korol-keypoints-coords with random-shift augmentation in training (each frame padded by 4 px
-  # and cropped back at a random offset). Not in base.methods (docs/training.md has what each
-  # step of keypoints -> coords -> shift measured).
-  korol-keypoints-shift:
+  # The default KOROL: korol-keypoints-coords trained with random-shift augmentation (each frame
+  # padded by 4 px and cropped back at a random offset; evaluation sees the frame as it is);
+  # docs/training.md, "Encoders that keep where things are", has what it measured against
+  # korol-average and KODex.
+  korol: &korol
     <<: *korol_keypoints
     encoder:
       <<: *encoder
@@ -152,12 +149,18 @@ methods:
       keypoint_depth: true
       coords: true
       shift: 4
+  # the paper's ablation "no refit of K" (M = infinity): KOROL's settings, K fitted once before
+  # training. Not in base.methods (a run costs what korol's does): korol-stage train --task door
+  # --method korol-no-refit, or add it there.
+  korol-no-refit:
+    <<: *korol
+    refit_every: 0
   # The paper's multi-tasking K_multi (korol/methods/korol_multi.py): one encoder and one K on
   # the four ADROIT tasks' stores together, robot states padded to their 30 joints; trained by
   # korol-stage train-multi, evaluated per task with the task's controller. KOROL's settings at
   # four times the iterations, so that each task's demos get the windows a single-task run gets.
   korol-multi: &korol_multi
-    <<: *korol
+    <<: *korol_average     # the average-pool encoder its rows were measured with
     method: korol-multi
     tasks: *multi_tasks
     iterations_per_epoch: 80   # epochs 30 instead of 40 (2026-12-17): 4.9 min of training, not 7.3, but door
@@ -188,7 +191,7 @@ methods:
   # last epoch kept.
   # Not in base.methods of the default profile (profiles/paper-10.yaml runs it).
   korol-reference: &korol_reference
-    <<: *korol
+    <<: *korol_average
     encoder:
       <<: *encoder
       channels: rgbd       # tool, relocation, pen; door: rgbd+dct (per_task)

@@ -1,7 +1,7 @@
 description: >-
   The paper's real-robot table (20 cases a task on a Kinova arm), its 50-demo column, in our
   simulated robosuite tasks: 50 training demos (63 generated, 13 held out), KOROL at the
-  default's CPU recipe (64x64), NDP and Diffusion Policy with ground truth at their CPU scales,
+  CPU recipe with the average-pool encoder (methods.korol-average, 64x64), NDP and Diffusion Policy with ground truth at their CPU scales,
   and the trivial references on the same 50 unseen cases of each case distribution (the default
   profile's Kinova rows train on 40). The paper's NDP and Diffusion Policy rows stand beside our
   ground-truth variants. dp-gt trains 200 epochs in batches of 256 (50 demos): 3,000 steps on
@@ -13,7 +13,7 @@ seeds: [0]
 params:
   base:
     tasks: [toy-relocation, pickup, insertion]
-    methods: [korol, ndp-gt, dp-gt, mean-plan, nearest-demo]
+    methods: [korol-average, ndp-gt, dp-gt, mean-plan, nearest-demo]
     closed_loop: []
     multi_task: []
     multi_tasks: []

@@ -1,13 +1,14 @@
 description: >-
   Table 1's 10-demo column on a CPU: the four ADROIT tasks, KOROL on the reference code's schedule
-  (methods.korol-reference) at 64x64, the default's CPU recipe (methods.korol) beside it, KODex,
+  (methods.korol-reference) at 64x64, the default's CPU recipe (methods.korol, the keypoint encoder) and that recipe with
+  the average-pool encoder (methods.korol-average) beside it, KODex,
   BC, NDP and Diffusion Policy with ground truth and on images (at their CPU scales) and the
   trivial references on the same 200 unseen cases of each case distribution, 5 training seeds.
 seeds: [0, 1, 2, 3, 4]
 params:
   base:
     tasks: [door, tool, relocation, reorientation]
-    methods: [kodex, korol-reference, korol, bc-gt, bc-image, ndp-gt, ndp-image, dp-gt, dp-image, mean-plan,
+    methods: [kodex, korol-reference, korol, korol-average, bc-gt, bc-image, ndp-gt, ndp-image, dp-gt, dp-image, mean-plan,
               nearest-demo]
     closed_loop: []
     multi_task: []

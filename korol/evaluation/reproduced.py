@@ -77,7 +77,10 @@ def _default(row: str, variant: str, note: str = "make repro") -> Part:
 PARTS: tuple[Part, ...] = (
     _ten("KOROL", "korol-reference", "profile paper-10: the reference schedule at 64 px", paper_row="korol"),
     _ten("KOROL, the default's CPU recipe", "korol",
-         "profile paper-10: methods.korol at 64 px (its schedule and departures, docs/training.md)"),
+         "profile paper-10: methods.korol at 64 px, the keypoint encoder (its schedule, departures and "
+         "encoder, docs/training.md)", paper_row="korol"),
+    _ten("KOROL, the CPU recipe with the average-pool encoder", "korol-average",
+         "profile paper-10: methods.korol-average at 64 px, ResNet-18's global average pool", paper_row="korol"),
     Part("Table 1, 10 demos: KOROL at 128 px (door)", ("door",), _paper("korol", 10, ("door",)),
          ("paper-10-128", "korol-reference"), "profile paper-10-128: the reference schedule at 128 px, one seed "
          "(paper-10's seed 0 at 64 px: 35.0)"),
@@ -103,24 +106,26 @@ PARTS: tuple[Part, ...] = (
          ("paper-200", "kodex"), "profile paper-200"),
     Part("Table 1, 200 demos: every row, every task", ADROIT, _paper("korol", 200), None,
          "not run here (profile paper: 256 px, 200 demos, a GPU machine)"),
-    _default("KOROL", "korol", "make repro; 64 px, the CPU schedule; the paper has no 50-demo column"),
+    _default("KOROL", "korol", "make repro; 64 px, the CPU schedule; the paper has no 50-demo column; "
+             "reports/results.csv holds the average-pool encoder's run (korol-average's settings): the next make "
+             "repro trains the keypoint encoder"),
     _default("KODex", "kodex"),
     _default("BC w GT", "bc-gt"),
     _default("BC image", "bc-image"),
-    _kinova(20, "KOROL", "korol", "kinova-20", "profile kinova-20: simulated tasks of ours, 50 cases, 64 px, "
-            "the default's CPU recipe"),
+    _kinova(20, "KOROL", "korol-average", "kinova-20", "profile kinova-20: simulated tasks of ours, 50 cases, 64 px, "
+            "the CPU recipe with the average-pool encoder (korol-average)"),
     _kinova(20, "NDP w GT", "ndp-gt", "kinova-20", "profile kinova-20; the paper's NDP row beside our "
             "ground-truth NDP"),
     _kinova(20, "Diffusion Policy w GT", "dp-gt", "kinova-20", "profile kinova-20; the paper's Diffusion Policy "
             "row beside our ground-truth one (its CPU scale, 1,200-1,400 steps)"),
-    _kinova(50, "KOROL", "korol", "kinova-50", "profile kinova-50: 50 training demos (63 generated), 50 cases, "
-            "64 px, the default's CPU recipe"),
+    _kinova(50, "KOROL", "korol-average", "kinova-50", "profile kinova-50: 50 training demos (63 generated), 50 cases, "
+            "64 px, the CPU recipe with the average-pool encoder (korol-average)"),
     _kinova(50, "NDP w GT", "ndp-gt", "kinova-50", "profile kinova-50"),
     _kinova(50, "Diffusion Policy w GT", "dp-gt", "kinova-50", "profile kinova-50; its CPU scale, 3,000-3,400 steps, "
             "102-109 min a task (profiles/kinova-50.yaml)"),
     Part("Kinova, default profile: KOROL (40 training demos; paper: 50 demos, real robot)", KINOVA,
          _paper("korol", 50, KINOVA), ("results", "korol"),
-         "make repro: 50 generated, 10 held out, 50 cases"),
+         "make repro: 50 generated, 10 held out, 50 cases; the average-pool encoder's run"),
     Part("Multi-task K_multi, ResNet-18 (paper: 800 demos)", ADROIT, PAPER_MULTI["resnet18"],
          ("results", "korol-multi"), "make repro: 4 x 50 demos, 64 px"),
     Part("Multi-task K_multi, ResNet-34 (ResNet-50: 100 / 100 / 81.3 / 85.9)", ADROIT, PAPER_MULTI["resnet34"],
