@@ -64,8 +64,9 @@ def _ten(row: str, variant: str, note: str, paper_row: str | None = None) -> Par
 
 def _kinova(demos: int, row: str, variant: str, profile: str | None, note: str) -> Part:
     """A row of the paper's real-robot table (successes of 20 cases) at ``demos`` (20 or 50)."""
-    return Part(f"Kinova, {demos} demos: {row} (paper: real robot, 20 cases)", KINOVA, _paper(variant, demos, KINOVA),
-                (profile, variant) if profile else None, note)
+    paper_row = "korol" if variant.startswith("korol") else variant  # korol-average: the paper's KOROL row
+    return Part(f"Kinova, {demos} demos: {row} (paper: real robot, 20 cases)", KINOVA,
+                _paper(paper_row, demos, KINOVA), (profile, variant) if profile else None, note)
 
 
 def _default(row: str, variant: str, note: str = "make repro") -> Part:
