@@ -127,7 +127,8 @@ def test_render_uses_one_scale_per_strip() -> None:
 
 @pytest.fixture(scope="module")
 def tiny_korol(tmp_path_factory):
-    """A blob store of 64 px frames (2 x 2 last stage) and a KOROL model trained one epoch on it."""
+    """A blob store of 64 px frames and a KOROL model (the default's keypoint encoder, an 8x8 map)
+    trained one epoch on it."""
     root = tmp_path_factory.mktemp("cam")
     store = open_store(make_blob_store(root, episodes=8, steps=8, size=64))
     params = load_params(REPO / "params.yaml", [
@@ -167,7 +168,11 @@ def test_export_cam_end_to_end(tiny_korol, repo: Path, tmp_path: Path) -> None:
         assert gif.size == (256, 256)
         assert sum(frame.info["duration"] for frame in ImageSequence.Iterator(gif)) == 9 * 50
     summary = json.loads((out / "cam.json").read_text())
-    assert summary["strip_frames"] == [0, 4, 8] and summary["cam_size"] == [2, 2]
+    assert summary["strip_frames"] == [0, 4, 8] and summary["cam_size"] == [8, 8]  # korol: the keypoints' 8x8 map
+    keypoints = summary["keypoints"]  # each strip frame's 16 keypoints, in pixels, with their weights
+    assert [k["frame"] for k in keypoints] == [0, 4, 8]
+    assert all(len(k["x_px"]) == len(k["y_px"]) == len(k["weight"]) == 16 for k in keypoints)
+    assert all(-0.5 <= v <= 63.5 for k in keypoints for v in k["x_px"] + k["y_px"])
     assert summary["episode"] == int(store.val_episodes[1])
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cam"]  # no temporary folder left
 
