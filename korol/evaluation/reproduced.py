@@ -64,9 +64,8 @@ def _ten(row: str, variant: str, note: str, paper_row: str | None = None) -> Par
 
 def _kinova(demos: int, row: str, variant: str, profile: str | None, note: str) -> Part:
     """A row of the paper's real-robot table (successes of 20 cases) at ``demos`` (20 or 50)."""
-    paper_row = "korol" if variant.startswith("korol") else variant  # korol-average: the paper's KOROL row
-    return Part(f"Kinova, {demos} demos: {row} (paper: real robot, 20 cases)", KINOVA,
-                _paper(paper_row, demos, KINOVA), (profile, variant) if profile else None, note)
+    return Part(f"Kinova, {demos} demos: {row} (paper: real robot, 20 cases)", KINOVA, _paper(variant, demos, KINOVA),
+                (profile, variant) if profile else None, note)
 
 
 def _default(row: str, variant: str, note: str = "make repro") -> Part:
@@ -79,9 +78,9 @@ PARTS: tuple[Part, ...] = (
     _ten("KOROL", "korol-reference", "profile paper-10: the reference schedule at 64 px", paper_row="korol"),
     _ten("KOROL, the default's CPU recipe", "korol",
          "profile paper-10: methods.korol at 64 px, the keypoint encoder (its schedule, departures and "
-         "encoder, docs/training.md)", paper_row="korol"),
+         "encoder, docs/training.md)"),
     _ten("KOROL, the CPU recipe with the average-pool encoder", "korol-average",
-         "profile paper-10: methods.korol-average at 64 px, ResNet-18's global average pool", paper_row="korol"),
+         "profile paper-10: methods.korol-average at 64 px, ResNet-18's global average pool"),
     Part("Table 1, 10 demos: KOROL at 128 px (door)", ("door",), _paper("korol", 10, ("door",)),
          ("paper-10-128", "korol-reference"), "profile paper-10-128: the reference schedule at 128 px, one seed "
          "(paper-10's seed 0 at 64 px: 35.0)"),

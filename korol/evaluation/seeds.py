@@ -40,7 +40,7 @@ PAPER_TABLE_1: dict[str, dict[str, tuple[float, float]]] = {
     "dp-image": {"door": (93.2, 99.9), "tool": (97.8, 99.7), "relocation": (86.4, 100), "reorientation": (31.5, 33.0)},
     "korol": {"door": (98.6, 99.9), "tool": (94.3, 100), "relocation": (99.8, 100), "reorientation": (55.6, 86.4)},
 }
-PAPER_TABLE_1["korol-reference"] = PAPER_TABLE_1["korol"]
+PAPER_TABLE_1["korol-reference"] = PAPER_TABLE_1["korol-average"] = PAPER_TABLE_1["korol"]
 # The paper's real-robot table (successes of 20 cases on a Kinova arm, one run), (20 demos, 50
 # demos), in %, by the variants that run each row in our simulated tasks: its NDP and Diffusion
 # Policy rows stand beside both observations of ours (the paper trains them as in its simulation).
@@ -51,7 +51,7 @@ _KINOVA_COUNTS = {
 }
 PAPER_KINOVA: dict[str, dict[str, tuple[float, float]]] = {
     variant: {t: (5.0 * a, 5.0 * b) for t, (a, b) in _KINOVA_COUNTS[row].items()}
-    for variant, row in (("korol", "korol"), ("ndp-gt", "ndp"), ("ndp-image", "ndp"), ("dp-gt", "dp"),
+    for variant, row in (("korol", "korol"), ("korol-average", "korol"), ("ndp-gt", "ndp"), ("ndp-image", "ndp"), ("dp-gt", "dp"),
                          ("dp-image", "dp"))}
 # each table with the demo counts of its columns, in their order
 _PAPER_COLUMNS = ((PAPER_TABLE_1, (10, 200)), (PAPER_KINOVA, (20, 50)))
