@@ -135,9 +135,9 @@ PARTS: tuple[Part, ...] = (
          "profile m-ablation: the reference schedule at 10 demos, 64 px, one seed; every M within one "
          "95% interval of mean-plan (docs/training.md)", points=M_POINTS),
     Part("CAM figure (features on the object)", ADROIT, None, None,
-         "export-cam draws it and measures it (cam.json: the CAM's share of each scene part); door at 10 demos: "
-         "no encoder tried lights the handle, the 8x8 map of korol-reference-cam at 128 px prefers the hand "
-         "(lift 1.8; docs/training.md)"),
+         "export-cam draws it and measures it (cam.json: the CAM's share of each scene part); door at 10 demos, "
+         "64 px: korol's keypoint encoder puts its CAM on the handle (lift 2.6, the hand 1.4; the average "
+         "pool: 0.4 and 0.7), first the handle's hub, then the hand, then the door's edge (docs/training.md)"),
 )
 
 
