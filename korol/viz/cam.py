@@ -105,6 +105,15 @@ def upsample(maps: np.ndarray | torch.Tensor, size: int) -> np.ndarray:
     return F.interpolate(t, size=(size, size), mode="bilinear", align_corners=False)[:, 0].numpy()
 
 
+def _batches(encoder: ObjectEncoder, images: np.ndarray, goal: np.ndarray | None, batch: int):
+    """Yield ``(images, goal)`` batches as tensors on the encoder's device (eval mode)."""
+    encoder.eval()
+    device = next(encoder.parameters()).device
+    for start in range(0, len(images), batch):
+        x = torch.from_numpy(images[start:start + batch]).to(device)
+        yield x, torch.from_numpy(goal[start:start + batch]).to(device) if goal is not None else None
+
+
 @torch.no_grad()
 def episode_cams(encoder: ObjectEncoder, images: np.ndarray, goal: np.ndarray | None = None,
                  batch: int = 64) -> tuple[np.ndarray, np.ndarray]:
@@ -112,12 +121,8 @@ def episode_cams(encoder: ObjectEncoder, images: np.ndarray, goal: np.ndarray | 
 
     ``images`` (T, C_in, H, W) float32 from ``model_input``; ``goal`` (T, g), or None without one.
     """
-    encoder.eval()
-    device = next(encoder.parameters()).device
     cams, features = [], []
-    for start in range(0, len(images), batch):
-        x = torch.from_numpy(images[start:start + batch]).to(device)
-        g = torch.from_numpy(goal[start:start + batch]).to(device) if goal is not None else None
+    for x, g in _batches(encoder, images, goal, batch):
         per_feature, feature = linearised_cam(encoder, x, g)
         cams.append(combine_cams(per_feature).double().cpu().numpy())
         features.append(feature.double().cpu().numpy())
@@ -131,12 +136,8 @@ def episode_keypoints(encoder: ObjectEncoder, images: np.ndarray, goal: np.ndarr
     and each one's weight (T, K) ``sum_j |d feature_j / d keypoint_k|``; None for another encoder."""
     if encoder.keypoints is None:
         return None
-    encoder.eval()
-    device = next(encoder.parameters()).device
     points, weights = [], []
-    for start in range(0, len(images), batch):
-        x = torch.from_numpy(images[start:start + batch]).to(device)
-        g = torch.from_numpy(goal[start:start + batch]).to(device) if goal is not None else None
+    for x, g in _batches(encoder, images, goal, batch):
         pooled = encoder.pool(encoder.feature_map(x), x)  # (B, K * 2 or 3)
         J, _ = head_jacobian(encoder, pooled, g)  # (B, m, K * 2 or 3)
         k = encoder.keypoints.proj.out_channels
