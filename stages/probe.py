@@ -65,11 +65,18 @@ def probe(
     # &encoder) share the untrained probe, computed once
     untrained_probes: dict[str, dict] = {}
 
-    def probe_of(encoder: ObjectEncoder, with_dct: bool) -> dict:
-        train_x, train_y = encode_episodes(encoder, store, store.train_episodes, with_dct)
-        val_x, val_y = encode_episodes(encoder, store, store.val_episodes, with_dct)
+    def probe_of(encoder: ObjectEncoder, with_dct: bool, layer: str = "feature") -> dict:
+        train_x, train_y = encode_episodes(encoder, store, store.train_episodes, with_dct, layer=layer)
+        val_x, val_y = encode_episodes(encoder, store, store.val_episodes, with_dct, layer=layer)
         return linear_probe(train_x, train_y, val_x, val_y, p.evaluate.probe_ridge,
                             names=spec.object_state_names).as_dict()
+
+    def untrained_probe(encoder: ObjectEncoder, with_dct: bool) -> dict:
+        """The initial encoder's feature probe [and keypoint probe]."""
+        out = {"feature": probe_of(encoder, with_dct)}
+        if encoder.keypoints is not None:
+            out["keypoints"] = probe_of(encoder, with_dct, "keypoints")
+        return out
 
     def first_frame_probe_of(encoder: ObjectEncoder, with_dct: bool, image) -> dict:
         key = (image.size, image.depth_clip)
@@ -90,14 +97,18 @@ def probe(
             torch.manual_seed(int(payload["seed"]))  # the training run's own initial encoder
             untrained = ObjectEncoder(**payload["encoder_config"])
             untrained.set_normalisation(trained.input_mean.clone(), trained.input_std.clone())
-            res["untrained"] = probe_of(untrained, with_dct)
+            initial = untrained_probe(untrained, with_dct)
         else:
             key = json.dumps([payload["settings"]["encoder"], int(payload["seed"])], sort_keys=True)
             if key not in untrained_probes:
                 torch.manual_seed(int(payload["seed"]))  # the training run's own initial encoder
                 untrained = build_encoder(EncoderSettings(**payload["settings"]["encoder"]), store)
-                untrained_probes[key] = probe_of(untrained, with_dct)
-            res["untrained"] = untrained_probes[key]
+                untrained_probes[key] = untrained_probe(untrained, with_dct)
+            initial = untrained_probes[key]
+        res["untrained"] = initial["feature"]
+        if trained.keypoints is not None:  # where the keypoints found the object, before the head
+            res["keypoints"] = {"trained": probe_of(trained, with_dct, "keypoints"),
+                                "untrained": initial["keypoints"]}
         results["variants"][name] = res
         if first_frames:
             torch.manual_seed(int(payload["seed"]))
@@ -114,7 +125,9 @@ def probe(
             tracker.log_params({"probe_ridge": p.evaluate.probe_ridge, "task": task, "method": name})
             tracker.log_metrics({f"probe_r2_{k}": res[k]["mean_r2"] for k in ("trained", "untrained")
                                  if res[k]["mean_r2"] is not None})
-        lines.append(f"{name} trained {_fmt(res['trained']['mean_r2'])}, untrained {_fmt(res['untrained']['mean_r2'])}")
+        lines.append(f"{name} trained {_fmt(res['trained']['mean_r2'])}, untrained {_fmt(res['untrained']['mean_r2'])}"
+                     + (f" (keypoints {_fmt(res['keypoints']['trained']['mean_r2'])}, untrained "
+                        f"{_fmt(res['keypoints']['untrained']['mean_r2'])})" if "keypoints" in res else ""))
     write_json(out, results, kind="probe")
     typer.echo(f"{task}: linear probe R^2 of the object state on {results['val_episodes']} held-out "
                f"episodes: {'; '.join(lines) or 'no variant with an image encoder'} -> {out}")

@@ -89,6 +89,8 @@ def test_dvc_repro_runs_every_stage_then_does_nothing(repo: Path, tmp_path: Path
         probe = json.loads((work / "metrics" / task / "probe.json").read_text())["variants"]
         assert sorted(probe) == ["bc-image", "korol"]  # the variants with an image encoder
         assert all({"trained", "untrained"} <= v.keys() for v in probe.values())
+        assert set(probe["korol"]["keypoints"]) == {"trained", "untrained"}  # the keypoint encoder's layer
+        assert "keypoints" not in probe["bc-image"]  # average pooling has none
         for variant in probe:
             assert (work / "plots/cam" / task / variant / "strip.png").stat().st_size > 1000
     table = (work / "reports/results.md").read_text()

@@ -209,6 +209,32 @@ def test_first_frame_probe_is_cross_validated_over_the_cases() -> None:
         first_frame_probe(x[:9], y[:9])
 
 
+def test_the_keypoint_probe_reads_the_keypoint_layer(tmp_path: Path) -> None:
+    """``layer="keypoints"`` gives each frame's soft-argmax keypoints (x, y, depth per keypoint),
+    the head's input, not the feature, frame for frame; an average-pool encoder has no keypoint
+    layer and says so."""
+    import torch
+
+    from korol.evaluation.probe import encode_episodes
+    from korol.models.encoder import ObjectEncoder
+
+    store = open_store(make_blob_store(tmp_path, episodes=24, steps=4))
+    torch.manual_seed(0)
+    enc = ObjectEncoder(4, 8, 32, 0, "resnet18", stages=2, pool="keypoints", keypoints=6,
+                        keypoint_depth=True, norm="group")
+    points, objects = encode_episodes(enc, store, store.train_episodes, with_dct=False, layer="keypoints")
+    features, _ = encode_episodes(enc, store, store.train_episodes, with_dct=False)
+    assert points.shape == (5 * len(store.train_episodes), 18) and features.shape[1] == 8
+    from korol.data.dct import model_input
+
+    image = torch.from_numpy(model_input(store.episode(int(store.train_episodes[0]), "rgbd")[:1], with_dct=False))
+    with torch.no_grad():
+        assert np.allclose(points[0], enc.pool(enc.feature_map(image), image)[0].numpy(), atol=1e-5)
+    assert np.array_equal(objects[0], store.episode(int(store.train_episodes[0]), "object_state")[0])
+    with pytest.raises(KorolError, match="pool: keypoints"):
+        encode_episodes(ObjectEncoder(4, 8, 32, 0, "resnet18"), store, store.train_episodes, False, layer="keypoints")
+
+
 # --- the report ------------------------------------------------------------------------------
 
 

@@ -12,6 +12,12 @@ constant would not. Dimensions that do not vary over the held-out frames (e.g. a
 get no score. The same probe on the *untrained* encoder (the training run's own initialisation)
 says what training added.
 
+An encoder that ends in spatial soft-argmax keypoints (``pool: keypoints``) is probed twice: its
+object feature (what the Koopman lift reads) and its keypoint layer (``layer="keypoints"``, the
+head's input: each keypoint's x, y and depth). The two differ by the head, a learned map from the
+keypoints to the few feature dimensions the rollout loss asks for: the keypoint probe says where
+the encoder found the object, the feature probe what of it the lift is given.
+
 ``first_frame_probe`` asks what a plan is made from: the feature of the *first* frame of unseen
 evaluation cases (the same case seeds and distribution evaluate runs), against the object state
 that defines each case (the door's position, the relocation target). Its R^2 is cross-validated
@@ -93,8 +99,15 @@ def _score(test_y: np.ndarray, pred: np.ndarray, names: Sequence[str] | None) ->
 
 @torch.no_grad()
 def encode_episodes(encoder: ObjectEncoder, store: Store, episodes: Sequence[int],
-                    with_dct: bool, batch: int = 64) -> tuple[np.ndarray, np.ndarray]:
-    """Return the features (T, m) of every frame of ``episodes`` and their object states (T, d)."""
+                    with_dct: bool, batch: int = 64, layer: str = "feature") -> tuple[np.ndarray, np.ndarray]:
+    """Return the features (T, m) of every frame of ``episodes`` and their object states (T, d).
+
+    ``layer="keypoints"``: the keypoint layer (T, K * 2 or 3) of a ``pool: keypoints`` encoder
+    instead of its feature."""
+    if layer not in ("feature", "keypoints"):
+        raise KorolError(f"probe layer {layer!r}: expected feature or keypoints")
+    if layer == "keypoints" and encoder.keypoints is None:
+        raise KorolError("the keypoint probe needs an encoder with pool: keypoints")
     encoder.eval()
     features, objects = [], []
     for e in episodes:
@@ -108,6 +121,9 @@ def encode_episodes(encoder: ObjectEncoder, store: Store, episodes: Sequence[int
             sl = slice(start, start + batch)
             image = torch.from_numpy(model_input(rgbd[sl], dct[sl] if dct is not None else None,
                                                  with_dct=with_dct))
+            if layer == "keypoints":
+                features.append(encoder.pool(encoder.feature_map(image), image).double().numpy())
+                continue
             g = torch.from_numpy(np.asarray(goal[sl], np.float32)) if goal.shape[1] else None
             features.append(encoder(image, g).double().numpy())
         objects.append(store.episode(int(e), "object_state"))
