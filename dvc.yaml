@@ -157,7 +157,7 @@ stages:
       --curves plots/train --loss-chart plots/report/loss.png
     deps:
       - stages/report.py
-      - korol/evaluation/report.py
+      - korol/reporting
       - metrics
       - plots/train
     params:

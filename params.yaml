@@ -184,7 +184,7 @@ methods:
       <<: *encoder
       backbone: resnet50
   # KOROL as the reference code trains it (hychen-naza/KOROL Korol/<Task>_optimal_feature_training.py;
-  # korol/training/schedule.py): an epoch is one window per demo (25 steps of 8 at 200 demos),
+  # korol/methods/korol/schedule.py): an epoch is one window per demo (25 steps of 8 at 200 demos),
   # lr 1e-4 x0.9 every 10 epochs with Adam re-created every epoch, K fitted before training and
   # refitted after epochs 51, 101, ... by A pinv(G) (scipy.linalg.pinv's cutoff, as the reference:
   # NumPy's, used until 2026-12-17, made tool's K unstable at 10 demos), the L1 loss summed, the

@@ -36,7 +36,7 @@ from korol.methods import resolve_variant
 from korol.methods.diffusion import make_unet, unet_dims, window_targets
 from korol.profiles import load_profile
 from korol.tasks import get_task
-from korol.training.korol import new_encoder
+from korol.models.build import new_encoder
 
 
 def _training_demos(params) -> int:

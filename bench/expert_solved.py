@@ -5,7 +5,7 @@ The paper's case ranges include cases our DAPG expert fails (door, paper range: 
 splits every evaluated case by the expert's own outcome (``per_case[].expert_success`` of
 ``metrics/<task>/<variant>.json``) and prints, per variant and task, the mean over the given runs of
 the success rate on each part, counting only metrics files the run's dvc.lock vouches for
-(``korol.evaluation.seeds.current_outputs``, as ``korol-stage report --run`` does).
+(``korol.reporting.repo.current_outputs``, as ``korol-stage report --run`` does).
 
 Run: ``.venv/bin/python bench/expert_solved.py /work/wt0/metrics /work/wt1/metrics ...`` (paper-10
 seeds run as ``dvc repro`` in worktrees; 17 s for five, on the 2-core AMD EPYC beside two trainings:
@@ -19,7 +19,7 @@ import statistics
 import sys
 from pathlib import Path
 
-from korol.evaluation.seeds import current_outputs
+from korol.reporting.repo import current_outputs
 
 TASKS = ("door", "tool", "relocation", "reorientation")
 VARIANTS = ("korol-reference", "korol", "kodex", "ndp-gt", "dp-gt", "mean-plan", "nearest-demo")

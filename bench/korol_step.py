@@ -19,7 +19,7 @@ from korol.config import load_params
 from korol.methods import resolve_variant
 from korol.data.store import open_store
 from korol.koopman import plan
-from korol.training.korol import KorolTrainer
+from korol.methods.korol.train import KorolTrainer
 
 
 def _rate(fn, steps: int) -> float:

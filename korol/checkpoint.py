@@ -10,7 +10,7 @@ A checkpoint is still a ``torch.save`` of plain data (state dicts, tensors, numb
 
 ``provenance(store)`` gives what every method checkpoint records of its training data (the
 store's content fingerprint and the demo seeds, which evaluation must not reuse). What a resumed
-training must share is in ``korol.training.korol`` (its code is the method's, ``korol.methods._code``).
+training must share is in ``korol.methods.korol.train`` (its code is the method's, ``korol.methods._code``).
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@ user's package) it imports, transitively, at module level or inside a function (
 what happens to be imported), each hashed.
 
 ``method_code`` is what a variant's ``method_code`` file gives DVC (``korol.methods._code``) and
-what a resumed training must share (``korol.training.korol``). It lives apart from
+what a resumed training must share (``korol.methods.korol.train``). It lives apart from
 ``korol.methods._code``, which imports the task registry, so that the closure of every method
 that records its own code (through ``korol.methods.make_run``) stays free of it.
 """

@@ -28,7 +28,7 @@ def export_cam(
     from korol.atomic import atomic_dir, check_writable
     from korol.data.store import open_store
     from korol.tracking import make_tracker
-    from korol.training.korol import resolve_device
+    from korol.models.build import resolve_device
     from korol.errors import KorolError
     from korol.viz.cam import export_episode_cam, is_cam_folder, validation_episode
     from korol.viz.parts import store_episode_labels

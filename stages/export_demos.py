@@ -23,7 +23,7 @@ def export_demos(
     """Export the task's demonstrations with their initial states, so other libraries can train
     on them and replay them (a store's initial states are recovered through reset(seed) under
     generate_demos.distribution)."""
-    from korol.data.interchange import export_demos as run
+    from korol.experts.interchange import export_demos as run
 
     cfg = read_params(params, set_).generate_demos
     src = src or Path("data/datasets") / f"{task}.zarr"

@@ -22,7 +22,7 @@ def import_demos(
 ) -> None:
     """Replay each episode from its initial state through the task, rendering with the task's
     camera (generate_demos.image_size); report the drift from the recorded observations."""
-    from korol.data.interchange import import_demos as run
+    from korol.experts.interchange import import_demos as run
     from korol.tasks import get_task
 
     cfg = read_params(params, set_).generate_demos

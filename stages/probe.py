@@ -42,7 +42,7 @@ def probe(
     from korol.models.encoder import ObjectEncoder
     from korol.tasks import get_task
     from korol.tracking import make_tracker
-    from korol.training.korol import build_encoder
+    from korol.models.build import build_encoder
 
     p = read_params(params, set_)
     spec = get_task(task)

@@ -32,7 +32,7 @@ def report(
     """Tabulate every task x method x case distribution of params.yaml from the metrics files
     (with --profile: the mean and spread over the profile's seeds, beside the paper's Table 1)."""
     from korol.errors import KorolError
-    from korol.evaluation.report import (bar_chart, collect, loss_curves, markdown,
+    from korol.reporting.report import (bar_chart, collect, loss_curves, markdown,
                                          multi_task_markdown, write_csv)
     from korol.tasks import get_task
 
@@ -73,7 +73,7 @@ def report(
 def _rewrite_blocks(path: Path, results: str, reports: Path) -> None:
     """Rewrite the results and the what-is-reproduced blocks that ``path`` holds (one at least)."""
     from korol.errors import KorolError
-    from korol.evaluation import report, reproduced
+    from korol.reporting import report, reproduced
 
     text = path.read_text()
     blocks = [(report.BEGIN, report.END, lambda: results),
@@ -91,10 +91,10 @@ def _folder_runs(specs, prof, p) -> tuple[dict[int, Path], dict[int, dict[str, l
                                           dict[int, dict[str, list[str]]]]:
     """``{seed: metrics folder}`` of ``--run SEED=FOLDER``, ``{seed: {task: variants}}``: the
     variants (of those the run's own params.yaml names) whose metrics files the run's dvc.lock
-    says this run made (``seeds.current_outputs``), not ones left from an earlier checkout, and
+    says this run made (``repo.current_outputs``), not ones left from an earlier checkout, and
     ``{seed: {task: variants}}`` of all the ones its params name."""
     from korol.errors import KorolError
-    from korol.evaluation import seeds
+    from korol.reporting import repo, seeds
 
     if prof.sweep_key:
         raise KorolError(f"--run: profile {prof.name} sweeps {prof.sweep_key}; give its runs as DVC experiments")
@@ -113,7 +113,7 @@ def _folder_runs(specs, prof, p) -> tuple[dict[int, Path], dict[int, dict[str, l
             raise KorolError(f"--run {spec}: {folder.parent / 'params.yaml'} has base.seed {base.get('seed')}, "
                              f"not {seed}; name the run's own seed")
         evaluated, closed = seeds.ran(folder, p.base.tasks, p.base.methods, p.base.closed_loop)
-        current = {c.resolve() for c in seeds.current_outputs(folder.parent)}  # by its dvc.lock
+        current = {c.resolve() for c in repo.current_outputs(folder.parent)}  # by its dvc.lock
         runs[seed] = folder
         done = {t: [m for m in methods if all((folder / t / f"{m}{suffix}.json").resolve() in current
                                               for suffix in ("", *(("_closed_loop",) if m in closed else ())))]
@@ -144,7 +144,7 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
     from korol import atomic
     from korol.config import load_params
     from korol.errors import KorolError
-    from korol.evaluation import seeds
+    from korol.reporting import repo, seeds
     from korol.profiles import load_profile
 
     prof = load_profile(path, params, extra=extra)  # --set as the experiments got it (base.tasks=[door])
@@ -156,7 +156,7 @@ def _profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] 
     with tempfile.TemporaryDirectory() as tmp:
         for point, _ in prof.points():
             names = {seed: name for p_, seed, name, _ in prof.runs() if p_ == point}
-            runs = seeds.experiment_metrics(Path("."), names, Path(tmp), missing_ok=True)
+            runs = repo.experiment_metrics(Path("."), names, Path(tmp), missing_ok=True)
             for seed, folder in runs.items():  # by its own params: a run of fewer tasks or variants
                 ran[names[seed]] = seeds.ran(folder, p.base.tasks, p.base.methods)[0]  # closed loop: of methods
             found |= {names[s] for s in runs}

@@ -33,7 +33,7 @@ def train(
     from korol.atomic import check_writable, output_lock, write_json
     from korol.data.store import open_store
     from korol.errors import KorolError
-    from korol.training.korol import snapshot_path
+    from korol.methods.korol.train import snapshot_path
     from korol.methods import make_run, resolve_variant
     from korol.tasks import get_task, list_tasks
     from korol.tracking import make_tracker

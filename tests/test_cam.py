@@ -18,7 +18,7 @@ from korol.config import load_params
 from korol.data.store import open_store
 from korol.models.encoder import ObjectEncoder
 from korol.methods import fit_variant, make_run
-from korol.training.korol import train_korol
+from korol.methods.korol.train import train_korol
 from korol.viz.cam import (
     centroid, combine_cams, draw_keypoints, episode_keypoints, export_episode_cam, head_jacobian, linearised_cam,
     render_episode, upsample,

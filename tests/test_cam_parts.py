@@ -18,7 +18,7 @@ from korol.errors import KorolError
 from korol.experts.generate import record_rollout
 from korol.methods import make_run
 from korol.tasks import get_task
-from korol.training.korol import train_korol
+from korol.methods.korol.train import train_korol
 from korol.viz.parts import PARTS, REST, cam_part_shares, geom_parts, part_shares, replay_labels
 from stages.cli import app
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -14,7 +13,7 @@ import pytest
 from scipy import fft
 
 from korol.data.dct import dct2, idct2, normalise_rgbd
-from korol.data.episodes import DEPTH_SCALE, Episode, read_episode, write_episode
+from korol.data.episodes import Episode, read_episode, write_episode
 from korol.data.sampler import WindowDataset, window_index
 from korol.data.split import split_episodes
 from korol.data.store import build_store, open_store

@@ -91,7 +91,7 @@ def test_a_variants_stages_depend_on_its_own_code_and_settings_only(repo: Path) 
     assert variant_code(edited, "bc-image") == variant_code(base, "bc-image")
     korol, bc, kodex = (set(variant_code(base, v)["code"]) for v in ("korol", "bc-gt", "kodex"))
     assert "korol.methods.bc" in bc and "korol.methods.bc" not in korol | kodex
-    assert {"korol.training.korol", "korol.models.encoder", "korol.koopman"} <= korol
+    assert {"korol.methods.korol.train", "korol.models.encoder", "korol.koopman"} <= korol
     assert "korol.models.encoder" not in kodex and "korol.tasks" not in korol | bc | kodex
     assert "korol.tracking" not in korol | bc | kodex  # how runs are logged retrains nothing
     pipeline = _stages(repo)
@@ -117,7 +117,7 @@ def test_a_variants_evaluate_time_settings_re_evaluate_without_retraining(repo: 
     assert settings == {"variant": "korol", "closed_loop_replan_every": None, "controller_state": None,
                         "agent": None}
     # the evaluation harness's hashes: every task and expert module, the stage, the fan-out
-    for path in ("stages/evaluate.py", "korol/workers.py", "korol/evaluation/execute.py",
+    for path in ("stages/evaluate.py", "korol/workers.py", "korol/rollout/execute.py",
                  "korol/tasks/kinova/envs.py", "korol/tasks/adroit.py", "korol/experts/dapg.py"):
         assert len(code[path]) == 64, path
     assert code == evaluate_settings(base, "dp-gt")["code"]

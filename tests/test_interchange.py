@@ -14,7 +14,7 @@ import pytest
 from typer.testing import CliRunner
 
 from korol.data.episodes import read_episode
-from korol.data.interchange import export_demos, import_demos, read_dapg, write_dapg
+from korol.experts.interchange import export_demos, import_demos, read_dapg, write_dapg
 from korol.errors import KorolError
 from stages.cli import app
 from tests.conftest import DAPG_DIR, REPO

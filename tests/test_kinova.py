@@ -181,7 +181,7 @@ def test_expert_fails_on_another_layout(env):
 
 @pytest.mark.sim
 def test_execute_plan_refuses_bad_plans(env):
-    from korol.evaluation import execute_plan
+    from korol.rollout.execute import execute_plan
 
     with pytest.raises(KorolError, match="shape"):
         execute_plan(env, 0, np.zeros((5, 6)))
@@ -193,7 +193,7 @@ def test_execute_plan_refuses_bad_plans(env):
 
 @pytest.mark.sim
 def test_execute_plan_needs_a_controller_for_inverse_dynamics():
-    from korol.evaluation import execute_plan
+    from korol.rollout.execute import execute_plan
 
     spec = get_task("door")
     env = spec.make_env()
@@ -218,7 +218,7 @@ def test_execute_plan_needs_a_controller_for_inverse_dynamics():
 @pytest.mark.parametrize("name", KINOVA_TASKS)
 def test_replaying_expert_states_succeeds(name):
     """The expert's achieved robot states, executed as a plan, succeed on >= 9 of 10 cases."""
-    from korol.evaluation import execute_plan
+    from korol.rollout.execute import execute_plan
 
     env = get_task(name).make_env()
     try:

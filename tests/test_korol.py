@@ -13,7 +13,7 @@ from korol.config import load_params
 from korol.data.store import open_store
 from korol.models.encoder import HarmonicEmbedding, ObjectEncoder
 from korol.methods import Observation, load_agent, make_run, resolve_variant
-from korol.training.korol import train_korol
+from korol.methods.korol.train import train_korol
 from tests.synthetic import blob_image, make_blob_store
 
 
@@ -78,7 +78,7 @@ def test_resume_after_a_kill_ends_with_the_same_weights(blob_store, tmp_path: Pa
 @pytest.mark.parametrize(("every_s", "written"), [(0.0, [1, 2, 3]), (1e9, [3])])
 def test_latest_is_written_every_interval_and_after_the_last_epoch(blob_store, tmp_path: Path, monkeypatch,
                                                                     every_s: float, written: list[int]) -> None:
-    import korol.training.korol as training
+    import korol.methods.korol.train as training
 
     epochs: list[int] = []
     save = training.save_checkpoint
@@ -123,7 +123,7 @@ def test_planner_reads_a_live_frame_like_a_stored_one(blob_store, tmp_path: Path
 @pytest.mark.parametrize("fraction", [0.0, 0.5])
 def test_first_frame_fraction_sets_how_many_windows_start_at_t0(blob_store, tmp_path: Path,
                                                                 fraction: float) -> None:
-    from korol.training.korol import KorolTrainer
+    from korol.methods.korol.train import KorolTrainer
 
     cfg = resolve_variant(_params(tmp_path, f"methods.korol.first_frame_fraction={fraction}"), "korol").settings
     trainer = KorolTrainer(blob_store, cfg, seed=0)
@@ -141,7 +141,7 @@ def test_first_frame_fraction_sets_how_many_windows_start_at_t0(blob_store, tmp_
 
 @pytest.mark.parametrize("select", ["best", "last"])
 def test_the_saved_model_is_the_selected_epochs(blob_store, tmp_path: Path, select: str) -> None:
-    from korol.training.korol import KorolTrainer
+    from korol.methods.korol.train import KorolTrainer
 
     params = _params(tmp_path, "methods.korol.epochs=3", "methods.korol.refit_every=1", f"methods.korol.select={select}",
                      "methods.korol.validate_every=1")
@@ -159,7 +159,7 @@ def test_the_saved_model_is_the_selected_epochs(blob_store, tmp_path: Path, sele
 
 
 def test_the_best_snapshot_is_a_copy_kept_until_beaten(blob_store, tmp_path: Path) -> None:
-    from korol.training.korol import KorolTrainer
+    from korol.methods.korol.train import KorolTrainer
 
     trainer = KorolTrainer(blob_store, resolve_variant(_params(tmp_path, "methods.korol.select=best"), "korol").settings, seed=0)
     trainer.refit_operator()
@@ -180,7 +180,7 @@ def test_the_best_snapshot_is_a_copy_kept_until_beaten(blob_store, tmp_path: Pat
 
 
 def test_loss_weights_equalise_the_state_dimensions() -> None:
-    from korol.training.korol import loss_weights
+    from korol.methods.korol.train import loss_weights
 
     std = np.array([0.1, 1.0, 1e-4])  # metres, radians, ~constant
     np.testing.assert_array_equal(loss_weights(std, "none"), np.ones(3))
@@ -193,7 +193,7 @@ def test_loss_weights_equalise_the_state_dimensions() -> None:
 @pytest.mark.parametrize("kind", ["none", "std"])
 def test_the_rollout_loss_is_the_weighted_l1(blob_store, tmp_path: Path, kind: str) -> None:
     from korol.koopman import lift, rollout, unlift
-    from korol.training.korol import KorolTrainer
+    from korol.methods.korol.train import KorolTrainer
 
     trainer = KorolTrainer(blob_store, resolve_variant(_params(tmp_path, f"methods.korol.loss_weights={kind}"), "korol").settings, seed=0)
     trainer.refit_operator()
@@ -207,7 +207,7 @@ def test_the_rollout_loss_is_the_weighted_l1(blob_store, tmp_path: Path, kind: s
     err = np.abs(unlift(z, trainer.n)[:, 1:] - x[:, 1:]) * trainer.loss_weights.numpy()
     assert got == pytest.approx(err.sum(axis=(1, 2)).mean(), rel=1e-4)
     if kind == "std":  # the weights are the training frames' stds, as the store keeps them
-        from korol.training.korol import loss_weights
+        from korol.methods.korol.train import loss_weights
 
         robot = np.concatenate([blob_store.episode(e, "robot_state") for e in blob_store.train_episodes])
         np.testing.assert_allclose(trainer.loss_weights.numpy(), loss_weights(robot.std(axis=0), "std"), rtol=1e-4)
@@ -351,7 +351,7 @@ def test_epoch_snapshots_are_the_model_as_it_was_after_that_epoch(blob_store, tm
     an earlier one is the same model as a run that stopped there, and each loads as an agent."""
     from typer.testing import CliRunner
 
-    from korol.training.korol import snapshot_path
+    from korol.methods.korol.train import snapshot_path
     from stages.cli import app
 
     params = _params(tmp_path, "methods.korol.epochs=2", "methods.korol.refit_every=1")

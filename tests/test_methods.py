@@ -16,7 +16,7 @@ from typer.testing import CliRunner
 from korol.config import load_params
 from korol.data.store import build_store, open_store
 from korol.errors import KorolError
-from korol.evaluation.execute import run_episode
+from korol.rollout.execute import run_episode
 from korol.experts.generate import DemoConfig, generate_demos
 from korol.methods import Agent, Observation, fit_variant, load_agent
 from korol.tasks import get_task
@@ -130,7 +130,6 @@ def test_re_planning_an_exact_plan_reproduces_the_open_loop_run(task: str, dapg_
     whose re-plans continue its first plan, or a policy returning that plan 3 steps at a time,
     gives the open-loop run step for step (with inverse dynamics and with pose tracking)."""
     from korol.experts import make_expert
-    from korol.training.controller import make_policy_controller
 
     spec = get_task(task)
     env = spec.make_env(image_size=16, distribution="env")

@@ -79,7 +79,7 @@ def test_padding_never_enters_the_loss(tmp_path: Path) -> None:
     from korol.methods import resolve_variant
     from korol.config import load_params
     from korol.koopman import lifted_dim
-    from korol.training.korol import KorolTrainer
+    from korol.methods.korol.train import KorolTrainer
 
     door = open_store(_store(tmp_path, "door", 4, 10, seed=1), "door")
     reloc = open_store(_store(tmp_path, "relocation", 4, 10, seed=2), "relocation")

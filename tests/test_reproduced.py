@@ -7,7 +7,7 @@ from pathlib import Path
 
 from typer.testing import CliRunner
 
-from korol.evaluation import report, reproduced
+from korol.reporting import report, reproduced
 from stages.cli import app
 from tests.conftest import REPO
 

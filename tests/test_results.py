@@ -13,7 +13,7 @@ from korol.data.store import open_store
 from korol.errors import KorolError
 from korol.evaluation.evaluate import CaseResult, _plan_errors, summarise
 from korol.evaluation.probe import first_frame_probe, linear_probe
-from korol.evaluation.report import BEGIN, END, collect, curve_points, markdown, replace_block
+from korol.reporting.report import BEGIN, END, collect, curve_points, markdown, replace_block
 from korol.tasks import get_task
 from korol.methods import Observation, fit_variant, load_agent
 from korol.methods._replay import fit_length

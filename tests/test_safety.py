@@ -29,8 +29,7 @@ from korol.data.store import build_store, open_store
 from korol.errors import KorolError
 from korol.evaluation.evaluate import EvalConfig, evaluate
 from korol.experts.generate import DemoConfig, generate_demos
-from korol.tracking import NullTracker
-from korol.training.korol import train_korol
+from korol.methods.korol.train import train_korol
 from korol.methods import fit_variant, load_agent, make_run, read_model, resolve_variant
 from korol.methods._code import variant_code
 from stages.cli import app
@@ -657,7 +656,7 @@ def test_a_broken_tracking_store_is_one_line_before_any_work(tmp_path: Path, blo
 
     # spooling from a folder that cannot be written fails before the work, not after it
     line = _one_error(_tracked_stage(train, {"KOROL_TRACKING": "spool"}, cwd=ro))
-    assert f"cannot spool to mlruns/.spool" in line and "Read-only file system" in line, line
+    assert "cannot spool to mlruns/.spool" in line and "Read-only file system" in line, line
     assert not (tmp_path / "m.pt").exists() and not (tmp_path / "m.json").exists() and not any(ro.iterdir())
 
     # and a store that works takes the run

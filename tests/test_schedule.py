@@ -1,4 +1,4 @@
-"""The reference's KOROL schedule (korol.training.schedule): steps, learning rates and refits of
+"""The reference's KOROL schedule (korol.methods.korol.schedule): steps, learning rates and refits of
 every task preset against the formulas of ../shared/notes/baselines.md, its window draws, its
 loss against a loop written as the reference's script is, and the trainer following it."""
 
@@ -13,8 +13,8 @@ import torch
 from korol.config import load_params
 from korol.data.store import open_store
 from korol.methods import make_run, resolve_variant
-from korol.training.korol import KorolTrainer, train_korol
-from korol.training.schedule import Schedule
+from korol.methods.korol.train import KorolTrainer, train_korol
+from korol.methods.korol.schedule import Schedule
 from tests.synthetic import make_blob_store
 
 REPO = Path(__file__).resolve().parents[1]

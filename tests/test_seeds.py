@@ -1,4 +1,4 @@
-"""Results across seeds (korol.evaluation.seeds): the aggregation's arithmetic, the paper's
+"""Results across seeds (korol.reporting.seeds): the aggregation's arithmetic, the paper's
 column, and reading a profile's metrics out of real DVC experiments."""
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 
 from korol.errors import KorolError
-from korol.evaluation.seeds import (CSV_COLUMNS, SeedRow, aggregate, current_outputs, experiment_metrics, fill_in,
-                                   markdown, read_csv, write_csv)
+from korol.reporting.repo import current_outputs, experiment_metrics
+from korol.reporting.seeds import CSV_COLUMNS, SeedRow, aggregate, fill_in, markdown, read_csv, write_csv
 
 WRITER = """import json, sys, yaml
 from pathlib import Path

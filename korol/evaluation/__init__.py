@@ -1,5 +1,2 @@
-"""Evaluation: carrying out planned robot-state sequences in simulation, success statistics."""
-
-from korol.evaluation.execute import execute_plan
-
-__all__ = ["execute_plan"]
+"""Evaluation: cases run in simulation against the expert's runs (``evaluate``, ``expert_runs``),
+success statistics, and the linear probe of learned features (``probe``)."""

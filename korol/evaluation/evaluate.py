@@ -4,7 +4,7 @@ Each case is a seed (disjoint from the demo seeds that the model and the control
 ``check_case_seeds`` refuses any overlap) drawn from a case distribution (``env`` or
 ``paper``, ``korol.tasks.base``). The planner sees the freshly reset case (KODex: its measured
 robot and object states; KOROL: its first image), plans the task's horizon, and the plan is
-executed open loop (``korol.evaluation.execute``). Cases run in worker processes when asked;
+executed open loop (``korol.rollout.execute``). Cases run in worker processes when asked;
 results are ordered by seed, so they equal the serial run's.
 
 Next to success, each case records finer measures (issue "results that mean something"):
@@ -27,12 +27,12 @@ from typing import Any
 import numpy as np
 
 from korol.errors import KorolError
-from korol.evaluation.execute import PlanDiverged, RecordingEnv, run_episode
+from korol.rollout.execute import PlanDiverged, RecordingEnv, run_episode
 from korol.evaluation.expert_runs import ExpertRun, read_expert_runs, roll_out_expert
 from korol.methods import load_agent
 from korol.models.controller import load_controller
 from korol.tasks.registry import get_task
-from korol.training.controller import make_policy_controller
+from korol.rollout.controller import make_policy_controller
 from korol.workers import fan_out
 
 __all__ = ["CaseResult", "CaseRunner", "EvalConfig", "check_case_seeds", "evaluate", "summarise", "wilson_interval"]

@@ -1,4 +1,5 @@
-"""Experts that produce demonstrations: a registry from the task spec's ``expert`` name.
+"""Experts that produce demonstrations: a registry from the task spec's ``expert`` name; and demos in
+and out of other formats (``interchange``: DAPG pickles and Minari datasets).
 
 An expert is reset at the start of each episode and then asked for one action per step; it may
 read anything of the env (the simulator's observation, privileged object poses).

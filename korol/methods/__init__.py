@@ -7,7 +7,7 @@ method it runs and that method's typed settings (``Method.Settings``), so ``koro
 
 An agent declares what it observes (``Agent.needs``, a subset of ``OBSERVATIONS``; an image is
 rendered only when ``rgbd`` is in it, at ``Agent.image``'s size) and how many past observations
-it wants (``Agent.history``). The evaluation runner (``korol.evaluation.rollout``) builds exactly
+it wants (``Agent.history``). The runner (``korol.rollout.execute.run_episode``) builds exactly
 those from the env and hands the agent nothing else: an image method never sees the ground-truth
 object state. At each call ``act`` returns robot states ``(k + 1, n)``: row 0 the state the chunk
 starts from (as the agent sees it), rows 1..k its next targets.
@@ -41,105 +41,21 @@ import pkgutil
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar
 
-import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
-from pydantic_core import PydanticCustomError
+from pydantic import ValidationError
 
 from korol.config import ConfigError
 from korol.errors import KorolError
+from korol.models.settings import EncoderSettings
+from korol.rollout.agent import OBSERVATIONS, Agent, ImageInput, Observation
+from korol.settings import Settings
 
 __all__ = [
     "Agent", "EncoderSettings", "FitRun", "ImageInput", "Method", "OBSERVATIONS", "Observation",
     "Settings", "Variant", "fit_variant", "get_method", "list_methods", "load_agent", "make_run",
     "read_model", "register", "resolve_variant",
 ]
-
-# What an agent may ask the runner for: the measured robot state, the ground-truth object state
-# (KODex, BC w GT), the RGB-D frame of the task's camera (KOROL, image baselines), the task goal.
-OBSERVATIONS = ("robot_state", "object_state", "rgbd", "goal")
-
-
-@dataclass(frozen=True)
-class Observation:
-    """One step's observations; a field an agent did not ask for is None."""
-
-    robot_state: np.ndarray | None = None  # (n,) float64
-    object_state: np.ndarray | None = None  # (m,) float64
-    rgbd: np.ndarray | None = None  # (4, H, W) uint8, as the store holds frames
-    goal: np.ndarray | None = None  # (g,) float64, empty for tasks without a goal
-
-
-@dataclass(frozen=True)
-class ImageInput:
-    """How an image agent's frames are made: side in pixels and the depth clip (metres), both
-    those of the store it was trained on (so evaluate reads them from the checkpoint)."""
-
-    size: int
-    depth_clip: float
-
-
-class Agent:
-    """A loaded model acting in episodes; see the module docstring for the contract."""
-
-    needs: frozenset[str] = frozenset()
-    image: ImageInput | None = None
-    history: int = 1  # observations handed to ``act``, oldest first
-
-    def reset(self) -> None:
-        """Start a new episode (a policy clears its history and internal state)."""
-
-    def act(self, observations: Sequence[Observation], steps_left: int) -> np.ndarray:
-        """Return robot states ``(k + 1, n)``, 1 <= k <= steps_left: row 0 the current state
-        as the agent sees it, rows 1..k the targets of the next k steps."""
-        raise NotImplementedError
-
-    def configure(self, settings: Any) -> None:
-        """Apply the variant's evaluate-time settings (an instance of its method's
-        ``AgentSettings``); only called for methods that have them."""
-        raise NotImplementedError
-
-    def feature_encoder(self) -> tuple[Any, bool] | None:
-        """Return ``(encoder, with_dct)`` when the agent has a learned image encoder (an
-        ``ObjectEncoder``: probe and CAM export use it), else None."""
-        return None
-
-
-class Settings(BaseModel):
-    """Base of every method's typed settings: unknown keys, inf/NaN and booleans for numbers
-    refused, frozen."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-    @field_validator("*", mode="before")
-    @classmethod
-    def _no_bool_for_numbers(cls, value: Any, info: Any) -> Any:
-        # pydantic's lax mode reads ``epochs: true`` as 1
-        if isinstance(value, bool) and cls.model_fields[info.field_name].annotation is not bool:
-            raise PydanticCustomError("bool_not_allowed", "expected a number or a name, not a boolean")
-        return value
-
-
-class EncoderSettings(Settings):
-    """The image encoder shared by the image methods (``korol.models.encoder.ObjectEncoder``);
-    typed once here, written once in params.yaml (a YAML anchor) and reused by each variant."""
-
-    feature_size: int = Field(gt=0)
-    backbone: Literal["resnet18", "resnet34", "resnet50", "reference"]  # reference: the KOROL code's own
-    channels: str = Field(pattern="^(rgbd|rgbd\\+dct)$")  # rgbd+dct: the paper's 8 channels
-    stages: Literal[1, 2, 3, 4]  # 3: stop at the 256-channel stage (the reference's CAM network); 2: 8x8 at 64 px
-    head: Literal["mlp", "linear"]  # pooled -> 128 -> ReLU -> m | one linear layer (exact CAM)
-    norm: Literal["batch", "group"]  # BatchNorm (the reference) | GroupNorm, the same in train and eval
-    precision: Literal["float32", "bfloat16"]  # bfloat16: the trunk under bf16 autocast, channels-last
-    # what the head reads of the last map: its channel means (the reference) | a spatial soft-argmax,
-    # the expected (x, y) of each of ``keypoints`` softmax maps [and its depth] (robomimic's head)
-    pool: Literal["average", "keypoints"] = "average"
-    keypoints: int = Field(default=16, gt=0)
-    keypoint_depth: bool = False
-    coords: bool = False  # two coordinate channels (x, y on [-1, 1]) beside the input (CoordConv)
-    shift: int = Field(default=0, ge=0)  # random-shift augmentation in training: pad and crop back, pixels
-
 
 @dataclass
 class FitRun:

@@ -1,6 +1,6 @@
 """What the baselines that run on ground truth or on images (BC, NDP, Diffusion Policy) share:
 what they read from a store before fitting (the seeded RNGs, the robot states, and for an image
-variant the encoder, built like KOROL's by ``korol.training.korol.build_encoder``, with the
+variant the encoder, built like KOROL's by ``korol.models.build.build_encoder``, with the
 frames it encodes), the encoder's part of their checkpoints, and the agent's object input (the
 ground-truth object state, or the encoder's feature of the current frame)."""
 
@@ -50,7 +50,7 @@ class FitInputs:
 def fit_inputs(store: Store, run: FitRun, encoder_settings: Any) -> FitInputs:
     """Seed torch and numpy with the run's seed and read the store (the frames only for an image
     variant, ``encoder_settings`` not None)."""
-    from korol.training.korol import build_encoder, resolve_device
+    from korol.models.build import build_encoder, resolve_device
 
     device = resolve_device(run.device)
     torch.manual_seed(run.seed)

@@ -2,7 +2,7 @@
 trained on the demos of several tasks together (the paper's section "Multi-tasking Koopman
 Operator" and its multi-tasking table: 800 demos of the four ADROIT tasks).
 
-Training is Algorithm 1 (``korol.training.korol``) on a ``korol.data.multi.MultiStore``: robot
+Training is Algorithm 1 (``korol.methods.korol.train``) on a ``korol.data.multi.MultiStore``: robot
 states aligned by joint name and zero-padded to the union of the tasks' joints (30 for ADROIT),
 goals zero-padded to the largest goal (3), the padding left out of the loss. Execution is per
 task, through that task's own controller (as the paper's appendix does): the agent pads the
@@ -64,7 +64,7 @@ class KorolMultiMethod(Method):
 
     def fit(self, store: Any, run: FitRun) -> dict[str, float]:
         from korol.data.multi import require_multi
-        from korol.training.korol import train_korol
+        from korol.methods.korol.train import train_korol
 
         store = require_multi(store, run.variant)
         return train_korol(store, run, method=self.name, extra={"multi_task": store.describe()})

@@ -60,7 +60,7 @@ class TaskSpec:
     # robot-state dimensions that pose tracking commands but does not servo to the target (the
     # Kinova gripper: a target below 0.9 closes it, and its measured opening stops at the width of
     # a held object). On re-planning, the runner carries them on from the last target
-    # (``korol.evaluation.execute.run_episode``).
+    # (``korol.rollout.execute.run_episode``).
     commanded_dims: tuple[int, ...] = ()
 
     def drawn(self, distribution: str) -> str:

@@ -1,1 +1,2 @@
-"""Training: the inverse-dynamics controller, and the methods (KODex, KOROL) behind a registry."""
+"""Training: the inverse-dynamics controller (``controller``); each method trains its own model
+(``korol.methods``, KOROL's Algorithm 1 in ``korol.methods.korol.train``)."""

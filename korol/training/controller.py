@@ -111,7 +111,8 @@ def replay_success(
     """Return, per episode, whether executing its *recorded* robot states through the controller
     meets the task's rule (``predicted``: the controller sees the recorded current state;
     ``measured``: the simulator's)."""
-    from korol.evaluation.execute import execute_plan
+    from korol.rollout.controller import make_policy_controller
+    from korol.rollout.execute import execute_plan
 
     outcomes = []
     for e in episodes:
@@ -120,12 +121,3 @@ def replay_success(
         history = execute_plan(env, int(store.episode_seeds[int(e)]), plan, controller=controller)
         outcomes.append(bool(env.success(history)))
     return outcomes
-
-
-def make_policy_controller(env: TaskEnv, model: InverseDynamics, controller_state: str):
-    """Return ``(x_plan_t, x_plan_t+1) -> a_t`` using the planned or the measured current state."""
-    if controller_state == "predicted":
-        return model.act
-    if controller_state == "measured":
-        return lambda x_t, x_next: model.act(env.robot_state(), x_next)
-    raise ValueError(f"controller_state must be 'predicted' or 'measured', got {controller_state!r}")

@@ -39,14 +39,13 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from korol.atomic import atomic_dir
 from korol.data.dct import model_input
 from korol.data.store import Store
 from korol.errors import KorolError
 from korol.models.encoder import ObjectEncoder
-from korol.viz.parts import PARTS, cam_part_shares
+from korol.viz.parts import PARTS, cam_part_shares, upsample, validation_episode
 
 __all__ = [
     "centroid", "combine_cams", "draw_keypoints", "episode_cams", "episode_keypoints", "export_episode_cam",
@@ -97,12 +96,6 @@ def linearised_cam(encoder: ObjectEncoder, image: torch.Tensor,
 def combine_cams(cams: torch.Tensor) -> torch.Tensor:
     """Return ``sum_j relu(CAM_j)`` (B, h, w) of per-feature maps (B, m, h, w)."""
     return cams.clamp(min=0).sum(dim=1)
-
-
-def upsample(maps: np.ndarray | torch.Tensor, size: int) -> np.ndarray:
-    """Return maps (B, h, w) bilinearly resized to (B, size, size) as float64."""
-    t = torch.as_tensor(np.asarray(maps, np.float64))[:, None]
-    return F.interpolate(t, size=(size, size), mode="bilinear", align_corners=False)[:, 0].numpy()
 
 
 def _batches(encoder: ObjectEncoder, images: np.ndarray, goal: np.ndarray | None, batch: int):
@@ -220,15 +213,6 @@ def render_episode(rgb: np.ndarray, cams: np.ndarray, strip_frames: np.ndarray,
 
 
 CAM_FILES = ("strip.png", "episode.gif", "cam.json")
-
-
-def validation_episode(store: Store, val_index: int) -> int:
-    """Return the store index of validation episode ``val_index`` (``export_cam.episode``)."""
-    n_val = len(store.val_episodes)
-    if not 0 <= val_index < n_val:
-        raise KorolError(f"export_cam.episode={val_index} is out of range: {store.path} has {n_val} "
-                         f"validation episodes (0..{n_val - 1})")
-    return int(store.val_episodes[val_index])
 
 
 def is_cam_folder(folder: Path) -> bool:

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 
 from korol.data.episodes import Episode, episode_path, read_episode
+from korol.data.store import Store
 from korol.errors import KorolError
 
 __all__ = ["PARTS", "REST", "cam_part_shares", "geom_parts", "part_shares", "replay_labels", "store_episode_labels"]
@@ -121,14 +122,30 @@ def part_shares(heat: np.ndarray, labels: np.ndarray, names: Sequence[str]) -> d
     return out
 
 
+def upsample(maps: Any, size: int) -> np.ndarray:
+    """Return maps (B, h, w) (an array or tensor) bilinearly resized to (B, size, size) as float64."""
+    import torch
+    import torch.nn.functional as F
+
+    t = torch.as_tensor(np.asarray(maps, np.float64))[:, None]
+    return F.interpolate(t, size=(size, size), mode="bilinear", align_corners=False)[:, 0].numpy()
+
+
+def validation_episode(store: Store, val_index: int) -> int:
+    """Return the store index of validation episode ``val_index`` (``export_cam.episode``)."""
+    n_val = len(store.val_episodes)
+    if not 0 <= val_index < n_val:
+        raise KorolError(f"export_cam.episode={val_index} is out of range: {store.path} has {n_val} "
+                         f"validation episodes (0..{n_val - 1})")
+    return int(store.val_episodes[val_index])
+
+
 def cam_part_shares(cams: np.ndarray, labels: np.ndarray, names: Sequence[str],
                     above_min: bool = True) -> dict[str, dict[str, float]]:
     """``part_shares`` of combined CAMs (T, h, w) >= 0, upsampled bilinearly to the labels' (T, H, W)
     and taken above each frame's minimum (see the module docstring; ``above_min=False`` scores
     the maps as they are). A frame whose map is flat (a 1x1 map: an image of 32 px or less
     through ResNet-18) then counts as spread evenly: lift 1."""
-    from korol.viz.cam import upsample
-
     heat = np.clip(upsample(cams, labels.shape[-1]), 0.0, None)
     if above_min:
         heat = heat - heat.min(axis=(1, 2), keepdims=True)
@@ -145,8 +162,6 @@ def store_episode_labels(store: Any, val_index: int, demos: Path) -> np.ndarray:
 
     if store.task not in PARTS:
         raise KorolError(f"no scene parts are listed for {store.task} (korol.viz.parts.PARTS)")
-    from korol.viz.cam import validation_episode
-
     index = validation_episode(store, val_index)
     path = episode_path(demos, int(store.episode_seeds[index]))
     if not path.is_file():

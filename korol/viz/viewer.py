@@ -164,7 +164,7 @@ def evaluation_episode(task: str, variant: str, model: str | Path, controller: s
     return what it did: frames, executed and planned states, features and CAMs."""
     from korol.data.store import rgbd_from_render
     from korol.evaluation.evaluate import CaseRunner, EvalConfig
-    from korol.evaluation.execute import RecordingEnv, run_episode
+    from korol.rollout.execute import RecordingEnv, run_episode
 
     runner = CaseRunner(EvalConfig(task=task, method=variant, model=str(model),
                                    controller=str(controller) if controller else None,

@@ -57,7 +57,7 @@ stages:
         - korol/training/controller.py
         - korol/models/controller.py
         - korol/checkpoint.py
-        - korol/evaluation/execute.py
+        - korol/rollout
         - korol/tasks
         - data/datasets/${item}.zarr
       params:

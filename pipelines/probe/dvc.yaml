@@ -20,7 +20,7 @@ stages:
         - stages/common.py
         - korol/evaluation/probe.py
         - korol/methods
-        - korol/training/korol.py
+        - korol/models/build.py
         - korol/models/encoder.py
         - korol/data/dct.py
         - models/${item}
@@ -47,7 +47,7 @@ stages:
       - stages/common.py
       - korol/evaluation/probe.py
       - korol/methods
-      - korol/training/korol.py
+      - korol/models/build.py
       - korol/models/encoder.py
       - korol/data/dct.py
       - models/multi/${item.method}.pt

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from korol.errors import KorolError
+from korol.reporting.paper import PAPER_MULTI
 
 __all__ = ["Row", "bar_chart", "collect", "has_block", "loss_curves", "markdown", "multi_task_markdown", "replace_block",
            "write_csv"]
@@ -168,8 +169,6 @@ def multi_task_markdown(rows: Sequence[Row], tasks: Sequence[str],
     """Return the multi-task table: each multi-task variant's success per task (open loop),
     beside its single-task counterpart (``pairs``: (multi variant, single variant or None)) on the
     same cases and the paper's multi-tasking table (ResNet-18, 800 demos)."""
-    from korol.evaluation.reproduced import PAPER_MULTI
-
     found = {(r.task, r.method): r.by_distribution for r in rows if r.mode == "open loop"}
     dists = _distributions([r for r in rows if r.task in tasks])
 

@@ -8,25 +8,23 @@ How a plan becomes actions is the task spec's ``actuation``:
   planned states into an action, ``a_t = controller(plan[t], plan[t+1])``.
 
 ``execute_plan`` carries out one fixed plan (open loop, as in the paper); ``run_episode`` lets an
-agent of ``korol.methods`` act: a planner's plan executed whole or re-planned every k steps, a
+agent (``korol.rollout.agent``) act: a planner's plan executed whole or re-planned every k steps, a
 policy's chunks one after another.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from korol.errors import KorolError
-from korol.methods import Agent, Observation
+from korol.rollout.agent import Agent, Observation
+from korol.rollout.controller import Controller
 from korol.tasks.base import Measures, TaskEnv
 
 __all__ = ["Controller", "Episode", "PlanDiverged", "RecordingEnv", "execute_plan", "observe", "run_episode"]
-
-Controller = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 class PlanDiverged(KorolError):

@@ -1,5 +1,5 @@
 """KOROL (the paper's method): an object-feature extractor f_theta learned through the rollout of
-a Koopman operator K (Algorithm 1, ``korol.training.korol``). A planner: it observes the robot
+a Koopman operator K (Algorithm 1, ``korol.methods.korol.train``). A planner: it observes the robot
 state, the RGB-D frame and the goal; o_0 = f_theta(y_0), z_0 = lift(x_0, o_0), z_{t+1} = K z_t,
 and the plan is the unlifted robot states (eqs. 3-4).
 """
@@ -24,8 +24,8 @@ __all__ = ["KorolAgent", "KorolMethod", "KorolSettings", "encode_observation", "
 
 
 class KorolSettings(Settings):
-    """Algorithm 1's settings (``korol.training.korol`` says what each one does, and
-    ``korol.training.schedule`` how the epochs are spent)."""
+    """Algorithm 1's settings (``korol.methods.korol.train`` says what each one does, and
+    ``korol.methods.korol.schedule`` how the epochs are spent)."""
 
     encoder: EncoderSettings
     horizon: int = Field(gt=0)  # N of eq. 5
@@ -96,7 +96,7 @@ class KorolMethod(Method):
     Settings = KorolSettings
 
     def fit(self, store: Store, run: FitRun) -> dict[str, float]:
-        from korol.training.korol import train_korol
+        from korol.methods.korol.train import train_korol
 
         return train_korol(store, run)
 

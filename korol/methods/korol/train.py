@@ -1,7 +1,7 @@
 """KOROL training, Algorithm 1 of the paper: the object-feature extractor f_theta learned through
 the rollout of a Koopman operator K that is refitted on its features every M epochs.
 
-* Before training and after the epochs ``korol.training.schedule`` names (every ``refit_every``
+* Before training and after the epochs ``korol.methods.korol.schedule`` names (every ``refit_every``
   = M epochs): encode every training frame (eval mode, no grad), fit K by least squares on
   ``lift(robot_state, feature)`` (``refit_operator``; lines 2-3 and 16-20 of Algorithm 1).
   ``refit_every = 0`` fits K once only (the M = infinity ablation).
@@ -58,50 +58,16 @@ from korol.checkpoint import read_checkpoint, save_checkpoint
 from korol.data.dct import model_input
 from korol.data.sampler import window_index
 from korol.data.store import Store
-from korol.errors import KorolError
 from korol.koopman import FitInfo, fit_operator, lift, object_slice, plan, rollout, spectral_radius, unlift
-from korol.models.encoder import ObjectEncoder, encoder_adam
-from korol.training.schedule import Schedule
+from korol.models.build import build_encoder, resolve_device
+from korol.models.encoder import encoder_adam
+from korol.methods.korol.schedule import Schedule
 
 if TYPE_CHECKING:
-    from korol.methods import EncoderSettings, FitRun
+    from korol.methods import FitRun
     from korol.methods.korol import KorolSettings
 
-__all__ = ["KorolTrainer", "build_encoder", "resolve_device", "train_korol"]
-
-
-def resolve_device(name: str) -> torch.device:
-    """Return the torch device of ``base.device`` (``auto``: CUDA when there is one)."""
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    if name == "cuda" and not torch.cuda.is_available():
-        raise KorolError("base.device is cuda but no CUDA device is visible: set base.device=cpu")
-    return torch.device(name)
-
-
-def new_encoder(cfg: EncoderSettings, size: int, goal_dim: int) -> ObjectEncoder:
-    """Return a fresh, unstandardised encoder of these settings for ``size`` px images."""
-    return ObjectEncoder(8 if cfg.channels == "rgbd+dct" else 4, cfg.feature_size, size, goal_dim, cfg.backbone,
-                         stages=cfg.stages, head=cfg.head, norm=cfg.norm, precision=cfg.precision,
-                         pool=cfg.pool, keypoints=cfg.keypoints, keypoint_depth=cfg.keypoint_depth,
-                         coords=cfg.coords, shift=cfg.shift)
-
-
-def build_encoder(cfg: EncoderSettings, store: Store) -> ObjectEncoder:
-    """Return a fresh encoder for the store's images, standardised with its training stats."""
-    with_dct = cfg.channels == "rgbd+dct"
-    size = store.array("rgbd").shape[-1]
-    goal_dim = store.array("goal").shape[1] if store.has("goal") else 0
-    encoder = new_encoder(cfg, size, goal_dim)
-    rgbd = store.stats("rgbd")
-    mean = [torch.as_tensor(rgbd["mean"] / 255.0).view(4, 1, 1).expand(4, size, size)]
-    std = [torch.as_tensor(rgbd["std"] / 255.0).view(4, 1, 1).expand(4, size, size)]
-    if with_dct:
-        dct = store.stats("dct")
-        mean.append(torch.as_tensor(dct["mean"]))
-        std.append(torch.as_tensor(dct["std"]))
-    encoder.set_normalisation(torch.cat(mean), torch.cat(std))
-    return encoder
+__all__ = ["KorolTrainer", "train_korol"]
 
 
 @dataclass

@@ -12,60 +12,18 @@ from __future__ import annotations
 import csv
 import io
 import statistics
-import subprocess
-import tarfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from korol.config import find_dotted
 from korol.errors import KorolError
-from korol.evaluation.report import collect
+from korol.reporting.paper import paper_value
+from korol.reporting.report import collect
 
-__all__ = ["PAPER_KINOVA", "PAPER_TABLE_1", "SeedRow", "aggregate", "current_outputs", "experiment_metrics", "fill_in", "markdown",
-           "paper_value", "read_csv", "write_csv"]
+__all__ = ["CSV_COLUMNS", "SeedRow", "aggregate", "fill_in", "markdown", "ran", "read_csv", "run_base", "write_csv"]
 
 CSV_COLUMNS = ["task", "method", "mode", "distribution", "seed", "cases", "success_rate"]
-
-# The paper's Table 1 (success %, 200 unseen cases, mean of 5 seeds), (10 demos, 200 demos),
-# by the variant that runs each row here (../shared/notes/baselines.md has the whole table).
-PAPER_TABLE_1: dict[str, dict[str, tuple[float, float]]] = {
-    "bc-gt": {"door": (0, 96.1), "tool": (0, 49.5), "relocation": (0, 48.1), "reorientation": (19.4, 67.8)},
-    "ndp-gt": {"door": (5.2, 99.9), "tool": (30.2, 96.9), "relocation": (1.9, 99.8), "reorientation": (21.6, 64.6)},
-    "dp-gt": {"door": (97.5, 100), "tool": (99.4, 100), "relocation": (59.6, 99.2), "reorientation": (83.8, 93.3)},
-    "kodex": {"door": (99.6, 100), "tool": (100, 100), "relocation": (77.0, 95.6), "reorientation": (7.6, 83.6)},
-    "bc-image": {"door": (0, 0), "tool": (0, 0), "relocation": (0, 0), "reorientation": (0, 0)},
-    "ndp-image": {"door": (0, 99.3), "tool": (0, 96.2), "relocation": (0, 92.7), "reorientation": (25.3, 67.7)},
-    "dp-image": {"door": (93.2, 99.9), "tool": (97.8, 99.7), "relocation": (86.4, 100), "reorientation": (31.5, 33.0)},
-    "korol": {"door": (98.6, 99.9), "tool": (94.3, 100), "relocation": (99.8, 100), "reorientation": (55.6, 86.4)},
-}
-PAPER_TABLE_1["korol-reference"] = PAPER_TABLE_1["korol-average"] = PAPER_TABLE_1["korol"]
-# The paper's real-robot table (successes of 20 cases on a Kinova arm, one run), (20 demos, 50
-# demos), in %, by the variants that run each row in our simulated tasks: its NDP and Diffusion
-# Policy rows stand beside both observations of ours (the paper trains them as in its simulation).
-_KINOVA_COUNTS = {
-    "korol": {"toy-relocation": (20, 20), "pickup": (17, 19), "insertion": (11, 14)},
-    "ndp": {"toy-relocation": (10, 11), "pickup": (0, 0), "insertion": (0, 0)},
-    "dp": {"toy-relocation": (0, 13), "pickup": (2, 7), "insertion": (5, 9)},
-}
-PAPER_KINOVA: dict[str, dict[str, tuple[float, float]]] = {
-    variant: {t: (5.0 * a, 5.0 * b) for t, (a, b) in _KINOVA_COUNTS[row].items()}
-    for variant, row in (("korol", "korol"), ("korol-average", "korol"), ("ndp-gt", "ndp"), ("ndp-image", "ndp"), ("dp-gt", "dp"),
-                         ("dp-image", "dp"))}
-# each table with the demo counts of its columns, in their order
-_PAPER_COLUMNS = ((PAPER_TABLE_1, (10, 200)), (PAPER_KINOVA, (20, 50)))
-
-
-def paper_value(variant: str, task: str, demos: int | None) -> float | None:
-    """The paper's success % of ``variant`` on ``task`` at ``demos`` training demos (Table 1 at 10
-    or 200, the real-robot table at 20 or 50); None where the paper has no such value."""
-    for table, counts in _PAPER_COLUMNS:
-        if task in table["korol"]:
-            value = table.get(variant, {}).get(task)
-            return value[counts.index(demos)] if value is not None and demos in counts else None
-    return None
-
 
 @dataclass
 class SeedRow:
@@ -222,85 +180,3 @@ def fill_in(rows: Sequence[SeedRow], recorded: Sequence[SeedRow], keep) -> list[
     for r in out.values():
         r.rates = dict(sorted(r.rates.items()))
     return list(out.values())
-
-
-_ABSENT = object()
-
-
-def _param(tree: Any, dotted: str) -> Any:
-    """``tree``'s value at a dotted key as dvc.lock names params (``evaluate.cases``), or ``_ABSENT``."""
-    value, missing = find_dotted(tree, dotted)
-    return _ABSENT if missing else value
-
-
-def current_outputs(root: Path) -> set[Path]:
-    """The output files of ``root``'s DVC pipeline (a copy of the repository that ran a profile
-    with ``dvc repro``) that their stage's lock entry vouches for: the file has the locked hash,
-    the stage's params in the lock equal ``root/params.yaml``'s, and each of its file deps has
-    its locked hash. A metrics file left from an earlier checkout (another seed, the default
-    profile's committed files) fails one of these; folder deps (code) are not hashed here."""
-    import yaml
-    from dvc_data.hashfile.hash import file_md5  # DVC's own hash, what it writes into dvc.lock
-
-    root = Path(root)
-    params = yaml.safe_load((root / "params.yaml").read_text()) or {}
-    hashes: dict[Path, str | None] = {}
-
-    def same(path: str, md5: str) -> bool:
-        file = root / path
-        if file not in hashes:
-            hashes[file] = file_md5(str(file)) if file.is_file() else None
-        return hashes[file] == md5
-
-    current: set[Path] = set()
-    for lock in [root / "dvc.lock", *sorted((root / "pipelines").glob("*/dvc.lock"))]:
-        if not lock.is_file():
-            continue
-        for entry in ((yaml.safe_load(lock.read_text()) or {}).get("stages") or {}).values():
-            outs = [o for o in entry.get("outs") or () if not str(o.get("md5", "")).endswith(".dir")]
-            locked = (entry.get("params") or {}).get("params.yaml") or {}
-            if not outs or any(_param(params, key) != value for key, value in locked.items()):
-                continue
-            deps = [d for d in entry.get("deps") or () if not str(d.get("md5", "")).endswith(".dir")]
-            if all(same(d["path"], d["md5"]) for d in deps):
-                current |= {root / o["path"] for o in outs if same(o["path"], o["md5"])}
-    return current
-
-
-def _git(repo: Path, *args: str) -> str:
-    done = subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True)
-    if done.returncode != 0:
-        raise KorolError(f"git {' '.join(args[:2])} in {repo}: {done.stderr.strip().splitlines()[-1:]}")
-    return done.stdout
-
-
-def experiment_metrics(repo: Path, names: Mapping[int, str], into: Path, metrics: str = "metrics",
-                       missing_ok: bool = False) -> dict[int, Path]:
-    """Extract ``metrics/`` and ``params.yaml`` of each seed's DVC experiment (the newest of that
-    name) into ``into/<name>/`` and return ``{seed: its metrics folder}``; an experiment not found is an error, or with
-    ``missing_ok`` left out."""
-    refs: dict[str, tuple[int, str]] = {}
-    listing = _git(repo, "for-each-ref", "refs/exps", "--format=%(refname) %(objectname) %(committerdate:unix)")
-    for line in listing.splitlines():
-        ref, sha, when = line.split()
-        name = ref.rsplit("/", 1)[-1]
-        if name not in refs or int(when) > refs[name][0]:
-            refs[name] = (int(when), sha)
-    absent = [n for n in names.values() if n not in refs]
-    if missing_ok:
-        names = {seed: n for seed, n in names.items() if n in refs}
-    elif absent:
-        raise KorolError(f"no DVC experiment named {', '.join(absent)} in {repo} (dvc exp list shows "
-                         "what there is; korol-stage profile makes them)")
-    out = {}
-    for seed, name in names.items():
-        folder = into / name
-        folder.mkdir(parents=True, exist_ok=True)
-        archive = subprocess.run(["git", "-C", str(repo), "archive", "--format=tar", refs[name][1], metrics,
-                                  "params.yaml"], capture_output=True)  # its params: what it ran
-        if archive.returncode != 0:
-            raise KorolError(f"experiment {name} has no {metrics}/ in its commit")
-        with tarfile.open(fileobj=io.BytesIO(archive.stdout)) as tar:
-            tar.extractall(folder, filter="data")
-        out[seed] = folder / metrics
-    return out

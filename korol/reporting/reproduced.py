@@ -22,19 +22,13 @@ from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
 
-from korol.evaluation.seeds import paper_value
+from korol.reporting.paper import PAPER_MULTI, paper_value
 
 __all__ = ["BEGIN", "END", "PARTS", "Part", "markdown"]
 
 BEGIN, END = "<!-- reproduced:begin -->", "<!-- reproduced:end -->"
 ADROIT = ("door", "tool", "relocation", "reorientation")
 KINOVA = ("toy-relocation", "pickup", "insertion")
-# The paper's multi-tasking table (800 demos, 200 cases per task, mean of 5 seeds).
-PAPER_MULTI = {"resnet18": {"door": 99.9, "tool": 100.0, "relocation": 78.2, "reorientation": 85.9},
-               "resnet34": {"door": 100.0, "tool": 99.9, "relocation": 93.8, "reorientation": 86.8},
-               "resnet50": {"door": 100.0, "tool": 100.0, "relocation": 81.3, "reorientation": 85.9}}
-
-
 @dataclass(frozen=True)
 class Part:
     """One result of the paper; ``source`` is ``(csv stem, variant)`` of the measurement, or
