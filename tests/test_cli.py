@@ -1,34 +1,69 @@
-"""The korol-stage command: six stages, placeholders that say so, one-line errors."""
+"""The korol-stage command: every command registered and documented, every command dvc.yaml
+runs among them, the shared options on each, one-line errors."""
 
 from __future__ import annotations
 
+import re
 import shutil
 import subprocess
 from pathlib import Path
 
 import pytest
+import typer.main
+import yaml
 from typer.testing import CliRunner
 
 from stages.cli import app
 from stages.common import EXIT_BAD_INPUT
 
+COMMANDS = sorted(typer.main.get_command(app).commands)
+# the commands that read a task's data and write its outputs
 STAGES = ["generate-demos", "build-dataset", "train-controller", "train", "evaluate", "export-cam"]
 runner = CliRunner()
 
 
-def test_help_lists_the_six_stages() -> None:
+def test_help_lists_every_command_with_its_summary() -> None:
     result = runner.invoke(app, ["--help"])
     assert result.exit_code == 0
-    for stage in STAGES:
-        assert stage in result.output
+    assert len(COMMANDS) >= 16 and set(STAGES) <= set(COMMANDS)
+    for command in COMMANDS:
+        assert command in result.output, command
+        summary = typer.main.get_command(app).commands[command].help
+        assert summary and summary.strip(), f"{command} has no help text"
+
+
+def test_every_command_dvc_runs_is_a_registered_command(repo: Path) -> None:
+    used = set()
+    for path in ("dvc.yaml", "pipelines/data/dvc.yaml", "pipelines/probe/dvc.yaml"):
+        for stage in yaml.safe_load((repo / path).read_text())["stages"].values():
+            used |= set(re.findall(r"korol-stage ([a-z-]+)", (stage.get("do") or stage)["cmd"]))
+    assert used and used <= set(COMMANDS), used - set(COMMANDS)
+    assert set(STAGES) <= used
+
+
+@pytest.mark.parametrize("command", [c for c in COMMANDS if c != "flush-runs"])
+def test_every_command_takes_params_and_set(command: str) -> None:
+    result = runner.invoke(app, [command, "--help"])
+    assert result.exit_code == 0
+    assert "--params" in result.output and "--set" in result.output
 
 
 @pytest.mark.parametrize("stage", STAGES)
-def test_each_stage_takes_task_params_and_paths(stage: str) -> None:
+def test_each_stage_takes_task_and_an_output(stage: str) -> None:
     result = runner.invoke(app, [stage, "--help"])
     assert result.exit_code == 0
-    assert "--task" in result.output and "--params" in result.output and "--set" in result.output
-    assert "--out" in result.output
+    assert "--task" in result.output and "--out" in result.output
+
+
+@pytest.mark.parametrize("command", ["train", "evaluate", "probe", "report", "view", "expert-runs"])
+def test_a_typo_in_set_is_one_line_naming_the_key(command: str, repo: Path) -> None:
+    args = [command, "--params", str(repo / "params.yaml"), "--set", "evaluate.casez=3"]
+    if command != "report":
+        args += ["--task", "door"]
+    result = runner.invoke(app, args)
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert result.exit_code == EXIT_BAD_INPUT and len(lines) == 1, result.output
+    assert lines[0].startswith("error: ") and "evaluate.casez" in lines[0], lines
 
 
 def test_bad_params_give_a_one_line_error_and_exit_2(repo: Path, tmp_path: Path) -> None:

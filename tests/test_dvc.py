@@ -151,3 +151,37 @@ def test_method_code_writes_every_variant_and_leaves_unchanged_files_alone(repo:
     assert (tmp_path / "kodex.json").stat().st_mtime == 1 and (tmp_path / "bc-gt.json").stat().st_mtime > 1
     both = CliRunner().invoke(app, [*args, "--method", "kodex"])
     assert both.exit_code == 2 and "name one variant with --method, or pass --all" in both.output
+
+
+def test_editing_a_variants_own_module_reruns_its_stages_only(repo: Path, tmp_path: Path, monkeypatch) -> None:
+    """A variant's ``module:`` file lies outside what dvc.yaml can list, so method_code runs on
+    every repro; editing that file rewrites the variant's method_code file and leaves the others'
+    alone (their mtime too), so only its stages rerun."""
+    import os
+
+    from typer.testing import CliRunner
+
+    from stages.cli import app
+
+    assert _stages(repo)["method_code"].get("always_changed") is True
+    module = tmp_path / "code" / "my_bc_variant.py"
+    module.parent.mkdir()
+    module.write_text("SCALE = 1\n")
+    monkeypatch.syspath_prepend(str(module.parent))
+    params = yaml.safe_load((repo / "params.yaml").read_text())
+    params["methods"]["mine"] = {**params["methods"]["bc-gt"], "module": "my_bc_variant"}
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))
+    out = tmp_path / "methods"
+    args = ["method-code", "--all", "--out-dir", str(out), "--params", str(tmp_path / "params.yaml")]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    before = {p.name: p.read_text() for p in out.iterdir()}
+    for p in out.iterdir():
+        os.utime(p, (1, 1))
+    module.write_text("SCALE = 2\n")
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    changed = sorted(p.name for p in out.iterdir() if p.stat().st_mtime > 1)
+    assert changed == ["mine.json"], changed
+    assert (out / "mine.json").read_text() != before["mine.json"]
+

@@ -88,7 +88,12 @@ def test_dapg_pickle_imports_and_runs_the_pipeline(dapg_pickle: Path, tmp_path: 
              "--videos", str(tmp_path / "videos"), "--cases", "2", "--workers", "1", *SMALL,
              "--set", "evaluate.videos=0", "--set", "evaluate.distributions=[env]", "--no-track"])
     result = json.loads((metrics / "kodex.json").read_text())
-    assert result["env"]["cases"] == 2 and 0.0 <= result["env"]["success_rate"] <= 1.0
+    env = result["env"]
+    # KODex fitted on the imported demos planned and was executed on both cases, and the summary is
+    # the per-case outcomes' (the expert's own run on each case beside it)
+    assert env["cases"] == 2 and [c["seed"] for c in env["per_case"]] == env["seeds"]
+    assert env["successes"] == sum(c["success"] for c in env["per_case"]) == round(2 * env["success_rate"])
+    assert all(np.isfinite(c["plan_rms"]) and c["plan_rms"] > 0 and "expert_success" in c for c in env["per_case"])
 
 
 def test_minari_and_dapg_exports_round_trip(dapg_pickle: Path, tmp_path: Path) -> None:

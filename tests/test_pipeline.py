@@ -100,7 +100,9 @@ def test_dvc_repro_runs_every_stage_then_does_nothing(repo: Path, tmp_path: Path
     assert (work / "plots/report/success.png").stat().st_size > 5000
 
     again = _run([dvc, "repro"], work, env)
-    assert "Running stage" not in again and "up to date" in again, again
+    # method_code runs on every repro (a variant's own module may be anywhere) and rewrites nothing
+    reran = [line for line in again.splitlines() if "Running stage" in line]
+    assert len(reran) == 1 and "method_code" in reran[0], again
     shown = _run([dvc, "metrics", "show"], work, env)
     assert "paper.success_rate" in shown and "metrics/insertion/korol.json" in shown
 

@@ -16,8 +16,27 @@ REPO = Path(__file__).resolve().parents[1]
 PROFILES = sorted((REPO / "profiles").glob("*.yaml"))
 
 
-def test_the_profiles_are_there() -> None:
+def test_every_row_of_the_readme_table_comes_from_a_profile_that_runs_its_variant() -> None:
+    """Each measured row of the README's table (``korol.reporting.reproduced.PARTS``) names a
+    profile of profiles/ (or the default's results) whose params run that variant on the row's
+    tasks, and each swept row's points are the profile's sweep."""
+    from korol.reporting.reproduced import PARTS
+
     assert {p.stem for p in PROFILES} >= {"paper", "paper-10"}
+    sources = [part for part in PARTS if part.source is not None]
+    assert sources
+    for part in sources:
+        stem, variant = part.source
+        path = REPO / "params.yaml" if stem == "results" else REPO / "profiles" / f"{stem}.yaml"
+        assert path.is_file(), f"{part.label}: no {path.name}"
+        overrides = list(load_profile(path, REPO / "params.yaml").overrides) if stem != "results" else []
+        p = load_params(REPO / "params.yaml", overrides)
+        runs = set(p.base.methods) | set(p.base.multi_task)
+        tasks = set(p.base.tasks) | (set(p.base.multi_tasks) if variant in p.base.multi_task else set())
+        assert variant in runs and set(part.tasks) <= tasks, (part.label, stem)
+        if part.points:
+            profile = load_profile(path, REPO / "params.yaml")
+            assert tuple(label for label, _ in profile.points()) == part.points, part.label
 
 
 @pytest.mark.parametrize("path", PROFILES, ids=lambda p: p.stem)

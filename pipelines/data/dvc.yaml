@@ -99,10 +99,12 @@ stages:
     # variant of params.yaml methods: its settings and the hashes of the modules its method
     # imports, and how its checkpoint is run (controller_state, closed_loop_replan_every, agent:
     # only the evaluate stages depend on that one, and it holds the hashes of the evaluation
-    # harness: korol/methods/_code.py EVALUATION_CODE). Reruns on any change to korol or methods (one
-    # process, a few seconds) but rewrites the same content unless a variant's code or settings
+    # harness: korol/methods/_code.py EVALUATION_CODE). Runs on every repro (always_changed: a
+    # variant's own `module:` may live anywhere, outside any path this stage could list; one
+    # process, 5-13 s here) but rewrites the same content unless a variant's code or settings
     # changed, so only that variant's stages rerun.
     cmd: korol-stage method-code --all --out-dir build/methods
+    always_changed: true
     deps:
       - stages/method_code.py
       - stages/evaluate.py
