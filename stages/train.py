@@ -24,7 +24,7 @@ def train(
     set_: SetOpt = None,
     track: TrackOpt = True,
     keep_resume: Annotated[bool, typer.Option(
-        help="Keep the resume checkpoint <out>.ckpt/latest.pt after a finished run (KOROL; removed by default).")] = False,
+        help="Keep the resume checkpoint <out>.ckpt/latest.pt after a finished run (every trained method; removed by default).")] = False,
     snapshot: Annotated[list[int] | None, typer.Option(
         help="Also save the model as it is after this epoch, as <out stem>.epoch-<N>.pt (KOROL; repeatable: "
              "the reference's selection on its test cases evaluates epochs 50, 100, 150, 200).")] = None,

@@ -21,7 +21,7 @@ def train_multi(
     set_: SetOpt = None,
     track: TrackOpt = True,
     keep_resume: Annotated[bool, typer.Option(
-        help="Keep the resume checkpoint <out>.ckpt/latest.pt after a finished run (KOROL; removed by default).")] = False,
+        help="Keep the resume checkpoint <out>.ckpt/latest.pt after a finished run (every trained method; removed by default).")] = False,
 ) -> None:
     """Train a multi-task variant (its settings' tasks) on the union of its tasks' stores."""
     from korol.atomic import check_writable, output_lock, write_json

@@ -73,6 +73,7 @@ class FitRun:
     keep_resume: bool = False  # keep the resume checkpoint (``<out>.ckpt/latest.pt``) after a finished run
     code: dict[str, str] | None = None  # the method's code hashes (``_code.method_code``): what a resume must share
     snapshots: dict[int, Path] = field(default_factory=dict)  # KOROL: epoch -> where the model after it goes
+    stop_after: int | None = None  # tests: end after this many epochs in total, the resume checkpoint written
 
     def header(self, store: Any, method: str) -> dict[str, Any]:
         """Return what every checkpoint of this run records: method, variant, resolved settings,

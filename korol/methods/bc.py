@@ -30,13 +30,12 @@ import torch
 from pydantic import Field, model_validator
 from torch import nn
 
-from korol.atomic import write_csv
-from korol.checkpoint import save_checkpoint
 from korol.data.store import Store
 from korol.methods import EncoderSettings, FitRun, ImageInput, Method, Observation, Settings, register
 from korol.methods._fit import ObjectInputAgent, encoder_payload, fit_inputs
 from korol.methods.korol import image_agent_parts
 from korol.models.encoder import ObjectEncoder, encoder_adam
+from korol.training.loop import EpochTrainee, fit_loop
 
 __all__ = ["BcAgent", "BcMethod", "BcSettings", "StateMLP"]
 
@@ -159,8 +158,7 @@ class BcMethod(Method):
                 return mlp.loss(s, torch.from_numpy(robot[frames + 1]).to(device), n)
             return mlp.loss(s, states(frames + 1, train_mode), n + m)
 
-        history: list[dict[str, float]] = []
-        for epoch in range(1, cfg.epochs + 1):
+        def train_epoch(epoch: int) -> dict[str, float]:
             mlp.train()
             order = rng.permutation(train)
             if len(order) == 1:  # BatchNorm cannot train on a batch of one: two draws
@@ -177,18 +175,22 @@ class BcMethod(Method):
                 optimiser.step()
                 losses.append(loss.item())
             scheduler.step()
-            if epoch % cfg.validate_every == 0 or epoch == cfg.epochs:
-                agent = BcAgent(mlp, n, encoder, None, data.with_dct)
-                history.append({"epoch": epoch, "train_loss": float(np.mean(losses)),
-                                "val_plan_rms": _val_plan_rms(agent, store, robot, states),
-                                "lr": scheduler.get_last_lr()[0]})
-                run.tracker.log_metrics({k: v for k, v in history[-1].items() if k != "epoch"}, step=epoch)
-        if run.curves is not None:
-            write_csv(run.curves, history, ["epoch", "train_loss", "val_plan_rms", "lr"])
-        payload = {**run.header(store, self.name), "n": n, "m": m, "mlp": mlp.cpu().state_dict(),
-                   "hidden": list(cfg.hidden),
-                   **encoder_payload(encoder, cfg.encoder and cfg.encoder.channels, store.depth_clip)}
-        save_checkpoint(run.out, payload)
+            return {"train_loss": float(np.mean(losses)), "lr": scheduler.get_last_lr()[0]}
+
+        def validate(epoch: int) -> dict[str, float]:
+            agent = BcAgent(mlp, n, encoder, None, data.with_dct)
+            return {"val_plan_rms": _val_plan_rms(agent, store, robot, states)}
+
+        def payload() -> dict[str, Any]:
+            return {**run.header(store, self.name), "n": n, "m": m, "mlp": mlp.cpu().state_dict(),
+                    "hidden": list(cfg.hidden),
+                    **encoder_payload(encoder, cfg.encoder and cfg.encoder.channels, store.depth_clip)}
+
+        trainee = EpochTrainee(train_epoch, validate, payload, modules, [optimiser], [scheduler])
+        history = fit_loop(run, store, trainee, cfg.epochs, cfg.validate_every, rng,
+                           ["epoch", "train_loss", "val_plan_rms", "lr"], device, run.stop_after)
+        if not history or history[-1]["epoch"] != cfg.epochs:
+            return {}  # stopped early (FitRun.stop_after)
         return {"final_train_loss": history[-1]["train_loss"], "final_val_plan_rms": history[-1]["val_plan_rms"],
                 "epochs": cfg.epochs, "steps": cfg.epochs * -(-len(train) // cfg.batch_size)}
 

@@ -39,8 +39,6 @@ import numpy as np
 import torch
 from pydantic import Field, model_validator
 
-from korol.atomic import write_csv
-from korol.checkpoint import save_checkpoint
 from korol.data.store import Store
 from korol.errors import KorolError
 from korol.methods import EncoderSettings, FitRun, ImageInput, Method, Observation, Settings, register
@@ -48,6 +46,7 @@ from korol.methods._fit import ObjectInputAgent, encoder_payload, fit_inputs
 from korol.methods.korol import image_agent_parts
 from korol.models.encoder import ObjectEncoder
 from korol.models.unet1d import ConditionalUnet1D
+from korol.training.loop import EpochTrainee, fit_loop
 
 __all__ = ["DpAgent", "DpAgentSettings", "DpMethod", "DpSettings", "MinMax", "window_targets"]
 
@@ -245,9 +244,9 @@ class DpMethod(Method):
             noisy = noise_scheduler.add_noise(target, noise, k)
             return ((net(noisy, k, cond) - noise) ** 2).mean()
 
-        history: list[dict[str, float]] = []
-        step = 0
-        for epoch in range(1, cfg.epochs + 1):
+        step = [0]  # optimiser steps so far, recorded for a resume
+
+        def train_epoch(epoch: int) -> dict[str, float]:
             net.train()
             losses = []
             order = rng.permutation(len(obs_frames))
@@ -261,21 +260,30 @@ class DpMethod(Method):
                 optimiser.step()
                 lr_schedule.step()
                 ema.step(params)
-                step += 1
+                step[0] += 1
                 losses.append(loss.item())
-            if epoch % cfg.validate_every == 0 or epoch == cfg.epochs:
-                history.append({"epoch": epoch, "train_loss": float(np.mean(losses)), "lr": lr_schedule.get_last_lr()[0],
-                                "val_loss": _val_loss(val_windows, cfg.batch_size, loss_of, net, ema, params)})
-                run.tracker.log_metrics({k: v for k, v in history[-1].items() if k != "epoch"}, step=epoch)
-        if run.curves is not None:
-            write_csv(run.curves, history, ["epoch", "train_loss", "val_loss", "lr"])
-        ema.copy_to(params)  # the checkpoint holds the averaged weights, which sampling uses
-        payload = {**run.header(store, self.name), "n": n, "dim": dim, "obs_dim": obs_dim,
-                   "net": net.cpu().state_dict(), "scale": scale.cpu().state_dict(),
-                   **encoder_payload(encoder, cfg.encoder and cfg.encoder.channels, store.depth_clip)}
-        save_checkpoint(run.out, payload)
+            return {"train_loss": float(np.mean(losses)), "lr": lr_schedule.get_last_lr()[0]}
+
+        def validate(epoch: int) -> dict[str, float]:
+            return {"val_loss": _val_loss(val_windows, cfg.batch_size, loss_of, net, ema, params)}
+
+        def payload() -> dict[str, Any]:
+            ema.copy_to(params)  # the checkpoint holds the averaged weights, which sampling uses
+            return {**run.header(store, self.name), "n": n, "dim": dim, "obs_dim": obs_dim,
+                    "net": net.cpu().state_dict(), "scale": scale.cpu().state_dict(),
+                    **encoder_payload(encoder, cfg.encoder and cfg.encoder.channels, store.depth_clip)}
+
+        def set_step(saved: dict[str, Any]) -> None:
+            step[0] = saved["step"]
+
+        trainee = EpochTrainee(train_epoch, validate, payload, modules, [optimiser], [lr_schedule, ema],
+                               extra=(lambda: {"step": step[0]}, set_step))
+        history = fit_loop(run, store, trainee, cfg.epochs, cfg.validate_every, rng,
+                           ["epoch", "train_loss", "val_loss", "lr"], device, run.stop_after)
+        if not history or history[-1]["epoch"] != cfg.epochs:
+            return {}  # stopped early (FitRun.stop_after)
         return {"final_train_loss": history[-1]["train_loss"], "final_val_loss": history[-1]["val_loss"],
-                "epochs": cfg.epochs, "steps": step, "windows": len(obs_frames),
+                "epochs": cfg.epochs, "steps": step[0], "windows": len(obs_frames),
                 "parameters": sum(p.numel() for p in net.parameters())}
 
     def load(self, payload: Mapping[str, Any], spec: Any) -> DpAgent:

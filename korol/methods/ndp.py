@@ -37,13 +37,12 @@ import torch
 from pydantic import Field, model_validator
 from torch import nn
 
-from korol.atomic import write_csv
-from korol.checkpoint import save_checkpoint
 from korol.data.store import Store
 from korol.methods import EncoderSettings, FitRun, ImageInput, Method, Observation, Settings, register
 from korol.methods._fit import ObjectInputAgent, encoder_payload, fit_inputs
 from korol.methods.korol import image_agent_parts
 from korol.models.encoder import ObjectEncoder
+from korol.training.loop import EpochTrainee, fit_loop
 
 __all__ = ["DmpNet", "NdpAgent", "NdpMethod", "NdpSettings", "dmp_rollout"]
 
@@ -191,12 +190,12 @@ class NdpMethod(Method):
             dims = n if encoder is not None else n + m
             return ((traj[..., :dims] - target[..., :dims]) ** 2).mean()
 
-        history: list[dict[str, float]] = []
-        lr = cfg.lr
-        for epoch in range(cfg.epochs):
-            if epoch and epoch % cfg.lr_decay_every == 0:
-                lr *= cfg.lr_decay
-            optimiser = torch.optim.Adam(params, lr=lr)  # re-created every epoch, as the reference
+        lr = [cfg.lr]  # decayed by the epochs, and recorded for a resume
+
+        def train_epoch(epoch: int) -> dict[str, float]:
+            if epoch > 1 and (epoch - 1) % cfg.lr_decay_every == 0:
+                lr[0] *= cfg.lr_decay
+            optimiser = torch.optim.Adam(params, lr=lr[0])  # re-created every epoch, as the reference
             net.train()
             order = rng.permutation(train)
             if len(order) == 1:  # BatchNorm cannot train on a batch of one: two draws
@@ -208,18 +207,28 @@ class NdpMethod(Method):
                 loss.backward()
                 optimiser.step()
                 losses.append(loss.item())
-            if (epoch + 1) % cfg.validate_every == 0 or epoch + 1 == cfg.epochs:
-                agent = NdpAgent(net, cfg, n, encoder, None, data.with_dct)
-                history.append({"epoch": epoch + 1, "train_loss": float(np.mean(losses)),
-                                "val_plan_rms": _val_plan_rms(agent, store, robot, initial), "lr": lr})
-                run.tracker.log_metrics({k: v for k, v in history[-1].items() if k != "epoch"}, step=epoch + 1)
-                net.train()
-        if run.curves is not None:
-            write_csv(run.curves, history, ["epoch", "train_loss", "val_plan_rms", "lr"])
-        payload = {**run.header(store, self.name), "n": n, "m": m, "net": net.cpu().state_dict(),
-                   "points": points, **encoder_payload(encoder, cfg.encoder and cfg.encoder.channels,
-                                                       store.depth_clip)}
-        save_checkpoint(run.out, payload)
+            return {"train_loss": float(np.mean(losses)), "lr": lr[0]}
+
+        def validate(epoch: int) -> dict[str, float]:
+            agent = NdpAgent(net, cfg, n, encoder, None, data.with_dct)
+            rms = _val_plan_rms(agent, store, robot, initial)
+            net.train()
+            return {"val_plan_rms": rms}
+
+        def payload() -> dict[str, Any]:
+            return {**run.header(store, self.name), "n": n, "m": m, "net": net.cpu().state_dict(),
+                    "points": points, **encoder_payload(encoder, cfg.encoder and cfg.encoder.channels,
+                                                        store.depth_clip)}
+
+        def set_lr(saved: dict[str, Any]) -> None:
+            lr[0] = saved["lr"]
+
+        modules = [net] + ([encoder] if encoder is not None else [])
+        trainee = EpochTrainee(train_epoch, validate, payload, modules, extra=(lambda: {"lr": lr[0]}, set_lr))
+        history = fit_loop(run, store, trainee, cfg.epochs, cfg.validate_every, rng,
+                           ["epoch", "train_loss", "val_plan_rms", "lr"], device, run.stop_after)
+        if not history or history[-1]["epoch"] != cfg.epochs:
+            return {}  # stopped early (FitRun.stop_after)
         return {"final_train_loss": history[-1]["train_loss"], "final_val_plan_rms": history[-1]["val_plan_rms"],
                 "epochs": cfg.epochs, "steps": cfg.epochs * -(-len(train) // cfg.batch_size), "points": points}
 

@@ -43,7 +43,6 @@ them differs and starts from the beginning.
 
 from __future__ import annotations
 
-import contextlib
 
 import time
 from dataclasses import dataclass, field
@@ -54,7 +53,7 @@ import numpy as np
 import torch
 
 from korol.atomic import write_csv
-from korol.checkpoint import read_checkpoint, save_checkpoint
+from korol.checkpoint import save_checkpoint
 from korol.data.dct import model_input
 from korol.data.sampler import window_index
 from korol.data.store import Store
@@ -62,6 +61,8 @@ from korol.koopman import FitInfo, fit_operator, lift, object_slice, plan, rollo
 from korol.models.build import build_encoder, resolve_device
 from korol.models.encoder import encoder_adam
 from korol.methods.korol.schedule import Schedule
+from korol.training.loop import (CHECKPOINT_EVERY_S, fingerprint, remove_resume, resume_state, rng_from_state,
+                                 rng_state)
 
 if TYPE_CHECKING:
     from korol.methods import FitRun
@@ -272,7 +273,7 @@ class KorolTrainer:
             "encoder": self.encoder.state_dict(), "encoder_config": self.encoder.config,
             "K": self.K.detach().cpu().double(), "optimiser": self.optimiser.state_dict(),
             "epoch": self.epoch,
-            "numpy_rng": _rng_state(self.rng), "torch_rng": torch.get_rng_state(),
+            "numpy_rng": rng_state(self.rng), "torch_rng": torch.get_rng_state(),
             "history": self.history, "best": self.best,
         }
 
@@ -281,7 +282,7 @@ class KorolTrainer:
         self.K = state["K"].float().to(self.device)
         self.optimiser.load_state_dict(state["optimiser"])
         self.epoch = int(state["epoch"])
-        self.rng = _rng_from_state(state["numpy_rng"])
+        self.rng = rng_from_state(state["numpy_rng"])
         torch.set_rng_state(state["torch_rng"])
         self.history = list(state["history"])
         self.best = dict(state["best"])
@@ -302,58 +303,9 @@ def loss_weights(std: np.ndarray, kind: str, floor: float = 0.05) -> np.ndarray:
     return (w / w.mean()).astype(np.float32)
 
 
-def _rng_state(rng: np.random.Generator) -> dict[str, Any]:
-    s = rng.bit_generator.state
-    return {"bit_generator": s["bit_generator"], "state": int(s["state"]["state"]),
-            "inc": int(s["state"]["inc"]), "has_uint32": int(s["has_uint32"]), "uinteger": int(s["uinteger"])}
-
-
-def _rng_from_state(d: dict[str, Any]) -> np.random.Generator:
-    rng = np.random.default_rng()
-    rng.bit_generator.state = {"bit_generator": d["bit_generator"],
-                               "state": {"state": d["state"], "inc": d["inc"]},
-                               "has_uint32": d["has_uint32"], "uinteger": d["uinteger"]}
-    return rng
-
-
-def _fingerprint(run: FitRun, store: Store, device: torch.device) -> dict[str, Any]:
-    """What a resumed run must share with the one that wrote latest.pt: the store's content,
-    the variant's resolved settings, seed and device, and the method's code: every module it
-    imports, so that a change which makes DVC rerun the stage also refuses the resume."""
-    from korol.code_hash import method_code
-
-    return {"store": store.fingerprint, "train": run.settings.model_dump(), "seed": run.seed,
-            "device": device.type, "code": run.code or method_code(__name__)}
-
-
-_WHAT_DIFFERS = {"store": "the store's content", "train": "the variant's settings", "seed": "base.seed",
-                 "device": "the device", "code": "the training code"}
-
-
-def _resume_state(latest: Path, fingerprint: dict[str, Any]) -> dict[str, Any] | None:
-    """Return the trainer state of ``latest`` if it was written by this very run; else say in
-    one line why training starts afresh and return None. A corrupt file is an error."""
-    if not latest.is_file():
-        return None
-    saved = read_checkpoint(latest, "resume checkpoint", f"delete {latest} to train from the start")
-    theirs = saved.get("fingerprint", {})
-    differs = [what for key, what in _WHAT_DIFFERS.items() if theirs.get(key) != fingerprint[key]]
-    if theirs.get("code") != fingerprint["code"]:
-        old = theirs.get("code") or {}
-        changed = sorted(m for m in set(old) | set(fingerprint["code"]) if old.get(m) != fingerprint["code"].get(m))
-        differs[differs.index(_WHAT_DIFFERS["code"])] += f" ({', '.join(changed[:3])}{', ...' if len(changed) > 3 else ''})"
-    if differs:
-        print(f"{latest}: not resumed, {' and '.join(differs)} changed since it was written; "
-              "training from the start")
-        return None
-    return saved["state"]
-
-
 HISTORY_FIELDS = ["epoch", "train_loss", "val_loss", "val_plan_rms", "refit", "spectral_radius", "condition_number",
                   "images_per_s", "lr"]
 
-
-CHECKPOINT_EVERY_S = 30.0  # seconds of training between two writes of latest.pt
 
 
 def snapshot_path(out: str | Path, epoch: int) -> Path:
@@ -384,8 +336,8 @@ def train_korol(store: Store, run: FitRun, checkpoint_dir: Path | None = None,
     checkpoint_dir = checkpoint_dir or out.with_suffix(".ckpt")
     latest = checkpoint_dir / "latest.pt"
     trainer = KorolTrainer(store, cfg, run.seed, device)
-    fingerprint = _fingerprint(run, store, device)
-    state = _resume_state(latest, fingerprint)
+    mark = fingerprint(run, store, device, __name__)
+    state = resume_state(latest, mark)
     if state is not None:
         trainer.load_state(state)
         print(f"resuming KOROL training from {latest} after epoch {trainer.epoch}")
@@ -417,7 +369,7 @@ def train_korol(store: Store, run: FitRun, checkpoint_dir: Path | None = None,
                 trainer, run, store, method, trainer.encoder.state_dict(), trainer.K.detach().cpu().double(),
                 trainer.epoch, extra))
         if (time.perf_counter() - last_write >= CHECKPOINT_EVERY_S or trainer.epoch in (cfg.epochs, stop_after)):
-            save_checkpoint(latest, {"fingerprint": fingerprint, "state": trainer.state()})
+            save_checkpoint(latest, {"fingerprint": mark, "state": trainer.state()})
             last_write = time.perf_counter()
     if history_csv is not None:
         write_csv(history_csv, trainer.history, HISTORY_FIELDS)
@@ -427,9 +379,7 @@ def train_korol(store: Store, run: FitRun, checkpoint_dir: Path | None = None,
         encoder, K, epoch = trainer.encoder.state_dict(), trainer.K.detach().cpu().double(), trainer.epoch
     save_checkpoint(out, _model_payload(trainer, run, store, method, encoder, K, epoch, extra))
     if not run.keep_resume:  # the model is written: the resume state (about 3x its size) has done its job
-        latest.unlink(missing_ok=True)
-        with contextlib.suppress(OSError):
-            checkpoint_dir.rmdir()  # only when empty: a folder the user passed keeps what else it holds
+        remove_resume(latest)  # its folder only when empty: a folder the user passed keeps what else it holds
     final = trainer.history[-1]
     refits = sum(1 for r in trainer.history if r["refit"])
     return {"final_train_loss": final["train_loss"], "final_val_loss": final["val_loss"],
