@@ -91,7 +91,7 @@ def test_dapg_pickle_imports_and_runs_the_pipeline(dapg_pickle: Path, tmp_path: 
     env = result["env"]
     # KODex fitted on the imported demos planned and was executed on both cases, and the summary is
     # the per-case outcomes' (the expert's own run on each case beside it)
-    assert env["cases"] == 2 and [c["seed"] for c in env["per_case"]] == env["seeds"]
+    assert env["cases"] == 2 and [c["seed"] for c in env["per_case"]] == [env["seeds"]["first"], env["seeds"]["last"]]
     assert env["successes"] == sum(c["success"] for c in env["per_case"]) == round(2 * env["success_rate"])
     assert all(np.isfinite(c["plan_rms"]) and c["plan_rms"] > 0 and "expert_success" in c for c in env["per_case"])
 
