@@ -78,7 +78,7 @@ def test_resume_after_a_kill_ends_with_the_same_weights(blob_store, tmp_path: Pa
 @pytest.mark.parametrize(("every_s", "written"), [(0.0, [1, 2, 3]), (1e9, [3])])
 def test_latest_is_written_every_interval_and_after_the_last_epoch(blob_store, tmp_path: Path, monkeypatch,
                                                                     every_s: float, written: list[int]) -> None:
-    import korol.methods.korol.train as training
+    import korol.training.loop as training
 
     epochs: list[int] = []
     save = training.save_checkpoint

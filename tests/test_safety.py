@@ -272,7 +272,7 @@ def test_resume_is_refused_after_the_store_or_the_code_changed(tmp_path: Path, c
     # the same run again resumes (nothing left to train) and, finished, removes latest.pt; a
     # corrupt latest.pt says what to delete
     train_korol(rebuilt, make_run(params, "korol", tmp_path / "k.pt")[1], checkpoint_dir=ckpt)
-    assert "resuming KOROL training" in capsys.readouterr().out
+    assert "resuming korol training" in capsys.readouterr().out
     assert not ckpt.exists() and (tmp_path / "k.pt").is_file()
     train_korol(rebuilt, make_run(params, "korol", tmp_path / "k.pt")[1], checkpoint_dir=ckpt, stop_after=1)
     data = bytearray(latest.read_bytes())

@@ -1,7 +1,10 @@
 """One fit loop for the methods trained by gradient steps (after robomimic's single training loop
 over ``train_on_batch``): the method gives its model, its batches, its loss and its validation
 metric as a ``Trainee``; the loop owns the epochs, validation every k epochs, the tracker, the
-curves, the model checkpoint, and the resume checkpoint that lets a killed run go on.
+curves, snapshots, the model checkpoint, and the resume checkpoint that lets a killed run go on.
+BC, NDP and Diffusion Policy hand it their functions (``EpochTrainee``); KOROL's Algorithm 1 is a
+trainee whose ``begin`` fits K on the untrained features and whose epochs end in K's refit
+(``korol.methods.korol.train.KorolTrainee``).
 
 Resuming: every ``CHECKPOINT_EVERY_S`` seconds of training, and after the last epoch, the loop
 writes ``<out>.ckpt/latest.pt``: the trainee's state (its modules, optimiser and schedules), the
@@ -26,6 +29,7 @@ import torch
 
 from korol.atomic import write_csv
 from korol.checkpoint import read_checkpoint, save_checkpoint
+from korol.errors import KorolError
 
 if TYPE_CHECKING:
     from korol.data.store import Store
@@ -50,6 +54,15 @@ class Trainee:
     modules: Sequence[torch.nn.Module] = ()
     optimisers: Sequence[Any] = ()
     schedules: Sequence[Any] = ()
+    # a row of the curves every epoch (``unvalidated`` filling the validation fields of the
+    # epochs between validations), not only every validated one
+    rows_every_epoch: bool = False
+    unvalidated: dict[str, float] = {}
+
+    def begin(self) -> dict[str, float] | None:
+        """A fresh run's first step before any epoch; a row for epoch 0 or None (KOROL: K
+        fitted on the untrained encoder's features, validated)."""
+        return None
 
     def train_epoch(self, epoch: int) -> dict[str, float]:
         raise NotImplementedError
@@ -57,7 +70,12 @@ class Trainee:
     def validate(self, epoch: int) -> dict[str, float]:
         raise NotImplementedError
 
-    def payload(self) -> dict[str, Any]:
+    def recorded(self, row: dict[str, float]) -> None:
+        """Called with each row once it is complete (KOROL: keeps the best epoch's model)."""
+
+    def payload(self, epoch: int | None = None) -> dict[str, Any]:
+        """The model checkpoint's content: after the last epoch (``None``), or as it is after
+        ``epoch`` for a snapshot (``FitRun.snapshots``)."""
         raise NotImplementedError
 
     def state(self) -> dict[str, Any]:
@@ -130,47 +148,61 @@ def remove_resume(latest: Path) -> None:
 
 
 def fit_loop(run: FitRun, store: Store, trainee: Trainee, epochs: int, validate_every: int,
-             rng: np.random.Generator, fields: Sequence[str], device: torch.device,
-             stop_after: int | None = None, clock: Callable[[], float] = time.perf_counter) -> list[dict[str, float]]:
+             rng: np.random.Generator | None, fields: Sequence[str], device: torch.device,
+             stop_after: int | None = None, checkpoint_dir: Path | None = None,
+             code_module: str = __name__) -> list[dict[str, float]]:
     """Train ``trainee`` for ``epochs`` epochs, validating every ``validate_every`` and after the
-    last (each validated epoch one row of the curves, ``fields`` its columns), resuming from
-    ``<run.out>.ckpt/latest.pt`` when that run's fingerprint matches; write ``run.out`` from
-    ``trainee.payload()`` and the curves to ``run.curves``; return the rows. ``rng`` is the
-    generator the trainee draws its batches from. ``stop_after`` (tests) ends the run after that
-    many epochs in total, latest.pt written, without ``run.out``."""
+    last (each validated epoch one row of the curves, or every epoch with
+    ``trainee.rows_every_epoch``; ``fields`` the columns), resuming from ``latest.pt`` in
+    ``checkpoint_dir`` (default ``<run.out>.ckpt``) when that run's fingerprint matches; save the
+    model after each epoch of ``run.snapshots``, then ``run.out`` from ``trainee.payload()`` and the
+    curves to ``run.curves``; return the rows. ``rng`` is the generator the trainee draws its
+    batches from (None: its state holds its generators); ``code_module`` names the code a resume
+    must share when ``run.code`` is not set. ``stop_after`` (tests) ends the run after that many
+    epochs in total, latest.pt written, without ``run.out``."""
     out = Path(run.out)
-    latest = out.with_suffix(".ckpt") / "latest.pt"
-    mark = fingerprint(run, store, device)
+    latest = (checkpoint_dir or out.with_suffix(".ckpt")) / "latest.pt"
+    mark = fingerprint(run, store, device, code_module)
     history: list[dict[str, float]] = []
     done = 0
     state = resume_state(latest, mark)
     if state is not None:
         trainee.load_state(state["trainee"])
-        rng_from_state(state["rng"], rng)
+        if rng is not None:
+            rng_from_state(state["rng"], rng)
         torch.set_rng_state(state["torch_rng"])
         history, done = list(state["history"]), int(state["epoch"])
         print(f"resuming {run.variant} training from {latest} after epoch {done}")
-    last_write = clock()
+    else:
+        first = trainee.begin()
+        if first is not None:
+            history.append(first)
+            trainee.recorded(first)
+            run.tracker.log_metrics({k: v for k, v in first.items() if k != "epoch"}, step=0)
+    last_write = time.perf_counter()
     for epoch in range(done + 1, epochs + 1):
-        row = {"epoch": epoch, **trainee.train_epoch(epoch)}
-        if epoch % validate_every == 0 or epoch == epochs:
-            row.update(trainee.validate(epoch))
-            history.append(row)
-            run.tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=epoch)
-        if clock() - last_write >= CHECKPOINT_EVERY_S or epoch in (epochs, stop_after):
-            save_checkpoint(latest, {"fingerprint": mark, "state": {
-                "trainee": trainee.state(), "rng": rng_state(rng), "torch_rng": torch.get_rng_state(),
-                "history": history, "epoch": epoch}})
-            last_write = clock()
-        if epoch == stop_after:
+        if stop_after is not None and epoch - 1 >= stop_after:
             return history
+        row = {"epoch": epoch, **trainee.train_epoch(epoch)}
+        validated = epoch % validate_every == 0 or epoch == epochs
+        if validated or trainee.rows_every_epoch:
+            row.update(trainee.validate(epoch) if validated else trainee.unvalidated)
+            history.append(row)
+            trainee.recorded(row)
+            run.tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=epoch)
+        if epoch in run.snapshots:  # the model as it is now (train --snapshot)
+            save_checkpoint(run.snapshots[epoch], trainee.payload(epoch))
+        if time.perf_counter() - last_write >= CHECKPOINT_EVERY_S or epoch in (epochs, stop_after):
+            save_checkpoint(latest, {"fingerprint": mark, "state": {
+                "trainee": trainee.state(), "rng": rng_state(rng) if rng is not None else None,
+                "torch_rng": torch.get_rng_state(), "history": history, "epoch": epoch}})
+            last_write = time.perf_counter()
     if run.curves is not None:
         write_csv(run.curves, history, list(fields))
     save_checkpoint(out, trainee.payload())
     if not run.keep_resume:
         remove_resume(latest)
     return history
-
 
 class EpochTrainee(Trainee):
     """A ``Trainee`` from a method's own functions: ``train_epoch``, ``validate`` and ``payload``
@@ -191,7 +223,9 @@ class EpochTrainee(Trainee):
     def validate(self, epoch: int) -> dict[str, float]:
         return self._validate(epoch)
 
-    def payload(self) -> dict[str, Any]:
+    def payload(self, epoch: int | None = None) -> dict[str, Any]:
+        if epoch is not None:
+            raise KorolError(f"{self._payload.__qualname__}: this method saves no epoch snapshots")
         return self._payload()
 
     def state(self) -> dict[str, Any]:

@@ -31,14 +31,13 @@ the rollout of a Koopman operator K that is refitted on its features every M epo
   ``select = best`` saves the (f_theta, K) pair of the epoch with the lowest one (epoch 0, the
   untrained encoder, included); ``last`` saves the last epoch's.
 
-``latest.pt`` (encoder, K, optimiser, epoch, RNG states, resolved params, history, with a
-checksum) is written after the first epoch that ends ``CHECKPOINT_EVERY_S`` seconds or more after
-the last write, and after the last epoch: a kill loses at most that much training, and a ResNet-18
-run no longer spends 0.65 s an epoch on it (door's 60 epochs: 39 s of 239). A rerun resumes from it only when the store's content
-fingerprint, the train params, seed and device and the method's code (``FitRun.code``: the hashes
-of every module the method imports, the same that the variant's ``method_code`` file gives DVC) all
-match, and then ends with the same weights as an uninterrupted run; otherwise it says which of
-them differs and starts from the beginning.
+The epochs run in the one fit loop (``korol.training.loop.fit_loop``; ``KorolTrainee`` here):
+K's first fit is its ``begin``, the refit its hook after each epoch, and the loop writes the
+curves (a row every epoch), the snapshots, the model and ``latest.pt`` (encoder, K, optimiser,
+epoch, RNG states, the rows so far, with the run's fingerprint) every ``CHECKPOINT_EVERY_S``
+seconds and after the last epoch. A rerun resumes from it only when the store's content, the
+train params, seed and device and the method's code all match, and then ends with the same
+weights as an uninterrupted run; otherwise it says which of them differs and starts afresh.
 """
 
 from __future__ import annotations
@@ -52,8 +51,6 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import torch
 
-from korol.atomic import write_csv
-from korol.checkpoint import save_checkpoint
 from korol.data.dct import model_input
 from korol.data.sampler import window_index
 from korol.data.store import Store
@@ -61,8 +58,7 @@ from korol.koopman import FitInfo, fit_operator, lift, object_slice, plan, rollo
 from korol.models.build import build_encoder, resolve_device
 from korol.models.encoder import encoder_adam
 from korol.methods.korol.schedule import Schedule
-from korol.training.loop import (CHECKPOINT_EVERY_S, fingerprint, remove_resume, resume_state, rng_from_state,
-                                 rng_state)
+from korol.training.loop import Trainee, fit_loop, rng_from_state, rng_state
 
 if TYPE_CHECKING:
     from korol.methods import FitRun
@@ -124,15 +120,13 @@ class KorolTrainer:
         self.K = torch.zeros(0)
         self.fit_info: FitInfo | None = None
         self.epoch = 0
-        self.history: list[dict[str, float]] = []
         self.best: dict[str, Any] = {}  # epoch, val_plan_rms, encoder, K of the lowest val_plan_rms
 
     def new_optimiser(self) -> torch.optim.Adam:
         return encoder_adam(self.encoder.parameters(), self.cfg.lr, self.device)
 
     def record(self, row: dict[str, float]) -> None:
-        """Append an epoch's row to the history and, with ``select = best``, consider it."""
-        self.history.append(row)
+        """With ``select = best``, consider an epoch's row (the fit loop keeps the rows)."""
         if self.cfg.select == "best":  # the copy costs a state dict in latest.pt
             self.consider_best(row["val_plan_rms"])
 
@@ -274,7 +268,7 @@ class KorolTrainer:
             "K": self.K.detach().cpu().double(), "optimiser": self.optimiser.state_dict(),
             "epoch": self.epoch,
             "numpy_rng": rng_state(self.rng), "torch_rng": torch.get_rng_state(),
-            "history": self.history, "best": self.best,
+            "best": self.best,
         }
 
     def load_state(self, state: dict[str, Any]) -> None:
@@ -284,7 +278,6 @@ class KorolTrainer:
         self.epoch = int(state["epoch"])
         self.rng = rng_from_state(state["numpy_rng"])
         torch.set_rng_state(state["torch_rng"])
-        self.history = list(state["history"])
         self.best = dict(state["best"])
 
 
@@ -322,72 +315,84 @@ def _model_payload(trainer: KorolTrainer, run: FitRun, store: Store, method: str
             "depth_clip": store.depth_clip, "epochs": trainer.epoch, "selected_epoch": epoch, **(extra or {})}
 
 
+class KorolTrainee(Trainee):
+    """Algorithm 1 as the fit loop's trainee: K fitted before the first epoch, a row every epoch,
+    K refitted after the epochs the schedule names (lines 16-20), the best epoch kept with
+    ``select: best``."""
+
+    rows_every_epoch = True
+    unvalidated = {"val_loss": float("nan"), "val_plan_rms": float("nan")}
+
+    def __init__(self, trainer: KorolTrainer, run: FitRun, store: Store, method: str,
+                 extra: dict[str, Any] | None) -> None:
+        self.trainer, self.run, self.store, self.method, self.extra = trainer, run, store, method, extra
+
+    def begin(self) -> dict[str, float]:
+        t = self.trainer
+        info = t.refit_operator()
+        return _row(0, float("nan"), t.validate(), t.plan_rms(self.store.val_episodes), True, info,
+                    float("nan"), t.schedule.lr(0))
+
+    def train_epoch(self, epoch: int) -> dict[str, float]:
+        t = self.trainer
+        start = time.perf_counter()
+        lr = t.schedule.lr(t.epoch)
+        train_loss, images = t.train_epoch()
+        images_per_s = images / (time.perf_counter() - start)
+        t.epoch = epoch
+        refit = t.schedule.refit_after(epoch)
+        info = t.refit_operator() if refit else t.fit_info  # the refit hook of Algorithm 1
+        row = _row(epoch, train_loss, float("nan"), float("nan"), refit, info, images_per_s, lr)
+        return {k: v for k, v in row.items() if k not in ("epoch", "val_loss", "val_plan_rms")}
+
+    def validate(self, epoch: int) -> dict[str, float]:
+        return {"val_loss": self.trainer.validate(), "val_plan_rms": self.trainer.plan_rms(self.store.val_episodes)}
+
+    def recorded(self, row: dict[str, float]) -> None:
+        self.trainer.record(row)
+
+    def payload(self, epoch: int | None = None) -> dict[str, Any]:
+        t = self.trainer
+        if epoch is None and self.run.settings.select == "best":
+            encoder, K, epoch = t.best["encoder"], t.best["K"], t.best["epoch"]
+        else:
+            encoder, K, epoch = t.encoder.state_dict(), t.K.detach().cpu().double(), t.epoch
+        return _model_payload(t, self.run, self.store, self.method, encoder, K, epoch, self.extra)
+
+    def state(self) -> dict[str, Any]:
+        return self.trainer.state()
+
+    def load_state(self, state: dict[str, Any]) -> None:
+        self.trainer.load_state(state)
+
+
 def train_korol(store: Store, run: FitRun, checkpoint_dir: Path | None = None,
                 stop_after: int | None = None, method: str = "korol",
                 extra: dict[str, Any] | None = None) -> dict[str, float]:
-    """Run Algorithm 1 with ``run.settings`` (resuming from ``checkpoint_dir/latest.pt`` when it
-    matches) and write ``run.out`` (encoder + K + config) and the curves ``run.curves``, then
-    remove ``latest.pt`` unless ``run.keep_resume``; return
-    the final metrics. ``stop_after`` ends the run after that many epochs in total without
-    writing ``run.out`` (to test resuming; latest.pt is written at that epoch); ``method`` is the one the checkpoint names (its
-    loader), ``extra`` more of what it records (a multi-task model's layout)."""
-    cfg, out, tracker, history_csv = run.settings, Path(run.out), run.tracker, run.curves
+    """Run Algorithm 1 with ``run.settings`` through the fit loop (``korol.training.loop``:
+    resuming from ``checkpoint_dir/latest.pt`` when it matches, default ``<out>.ckpt``) and write
+    ``run.out`` (encoder + K + config) and the curves ``run.curves``; return the final metrics.
+    ``stop_after`` ends the run after that many epochs in total without writing ``run.out`` (to
+    test resuming; latest.pt is written at that epoch); ``method`` is the one the checkpoint names
+    (its loader), ``extra`` more of what it records (a multi-task model's layout)."""
+    cfg = run.settings
     device = resolve_device(run.device)
-    checkpoint_dir = checkpoint_dir or out.with_suffix(".ckpt")
-    latest = checkpoint_dir / "latest.pt"
     trainer = KorolTrainer(store, cfg, run.seed, device)
-    mark = fingerprint(run, store, device, __name__)
-    state = resume_state(latest, mark)
-    if state is not None:
-        trainer.load_state(state)
-        print(f"resuming KOROL training from {latest} after epoch {trainer.epoch}")
-    if trainer.epoch == 0:
-        info = trainer.refit_operator()
-        trainer.record(_row(0, float("nan"), trainer.validate(), trainer.plan_rms(store.val_episodes),
-                            True, info, float("nan"), trainer.schedule.lr(0)))
-    row = trainer.history[-1]
-    tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=int(row["epoch"]))
-    last_write = time.perf_counter()
-    while trainer.epoch < cfg.epochs:
-        if stop_after is not None and trainer.epoch >= stop_after:
-            return {}
-        start = time.perf_counter()
-        lr = trainer.schedule.lr(trainer.epoch)
-        train_loss, images = trainer.train_epoch()
-        images_per_s = images / (time.perf_counter() - start)
-        trainer.epoch += 1
-        refit = trainer.schedule.refit_after(trainer.epoch)
-        info = trainer.refit_operator() if refit else trainer.fit_info
-        check = trainer.epoch % cfg.validate_every == 0 or trainer.epoch == cfg.epochs
-        val_loss, val_plan_rms = ((trainer.validate(), trainer.plan_rms(store.val_episodes)) if check
-                                  else (float("nan"), float("nan")))
-        row = _row(trainer.epoch, train_loss, val_loss, val_plan_rms, refit, info, images_per_s, lr)
-        trainer.record(row)
-        tracker.log_metrics({k: v for k, v in row.items() if k != "epoch"}, step=trainer.epoch)
-        if trainer.epoch in run.snapshots:  # the model as it is now (train --snapshot)
-            save_checkpoint(run.snapshots[trainer.epoch], _model_payload(
-                trainer, run, store, method, trainer.encoder.state_dict(), trainer.K.detach().cpu().double(),
-                trainer.epoch, extra))
-        if (time.perf_counter() - last_write >= CHECKPOINT_EVERY_S or trainer.epoch in (cfg.epochs, stop_after)):
-            save_checkpoint(latest, {"fingerprint": mark, "state": trainer.state()})
-            last_write = time.perf_counter()
-    if history_csv is not None:
-        write_csv(history_csv, trainer.history, HISTORY_FIELDS)
-    if cfg.select == "best":
-        encoder, K, epoch = trainer.best["encoder"], trainer.best["K"], trainer.best["epoch"]
-    else:
-        encoder, K, epoch = trainer.encoder.state_dict(), trainer.K.detach().cpu().double(), trainer.epoch
-    save_checkpoint(out, _model_payload(trainer, run, store, method, encoder, K, epoch, extra))
-    if not run.keep_resume:  # the model is written: the resume state (about 3x its size) has done its job
-        remove_resume(latest)  # its folder only when empty: a folder the user passed keeps what else it holds
-    final = trainer.history[-1]
-    refits = sum(1 for r in trainer.history if r["refit"])
+    history = fit_loop(run, store, KorolTrainee(trainer, run, store, method, extra), cfg.epochs,
+                       cfg.validate_every, None, HISTORY_FIELDS, device,
+                       stop_after if stop_after is not None else run.stop_after, checkpoint_dir, __name__)
+    if trainer.epoch < cfg.epochs:
+        return {}  # stopped early
+    epoch = trainer.best["epoch"] if cfg.select == "best" else trainer.epoch
+    K = trainer.best["K"] if cfg.select == "best" else trainer.K.detach().cpu().double()
+    final = history[-1]
+    refits = sum(1 for r in history if r["refit"])
     return {"final_train_loss": final["train_loss"], "final_val_loss": final["val_loss"],
-            "initial_val_loss": trainer.history[0]["val_loss"], "final_val_plan_rms": final["val_plan_rms"],
-            "initial_val_plan_rms": trainer.history[0]["val_plan_rms"], "selected_epoch": epoch,
-            "selected_val_plan_rms": trainer.history[epoch]["val_plan_rms"], "refits": refits,
+            "initial_val_loss": history[0]["val_loss"], "final_val_plan_rms": final["val_plan_rms"],
+            "initial_val_plan_rms": history[0]["val_plan_rms"], "selected_epoch": epoch,
+            "selected_val_plan_rms": history[epoch]["val_plan_rms"], "refits": refits,
             "spectral_radius": spectral_radius(K), "epochs": trainer.epoch,
-            "images_per_s": float(np.nanmean([r["images_per_s"] for r in trainer.history]))}
+            "images_per_s": float(np.nanmean([r["images_per_s"] for r in history]))}
 
 
 def _row(epoch: int, train_loss: float, val_loss: float, val_plan_rms: float, refit: bool,
