@@ -36,7 +36,7 @@ def evaluate(
     """Run a method variant on unseen seeds; success rate with a 95% interval."""
     from korol.atomic import check_writable, write_json
     from korol.errors import KorolError
-    from korol.evaluation.evaluate import EvalConfig, evaluate as run
+    from korol.evaluation.evaluate import EvalConfig, evaluate_distributions
     from korol.methods import resolve_variant
     from korol.tasks import get_task
     from korol.tracking import make_tracker
@@ -62,47 +62,31 @@ def evaluate(
     results = {"task": task, "method": method, "runs": variant.method.name,
                "reference_method": variant.method.reference, "distributions": list(cfg.distributions),
                "demo_distribution": p.generate_demos.distribution}
-    ran: dict[str, str] = {}  # drawn distribution -> the name it ran under
     execution = (f"controller sees the {controller_state} state"
                  if spec.actuation == "inverse_dynamics" else "plan tracked by OSC")
     loop = ("closed loop, the policy asked again after each chunk" if variant.method.kind == "policy"
             else f"re-planning every {replan_every} steps" if replan_every else "open loop")
+    eval_cfg = EvalConfig(
+        task=task, method=method, model=str(model), controller=str(controller), controller_state=controller_state,
+        agent=agent, image_size=p.generate_demos.image_size, horizon=cfg.horizon, replan_every=replan_every,
+        expert_reference=not replan_every,  # the expert's own run per case gives the plan error (open loop only)
+        expert_options=expert_options(p), expert_runs=str(expert_runs) if expert_runs and not replan_every else None)
     with make_tracker(task, run_name, enabled=track, stage="evaluate", method=method,
                       replan_every=str(replan_every)) as tracker:
         tracker.log_params({"evaluate": {**cfg.model_dump(), "cases": len(seeds), "replan_every": replan_every,
                                          "controller_state": controller_state, "agent": agent},
-                            "task": task,
-                            "method": method, "demo_distribution": p.generate_demos.distribution})
-        for distribution in cfg.distributions:
-            drawn = spec.drawn(distribution)
-            if drawn in ran:  # the same draw under another name (e.g. paper = env for tool)
-                results[distribution] = {**results[ran[drawn]], "distribution": distribution,
-                                         "same_cases_as": ran[drawn]}
-                typer.echo(f"{task}: the {distribution} distribution is the {ran[drawn]} one "
-                           "for this task; its results are reused")
-                tracker.log_metrics({f"{distribution}.{k}": results[distribution][k] for k in SUMMARY
-                                     if results[distribution].get(k) is not None})
-                continue
-            ran[drawn] = distribution
-            eval_cfg = EvalConfig(
-                task=task, method=method, model=str(model), controller=str(controller),
-                controller_state=controller_state, agent=agent, image_size=p.generate_demos.image_size,
-                horizon=cfg.horizon, replan_every=replan_every, distribution=distribution,
-                # the expert's own run per case gives the plan error (open loop only)
-                expert_reference=not replan_every,
-                expert_options=expert_options(p),
-                expert_runs=str(expert_runs) if expert_runs and not replan_every else None,
-            )
-            res = run(eval_cfg, seeds, workers=workers, videos=cfg.videos,
-                      video_dir=video_dir / distribution, backend=backend)
-            results[distribution] = res
+                            "task": task, "method": method, "demo_distribution": p.generate_demos.distribution})
+
+        def report(distribution: str, res: dict, same_as: str | None) -> None:
             tracker.log_metrics({f"{distribution}.{k}": res[k] for k in SUMMARY if res.get(k) is not None})
-            typer.echo(
-                f"{task}: {method} on the {distribution} distribution succeeded in "
-                f"{res['successes']}/{res['cases']} unseen cases ({res['success_rate']:.1%}, 95% CI "
-                f"{res['ci95_low']:.1%}-{res['ci95_high']:.1%}; seeds {seeds[0]}..{seeds[-1]}, "
-                f"{execution}, {loop})"
-            )
+            typer.echo(f"{task}: the {distribution} distribution is the {same_as} one for this task; its results "
+                       "are reused" if same_as else
+                       f"{task}: {method} on the {distribution} distribution succeeded in {res['successes']}/"
+                       f"{res['cases']} unseen cases ({res['success_rate']:.1%}, 95% CI {res['ci95_low']:.1%}-"
+                       f"{res['ci95_high']:.1%}; seeds {seeds[0]}..{seeds[-1]}, {execution}, {loop})")
+
+        results.update(evaluate_distributions(eval_cfg, cfg.distributions, seeds, workers, cfg.videos, video_dir,
+                                              backend, report))
         write_json(out, results, kind="evaluate")
         tracker.log_artifact(out)
         for distribution in cfg.distributions:

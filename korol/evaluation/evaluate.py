@@ -19,8 +19,8 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Mapping
-from dataclasses import asdict, dataclass
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +35,8 @@ from korol.tasks.registry import get_task
 from korol.rollout.controller import make_policy_controller
 from korol.workers import fan_out
 
-__all__ = ["CaseResult", "CaseRunner", "EvalConfig", "check_case_seeds", "evaluate", "summarise", "wilson_interval"]
+__all__ = ["CaseResult", "CaseRunner", "EvalConfig", "check_case_seeds", "evaluate", "evaluate_distributions", "summarise",
+           "wilson_interval"]
 
 
 def wilson_interval(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -277,3 +278,29 @@ def summarise(results: list[CaseResult]) -> dict[str, float | None]:
     out["expert_margin_mean"] = (float(np.mean([r.expert_margin for r in expert]))
                                  if expert else None)
     return out
+
+
+def evaluate_distributions(cfg: EvalConfig, distributions: Sequence[str], seeds: list[int], workers: int = 1,
+                           videos: int = 0, video_dir: Path | None = None, backend: str | None = None,
+                           report: Callable[[str, dict[str, Any], str | None], None] | None = None,
+                           ) -> dict[str, dict[str, Any]]:
+    """``evaluate`` ``cfg`` on the same case seeds of each of ``distributions`` (its videos under
+    ``video_dir/<distribution>``). A distribution whose draw is one already run for this task
+    (``TaskSpec.drawn``: tool's paper ranges are its env ranges) reuses those results, marked
+    ``same_cases_as``. ``report(distribution, results, same_as)`` is called after each."""
+    spec = get_task(cfg.task)
+    results: dict[str, dict[str, Any]] = {}
+    ran: dict[str, str] = {}  # drawn distribution -> the name it ran under
+    for distribution in distributions:
+        drawn = spec.drawn(distribution)
+        same = ran.get(drawn)
+        if same is not None:
+            results[distribution] = {**results[same], "distribution": distribution, "same_cases_as": same}
+        else:
+            ran[drawn] = distribution
+            results[distribution] = evaluate(replace(cfg, distribution=distribution), seeds, workers=workers,
+                                             videos=videos, backend=backend,
+                                             video_dir=video_dir / distribution if video_dir else None)
+        if report is not None:
+            report(distribution, results[distribution], same)
+    return results

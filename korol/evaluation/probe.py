@@ -38,7 +38,7 @@ from korol.data.store import Store
 from korol.errors import KorolError
 from korol.models.encoder import ObjectEncoder
 
-__all__ = ["ProbeResult", "case_frames", "encode_episodes", "encode_frames", "first_frame_probe", "linear_probe"]
+__all__ = ["ProbeResult", "Prober", "case_frames", "encode_episodes", "encode_frames", "first_frame_probe", "linear_probe"]
 
 
 @dataclass
@@ -179,3 +179,74 @@ def encode_frames(encoder: ObjectEncoder, rgbd: np.ndarray, goal: np.ndarray, wi
         g = torch.from_numpy(np.asarray(goal[sl], np.float32)) if goal.shape[1] else None
         out.append(encoder(torch.from_numpy(model_input(rgbd[sl], with_dct=with_dct)), g).double().numpy())
     return np.concatenate(out)
+
+
+class Prober:
+    """What ``korol-stage probe`` computes for each variant with a learned image encoder, on one
+    store: the feature probe of the trained and the untrained encoder (the training run's own
+    initialisation: its settings and seed), the keypoint layer's too for a keypoint encoder, and
+    with ``case_seeds`` the first-frame probe on those evaluation cases of ``distribution``.
+    Variants whose encoders start alike (the same settings and seed) share one untrained probe."""
+
+    def __init__(self, spec, store: Store, ridge: float, case_seeds: Sequence[int] = (),
+                 distribution: str = "env") -> None:
+        self.spec, self.store, self.ridge = spec, store, ridge
+        self.case_seeds, self.distribution = list(case_seeds), distribution
+        self._untrained: dict[str, dict] = {}
+        self._frames: dict[tuple[int, float], tuple] = {}  # (image size, depth clip) -> the cases' first frames
+
+    def probe(self, encoder: ObjectEncoder, with_dct: bool, layer: str = "feature") -> dict:
+        """The probe of ``encoder``'s feature (or keypoint layer) on the store's held-out episodes."""
+        s = self.store
+        train_x, train_y = encode_episodes(encoder, s, s.train_episodes, with_dct, layer=layer)
+        val_x, val_y = encode_episodes(encoder, s, s.val_episodes, with_dct, layer=layer)
+        return linear_probe(train_x, train_y, val_x, val_y, self.ridge, names=self.spec.object_state_names).as_dict()
+
+    def initial_encoder(self, payload: dict, trained: ObjectEncoder) -> ObjectEncoder:
+        """The encoder the training run of ``payload`` started from."""
+        torch.manual_seed(int(payload["seed"]))
+        if "multi_task" in payload:  # built for the union of the tasks: its sizes, its input scaling
+            untrained = ObjectEncoder(**payload["encoder_config"])
+            untrained.set_normalisation(trained.input_mean.clone(), trained.input_std.clone())
+            return untrained
+        from korol.models.build import build_encoder
+        from korol.models.settings import EncoderSettings
+
+        return build_encoder(EncoderSettings(**payload["settings"]["encoder"]), self.store)
+
+    def variant(self, payload: dict, trained: ObjectEncoder, with_dct: bool) -> dict:
+        """``{"method", "trained", "untrained"[, "keypoints"]}`` of one variant's checkpoint."""
+        import json
+
+        key = (json.dumps([payload["settings"]["encoder"], int(payload["seed"])], sort_keys=True)
+               if "multi_task" not in payload else None)
+        if key is None or key not in self._untrained:
+            untrained = self.initial_encoder(payload, trained)
+            initial = {"feature": self.probe(untrained, with_dct)}
+            if untrained.keypoints is not None:
+                initial["keypoints"] = self.probe(untrained, with_dct, "keypoints")
+            if key is not None:
+                self._untrained[key] = initial
+        else:
+            initial = self._untrained[key]
+        res = {"method": payload["method"], "trained": self.probe(trained, with_dct), "untrained": initial["feature"]}
+        if trained.keypoints is not None:  # where the keypoints found the object, before the head
+            res["keypoints"] = {"trained": self.probe(trained, with_dct, "keypoints"), "untrained": initial["keypoints"]}
+        return res
+
+    def first_frames(self, payload: dict, trained: ObjectEncoder, with_dct: bool, image) -> dict:
+        """The first-frame probe of the trained [and, for a single-task model, the untrained]
+        encoder on the evaluation cases (``case_seeds``), rendered at the agent's image size."""
+        key = (image.size, image.depth_clip)
+        if key not in self._frames:
+            self._frames[key] = case_frames(self.spec, self.distribution, self.case_seeds, image.size, image.depth_clip)
+        rgbd, goal, objects = self._frames[key]
+
+        def of(encoder: ObjectEncoder) -> dict:
+            return first_frame_probe(encode_frames(encoder, rgbd, goal, with_dct), objects, self.ridge,
+                                     names=self.spec.object_state_names).as_dict()
+
+        first = {"trained": of(trained)}
+        if "multi_task" not in payload:
+            first["untrained"] = of(self.initial_encoder(payload, trained))
+        return first
