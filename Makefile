@@ -10,7 +10,7 @@ export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 # The DAPG expert policies: the workspace's copy when there is one (else they are fetched).
-export KOROL_DAPG_DIR ?= $(firstword $(wildcard $(CURDIR)/../shared/experts/dapg /work/shared/experts/dapg))
+export KOROL_DAPG_DIR ?= $(wildcard $(CURDIR)/../shared/experts/dapg)
 DEBIAN_PACKAGES := libegl1 libgl1 libgl1-mesa-dri libglib2.0-0
 
 .PHONY: help setup sysdeps test test-ray test-e2e test-all repro repro-timed repro-profile repro-paper repro-paper-10 bench bench-ratios bench-precision bench-koopman bench-demos bench-dataset bench-korol bench-checkpoint bench-dp-flops clean-venv

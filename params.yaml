@@ -5,11 +5,8 @@ base:
   tasks: [door, tool, relocation, reorientation, toy-relocation, pickup, insertion]
   # variants of `methods` below that dvc.yaml trains and evaluates on every task (open loop)
   methods: [kodex, korol, bc-gt, bc-image, ndp-gt, mean-plan, nearest-demo]
-  # also evaluated re-planning (evaluate_closed_loop). None in the default profile: the paper and
-  # the reference run every method open loop, and the three re-planning runs cost 19 of the 110 min
-  # of the 2026-12-17 repro (bc-image, re-encoding every step, 12.2). Their results then (successes
-  # of 50, paper / env draw; docs/results.md): kodex door 29/50, korol door 23/35, tool 50, bc-image
-  # door 20/31, tool 41, reorientation 26; add [kodex, korol, bc-image] to run them again.
+  # also evaluated re-planning (evaluate_closed_loop); none by default: the paper and the
+  # reference run every method open loop (docs/params.md has what re-planning cost and gave)
   closed_loop: []
   # multi-task variants (one model on several tasks' stores: train_multi), evaluated on each of
   # multi_tasks with that task's controller
@@ -45,8 +42,7 @@ evaluate:
   controller_state: predicted   # predicted (KOROL's reference) | measured (KODex's)
   replan_every: 0        # 0: open loop (the reference); k: closed loop, re-plan every k steps
   closed_loop_replan_every: 10   # the evaluate_closed_loop stage of dvc.yaml
-  videos: 1              # rollout GIFs per draw (the first cases); each costs 2.5 s of CPU on insertion (3.1 s a
-                         # case against 0.65), 2 -> 1 saved about 1.3 s a stage (2026-12-17)
+  videos: 1              # rollout GIFs per draw (the first cases); each costs 2.5 s of CPU on insertion
   distributions: [paper, env]   # each gets its own results (metrics/<task>/<method>.json)
   probe_ridge: 1.0e-3    # linear probe: object feature -> ground-truth object state
   horizon: null          # steps per case; null: the task's own (e.g. longer for imported demos)
@@ -65,13 +61,8 @@ methods:
   # The default KOROL departs from the reference where that was measured to matter on this
   # budget (docs/training.md); korol-reference and profiles/paper.yaml set the reference's values
   # back: lr 1e-4, ridge 0, first_frame_fraction 0, loss_weights none, channels rgbd+dct.
-  # Against the reference's whole recipe (korol-reference) at 10 demos, on paper-10 seed 0's
-  # stores and 200 cases (docs/training.md, 2026-12-19): door 56 / 76% against 35 / 44%,
-  # relocation 45.5 against 25, reorientation 53 against 37, tool 100 both (seed 1: door 51.5 /
-  # 63 against 31.5 / 53, relocation 40 against 23.5, reorientation 49.5 against 48).
-  # korol-average is that recipe with ResNet-18's global average pool before the head: KOROL's
-  # encoder until the keypoint encoder of `korol` below measured better (docs/training.md,
-  # "Encoders that keep where things are"); the profiles' rows measured before then are its rows.
+  # korol-average is that recipe with ResNet-18's global average pool before the head; `korol`
+  # below is it with the keypoint encoder (docs/training.md, "Encoders that keep where things are").
   korol-average: &korol_average
     method: korol
     encoder: &encoder      # shared by the image methods (korol/methods/__init__.py EncoderSettings)
@@ -84,12 +75,7 @@ methods:
       precision: float32   # float32 | bfloat16 (bf16 autocast + channels-last on the trunk; see training.md)
     horizon: 40
     batch_size: 8
-    epochs: 40             # 60 until 2026-12-17: val_plan_rms at epoch 40 was within 6% of epoch 60's on
-                           # every task (door 0.074 / 0.075, insertion 0.133 / 0.131); a third less training
-                           # (19.6 -> 12.0 min). Successes of 50, 60 -> 40, seed 0: door 33/48 -> 29/41
-                           # (paper/env), relocation 38 -> 33, reorientation 34 -> 43, pickup 34 -> 32,
-                           # tool, toy-relocation, insertion equal. Door over seeds: 40 epochs 29/41, 30/42,
-                           # 31/44 (seeds 0-2); 60 epochs 33/48, 28/41 (seeds 0, 1): the seed, not the epochs
+    epochs: 40             # of iterations_per_epoch batches (docs/params.md: 40 against 60)
     sampling: windows      # an epoch: iterations_per_epoch batches over all windows | demos: the reference's
     iterations_per_epoch: 20
     passes: 1              # sampling demos only: passes over the demos per epoch, one window each
@@ -163,8 +149,7 @@ methods:
     <<: *korol_average     # the average-pool encoder its rows were measured with
     method: korol-multi
     tasks: *multi_tasks
-    iterations_per_epoch: 80   # epochs 30 instead of 40 (2026-12-17): 4.9 min of training, not 7.3, but door
-                               # 32/43 -> 23/32, reorientation 36 -> 23 of 50 (tool 48 -> 46): not taken
+    iterations_per_epoch: 80   # four tasks' demos: four times a single-task run's batches (docs/params.md)
   # the reference's multi-task KODex (korol/methods/kodex_multi.py): one K on the four tasks'
   # ground-truth object states, each projected by a fixed random linear map to 8 dims
   kodex-multi:
@@ -186,9 +171,8 @@ methods:
   # KOROL as the reference code trains it (hychen-naza/KOROL Korol/<Task>_optimal_feature_training.py;
   # korol/methods/korol/schedule.py): an epoch is one window per demo (25 steps of 8 at 200 demos),
   # lr 1e-4 x0.9 every 10 epochs with Adam re-created every epoch, K fitted before training and
-  # refitted after epochs 51, 101, ... by A pinv(G) (scipy.linalg.pinv's cutoff, as the reference:
-  # NumPy's, used until 2026-12-17, made tool's K unstable at 10 demos), the L1 loss summed, the
-  # last epoch kept.
+  # refitted after epochs 51, 101, ... by A pinv(G) (scipy.linalg.pinv's cutoff, as the reference;
+  # docs/training.md, "The pseudo-inverse's cutoff"), the L1 loss summed, the last epoch kept.
   # Not in base.methods of the default profile (profiles/paper-10.yaml runs it).
   korol-reference: &korol_reference
     <<: *korol_average
@@ -281,21 +265,12 @@ methods:
     lr_decay: 0.9
     lr_decay_every: 50
     batch_size: 8
-    epochs: 80             # CPU scale, 400 steps (the reference: 1001). At 240 (2026-12-17) the open-loop
-                           # val_plan_rms at 80 was within 0.5% of 240's on every task (door 0.3012 / 0.2999)
-                           # and open-loop success 0 on 6 of 7 tasks, as the paper's 0%; at 40 door and insertion
-                           # are 0/50 again (door plan RMS 0.2985 against 0.2974), too little evidence to cut
+    epochs: 80             # CPU scale, 400 steps (the reference: 1001; docs/params.md: 80 against 240 and 40)
     validate_every: 40
     closed_loop_replan_every: 1   # closed loop re-encodes every step, as an image policy runs
-  # Neural Dynamic Policies as the KOROL reference runs them (korol/methods/ndp.py). ndp-gt, door,
-  # 10 demos (profile paper-10's store), 50 cases: 4% paper / 8% env ranges (the paper: 5.2%);
-  # 36 s of training here. ndp-image has no CPU scale yet (3001 epochs: 120 k images a task).
-  # At 10 demos 1000 epochs are 2,000 steps (25,000 at the reference's 200): profile paper-10 sets
-  # epochs 3000 and basis 60, which took ndp-gt above mean-plan on all four tasks and five seeds
-  # (mean of seeds 0-4, 200 cases: door 43.1 / 69.8 against 32.3 / 39.5, tool 82.3 against 58.1,
-  # relocation 76.3 / 5.7 against 10.2 / 0.4, reorientation 56.5 against 24.7; docs/methods.md,
-  # "NDP's CPU scale at 10 demos", has each setting alone). At 50 demos (this profile) 1000 epochs
-  # are 7,000 steps.
+  # Neural Dynamic Policies as the KOROL reference runs them (korol/methods/ndp.py); ndp-image at
+  # the reference's epochs, not in base.methods (no CPU scale yet). An epoch is one pass over the
+  # training demos: 1000 epochs are 7,000 steps at 50 demos (profile paper-10's scale: docs/params.md).
   ndp-gt: &ndp
     method: ndp
     observation: gt
@@ -321,11 +296,9 @@ methods:
     epochs: 3001           # the reference's door
     validate_every: 100
   # Diffusion Policy as the KOROL reference runs it (korol/methods/diffusion.py), at a CPU scale;
-  # profiles/paper.yaml sets the reference's back (U-Net 256/512/1024, 66 M parameters, 3 s a step
-  # here; GT 1000 epochs at batch 256, image 500 epochs at batch 8). Measured on door at 10 demos
-  # (paper-10's store and controller, 50 unseen cases, 2-core CPU): this scale with 667 epochs
-  # (2,001 steps, 25 min) 86% env range (43/50) and 40% paper range (20/50); the paper: 97.5%.
-  # Too slow for base.methods (about 25 min a task at 2,000 steps); profile paper-10 runs it.
+  # profiles/paper.yaml sets the reference's back (U-Net 256/512/1024, GT 1000 epochs at batch
+  # 256, image 500 epochs at batch 8). Not in base.methods (about 25 min a task at 2,000 steps on
+  # the 2-core CPU); profile paper-10 runs it. docs/params.md has what this scale measured.
   dp-gt: &dp
     method: diffusion-policy
     observation: gt
@@ -358,12 +331,7 @@ methods:
       norm: group
       feature_size: 512
     batch_size: 8
-    epochs: 20             # the reference: 500. Too few: door at 10 demos (paper-10 seed 0, 1,600 steps, 17 min
-                           # of training, 25 min to evaluate 400 cases here) 0 / 0% (the paper: 93.2); on its own
-                           # training demos its chunks are 0.45 off in RMS (standing still 0.18, dp-gt 0.03);
-                           # tool (1,100 steps, 11 min at two threads alone, 6 min for 400 cases) 0 / 0%;
-                           # relocation 9.0 / 0.5%, reorientation 25.5% (2,360 steps, 21 min): mean-plan's level.
-                           # No CPU scale found yet (docs/methods.md)
+    epochs: 20             # the reference: 500; too few for its results (docs/params.md)
     validate_every: 5
   mean-plan:
     method: mean-plan      # trivial references, evaluated on the same cases

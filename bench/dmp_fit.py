@@ -7,7 +7,7 @@ each basis count. A lower bound on ndp-gt's plan error with that many bases (doc
 "NDP's CPU scale at 10 demos": tool at 10 demos leaves 0.033 rad with 30 bases, 0.026 with 60).
 
 Run: ``.venv/bin/python bench/dmp_fit.py data/datasets/tool.zarr [30 60 100]`` (a paper-10 store;
-32 s for 30 and 60 bases at 10 demos, one thread, 2-core AMD EPYC).
+32 s for 30 and 60 bases at 10 demos, one thread, the 2-core CPU).
 """
 
 from __future__ import annotations

@@ -7,8 +7,8 @@ splits every evaluated case by the expert's own outcome (``per_case[].expert_suc
 the success rate on each part, counting only metrics files the run's dvc.lock vouches for
 (``korol.reporting.repo.current_outputs``, as ``korol-stage report --run`` does).
 
-Run: ``.venv/bin/python bench/expert_solved.py /work/wt0/metrics /work/wt1/metrics ...`` (paper-10
-seeds run as ``dvc repro`` in worktrees; 17 s for five, on the 2-core AMD EPYC beside two trainings:
+Run: ``.venv/bin/python bench/expert_solved.py <seed-0 copy>/metrics <seed-1 copy>/metrics ...`` (paper-10
+seeds run as ``dvc repro`` in copies of the repository; 17 s for five on the 2-core CPU beside two trainings:
 hashing the vouched files is most of it).
 """
 

@@ -26,7 +26,7 @@ evaluate stage, which opens two pools, measured 13.3 s spawned and 8.0 s forked 
 two runs each, 2-core CPU), with the same results case by case. After a GL context, spawned
 workers import torch each time: with a training on the other core, five test files that open
 such pools took 218 s spawned and 182 s from the forkserver; on an idle machine 114.7 and 113.9 s
-(2-core AMD EPYC, 2026-12-21). The pool also makes sure that
+(the 2-core CPU). The pool also makes sure that
 
 * an error raised while a worker sets itself up (a missing policy file, a bad model) does not
   break the pool with a logged traceback: it is kept and raised by the worker's first task, so

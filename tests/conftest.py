@@ -14,9 +14,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def _find_dapg_dir() -> Path | None:
-    """The DAPG policies: $KOROL_DAPG_DIR, ../shared beside the checkout, or this workspace's."""
-    candidates = [os.environ.get("KOROL_DAPG_DIR"), REPO.parent / "shared/experts/dapg",
-                  "/work/shared/experts/dapg"]
+    """The DAPG policies: $KOROL_DAPG_DIR (the Makefile sets it), else ../shared beside the checkout."""
+    candidates = [os.environ.get("KOROL_DAPG_DIR"), REPO.parent / "shared/experts/dapg"]
     for candidate in candidates:
         if candidate and (Path(candidate) / "door-v0.pickle").is_file():
             return Path(candidate)

@@ -62,7 +62,7 @@ def test_controller_learns_a_linear_inverse_model(tmp_path: Path) -> None:
 def test_a_refitted_controller_is_the_same_file_so_dvc_keeps_what_depends_on_it(tmp_path: Path) -> None:
     """A rerun of train_controller (its code dependency changed, a worktree made anew) must give
     the same bytes: DVC then finds every evaluation's recorded controller hash unchanged, and
-    seeds whose methods ran in different sessions share one controller."""
+    seeds whose methods ran at different times share one controller."""
     rng = np.random.default_rng(1)
     n = 3
     _linear_demos(tmp_path / "demos", rng, np.eye(n) * 0.9, np.eye(n) * 0.5)

@@ -149,7 +149,7 @@ def test_the_pseudo_inverse_cuts_where_scipy_linalg_pinv_does_as_the_reference()
     A, G = z_next.T @ z_t, z_t.T @ z_t
     K = fit_operator(z_t, z_next)
     np.testing.assert_allclose(K, A @ scipy.linalg.pinv(G), rtol=1e-6, atol=1e-9)
-    numpy_default = A @ np.linalg.pinv(G)  # what korol computed before 2026-12-17
+    numpy_default = A @ np.linalg.pinv(G)  # NumPy's cutoff, which the reference does not use
     assert np.abs(K - numpy_default).max() > 1e-3
     assert fit_operator(z_t, z_next, return_info=True)[1].rank == 90  # the 10 near-null directions dropped
     assert fit_operator(z_t, z_next, rcond=1e-15, return_info=True)[1].rank == 100  # NumPy's cutoff keeps them

@@ -22,7 +22,7 @@ _MADE = [0]  # GL contexts this process made, closed or not
 def made_contexts() -> int:
     """How many GL contexts this process has made. ``korol.workers`` forks only at 0: a child
     forked after one, even a closed one, inherits the GL driver's state (Mesa's EGL display and
-    its threads), and its own first context then hung (the pytest process, 2026-12-17)."""
+    its threads), and its own first context then hangs (seen in the pytest process)."""
     return _MADE[0]
 
 
