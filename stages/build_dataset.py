@@ -7,19 +7,19 @@ from typing import Annotated
 
 import typer
 
-from stages.common import ParamsOpt, SetOpt, TaskOpt, TrackOpt, handle_errors, read_params
+from korol.config import Params
+from stages.common import TaskOpt, stage
 
 
-@handle_errors
+@stage(track=True)
 def build_dataset(
     task: TaskOpt,
     demos: Annotated[Path | None, typer.Option(help="Episode folder (default: data/demos/<task>).")] = None,
     out: Annotated[Path | None, typer.Option(help="Zarr store (default: data/datasets/<task>.zarr).")] = None,
-    params: ParamsOpt = Path("params.yaml"),
-    set_: SetOpt = None,
-    track: TrackOpt = True,
     allow_incomplete: Annotated[bool, typer.Option(
         "--allow-incomplete", help="Build from a demos folder whose generate-demos run did not finish.")] = False,
+    p: Params | None = None,
+    track: bool = True,
 ) -> None:
     """Write the task's Zarr store: states, actions, RGB-D, precomputed DCT channels."""
     from korol.data.store import build_store, open_store
@@ -28,7 +28,6 @@ def build_dataset(
     from korol.tasks import get_task
     from korol.tracking import make_tracker
 
-    p = read_params(params, set_)
     cfg = p.build_dataset
     get_task(task)
     demos = demos or Path("data/demos") / task

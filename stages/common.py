@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import inspect
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -44,6 +45,38 @@ def fail(message: str, code: int = EXIT_BAD_INPUT) -> None:
 def read_params(params: Path, overrides: list[str] | None) -> Params:
     """Return validated params (errors surface as one line through ``handle_errors``)."""
     return load_params(params, overrides or ())
+
+
+def stage(track: bool = False, raw: bool = False) -> Callable[[F], F]:
+    """Make ``func`` a stage command with the options every stage shares, declared here once:
+    ``--params`` and ``--set`` (read and validated into the ``p`` argument ``func`` takes; with
+    ``raw``, handed over as ``params`` and ``set_``) and, with ``track``, ``--track/--no-track``
+    (its ``track`` argument); a ``KorolError`` or a machine's ``OSError`` becomes one line
+    (``handle_errors``)."""
+
+    def decorate(func: F) -> F:
+        own = inspect.signature(func, eval_str=True).parameters
+        shared = {"p", "params", "set_", "track"}
+        options = [prm for name, prm in own.items() if name not in shared]
+        keyword = inspect.Parameter.KEYWORD_ONLY
+        options += [inspect.Parameter("params", keyword, default=Path("params.yaml"), annotation=ParamsOpt),
+                    inspect.Parameter("set_", keyword, default=None, annotation=SetOpt)]
+        if track:
+            options.append(inspect.Parameter("track", keyword, default=True, annotation=TrackOpt))
+
+        @functools.wraps(func)
+        def command(*args: Any, params: Path = Path("params.yaml"), set_: list[str] | None = None,
+                    **kwargs: Any) -> Any:
+            if raw:
+                return func(*args, params=params, set_=set_, **kwargs)
+            return func(*args, p=read_params(params, set_), **kwargs)
+
+        command.__signature__ = inspect.Signature(  # type: ignore[attr-defined]
+            sorted(options, key=lambda prm: prm.kind))  # what typer reads: the options, not p
+        command.__annotations__ = {prm.name: prm.annotation for prm in options}
+        return handle_errors(command)  # type: ignore[return-value]
+
+    return decorate
 
 
 def handle_errors(func: F) -> F:

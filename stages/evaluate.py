@@ -7,11 +7,11 @@ from typing import Annotated
 
 import typer
 
-from stages.common import (BackendOpt, MethodOpt, ParamsOpt, SetOpt, TaskOpt, TrackOpt, evaluation_cases,
-                           expert_options, handle_errors, read_params, run_settings)
+from korol.config import Params
+from stages.common import (BackendOpt, MethodOpt, TaskOpt, evaluation_cases, expert_options, run_settings, stage)
 
 
-@handle_errors
+@stage(track=True)
 def evaluate(
     task: TaskOpt,
     method: MethodOpt = "korol",
@@ -28,10 +28,9 @@ def evaluate(
     closed_loop: Annotated[bool, typer.Option(
         "--closed-loop", help="Re-plan every k steps: the variant's closed_loop_replan_every, else "
         "evaluate.closed_loop_replan_every (default: evaluate.replan_every, 0 = open loop).")] = False,
-    params: ParamsOpt = Path("params.yaml"),
-    set_: SetOpt = None,
-    track: TrackOpt = True,
     backend: BackendOpt = None,
+    p: Params | None = None,
+    track: bool = True,
 ) -> None:
     """Run a method variant on unseen seeds; success rate with a 95% interval."""
     from korol.atomic import check_writable, write_json
@@ -43,7 +42,6 @@ def evaluate(
     from korol.workers import resolve_backend
 
     backend = resolve_backend(backend)
-    p = read_params(params, set_)
     seeds, workers = evaluation_cases(p, cases, workers)
     cfg = p.evaluate
     spec = get_task(task)

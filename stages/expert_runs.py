@@ -7,20 +7,19 @@ from typing import Annotated
 
 import typer
 
-from stages.common import (BackendOpt, ParamsOpt, SetOpt, TaskOpt, TrackOpt, evaluation_cases, expert_options,
-                           handle_errors, read_params)
+from korol.config import Params
+from stages.common import BackendOpt, TaskOpt, evaluation_cases, expert_options, stage
 
 
-@handle_errors
+@stage(track=True)
 def expert_runs(
     task: TaskOpt,
     out: Annotated[Path | None, typer.Option(help="Runs file (default: data/expert_runs/<task>.npz).")] = None,
     cases: Annotated[int | None, typer.Option(help="Number of unseen cases (default: evaluate.cases).")] = None,
     workers: Annotated[int | None, typer.Option(help="Workers (default: evaluate.workers).")] = None,
-    params: ParamsOpt = Path("params.yaml"),
-    set_: SetOpt = None,
-    track: TrackOpt = True,
     backend: BackendOpt = None,
+    p: Params | None = None,
+    track: bool = True,
 ) -> None:
     """Roll the expert out on the evaluation cases of every distribution; evaluate reads the runs
     (--expert-runs) for the plan error and the expert's own success instead of rolling it out."""
@@ -31,7 +30,6 @@ def expert_runs(
     from korol.workers import resolve_backend
 
     backend = resolve_backend(backend)
-    p = read_params(params, set_)
     seeds, workers = evaluation_cases(p, cases, workers)
     cfg = p.evaluate
     spec = get_task(task)

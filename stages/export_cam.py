@@ -7,10 +7,11 @@ from typing import Annotated
 
 import typer
 
-from stages.common import ParamsOpt, SetOpt, TaskOpt, TrackOpt, encoder_variants, handle_errors, read_params
+from korol.config import Params
+from stages.common import TaskOpt, encoder_variants, stage
 
 
-@handle_errors
+@stage(track=True)
 def export_cam(
     task: TaskOpt,
     method: Annotated[list[str] | None, typer.Option(
@@ -20,9 +21,8 @@ def export_cam(
     demos: Annotated[Path | None, typer.Option(help="The store's demo folder, replayed to label each pixel with "
                                                "its scene part for cam.json's parts (default: data/demos/<task>).")] = None,
     out: Annotated[Path | None, typer.Option(help="Folder of <variant>/ PNG, GIF, JSON (default: plots/cam/<task>).")] = None,
-    params: ParamsOpt = Path("params.yaml"),
-    set_: SetOpt = None,
-    track: TrackOpt = True,
+    p: Params | None = None,
+    track: bool = True,
 ) -> None:
     """Overlay CAMs of the object features on a validation episode's frames, per variant."""
     from korol.atomic import atomic_dir, check_writable
@@ -33,7 +33,6 @@ def export_cam(
     from korol.viz.cam import export_episode_cam, is_cam_folder, validation_episode
     from korol.viz.parts import store_episode_labels
 
-    p = read_params(params, set_)
     cfg = p.export_cam
     out = out or Path("plots/cam") / task
     check_writable(folders=(out,))  # a folder that cannot be made or written: one line before the models load

@@ -7,17 +7,17 @@ from typing import Annotated
 
 import typer
 
-from stages.common import BackendOpt, ParamsOpt, SetOpt, TaskOpt, TrackOpt, handle_errors, read_params
+from korol.config import Params
+from stages.common import BackendOpt, TaskOpt, stage
 
 
-@handle_errors
+@stage(track=True)
 def generate_demos(
     task: TaskOpt,
     out: Annotated[Path | None, typer.Option(help="Episode folder (default: data/demos/<task>).")] = None,
-    params: ParamsOpt = Path("params.yaml"),
-    set_: SetOpt = None,
-    track: TrackOpt = True,
     backend: BackendOpt = None,
+    p: Params | None = None,
+    track: bool = True,
 ) -> None:
     """Roll out the task's expert, render RGB-D, keep successful episodes."""
     from korol.experts.generate import DemoConfig, generate_demos as run
@@ -27,7 +27,7 @@ def generate_demos(
     from korol.workers import resolve_backend
 
     backend = resolve_backend(backend)
-    cfg = read_params(params, set_).generate_demos
+    cfg = p.generate_demos
     spec = get_task(task)
     out = out or Path("data/demos") / task
     demo_cfg = DemoConfig(

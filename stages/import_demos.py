@@ -7,25 +7,25 @@ from typing import Annotated
 
 import typer
 
-from stages.common import ParamsOpt, SetOpt, TaskOpt, handle_errors, read_params
+from korol.config import Params
+from stages.common import TaskOpt, stage
 
 
-@handle_errors
+@stage()
 def import_demos(
     task: TaskOpt,
     format_: Annotated[str, typer.Option("--format", help="Source format: dapg (DAPG/mjrl demo pickle) or minari (a Minari dataset folder).")],
     src: Annotated[Path, typer.Option(help="The demo pickle, or the Minari dataset's folder.")],
     out: Annotated[Path | None, typer.Option(help="Episode folder (default: data/demos/<task>-imported).")] = None,
     keep: Annotated[str, typer.Option(help="success: keep the episodes whose replay meets the task's success rule; all: keep every one.")] = "success",
-    params: ParamsOpt = Path("params.yaml"),
-    set_: SetOpt = None,
+    p: Params | None = None,
 ) -> None:
     """Replay each episode from its initial state through the task, rendering with the task's
     camera (generate_demos.image_size); report the drift from the recorded observations."""
     from korol.experts.interchange import import_demos as run
     from korol.tasks import get_task
 
-    cfg = read_params(params, set_).generate_demos
+    cfg = p.generate_demos
     spec = get_task(task)
     out = out or Path("data/demos") / f"{task}-imported"
     report = run(task, format_, src, out, image_size=cfg.image_size, keep=keep)

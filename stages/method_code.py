@@ -7,10 +7,11 @@ from typing import Annotated
 
 import typer
 
-from stages.common import ParamsOpt, SetOpt, fail, handle_errors, read_params
+from korol.config import Params
+from stages.common import fail, stage
 
 
-@handle_errors
+@stage()
 def method_code(
     method: Annotated[str | None, typer.Option(help="Variant of params.yaml methods, e.g. korol.")] = None,
     all_: Annotated[bool, typer.Option("--all", help="Every variant of params.yaml methods, into --out-dir (what dvc.yaml runs).")] = False,
@@ -18,8 +19,7 @@ def method_code(
     evaluate_out: Annotated[Path | None, typer.Option(
         help="JSON file of the evaluate-time settings (default: <out> with .evaluate.json).")] = None,
     out_dir: Annotated[Path, typer.Option(help="Folder of the files (default: build/methods).")] = Path("build/methods"),
-    params: ParamsOpt = Path("params.yaml"),
-    set_: SetOpt = None,
+    p: Params | None = None,
 ) -> None:
     """Write the variant's method, settings and the hashes of the modules its method imports;
     its evaluate-time settings to a second file (``<variant>.json``, ``<variant>.evaluate.json``)."""
@@ -32,7 +32,6 @@ def method_code(
         fail("name one variant with --method, or pass --all")
     if all_ and (out or evaluate_out):
         fail("--out and --evaluate-out name one variant's files; with --all use --out-dir")
-    p = read_params(params, set_)
     for name in (list(p.methods) if all_ else [method]):
         path = out or out_dir / f"{name}.json"
         evaluate_path = evaluate_out or path.with_name(f"{path.stem}.evaluate.json")

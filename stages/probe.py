@@ -8,10 +8,11 @@ from typing import Annotated
 
 import typer
 
-from stages.common import ParamsOpt, SetOpt, TaskOpt, TrackOpt, encoder_variants, handle_errors, read_params
+from korol.config import Params
+from stages.common import TaskOpt, encoder_variants, stage
 
 
-@handle_errors
+@stage(track=True)
 def probe(
     task: TaskOpt,
     method: Annotated[list[str] | None, typer.Option(
@@ -25,9 +26,8 @@ def probe(
     distribution: Annotated[str | None, typer.Option(
         help="The case distribution of --first-frames (default: the first of evaluate.distributions).")] = None,
     multi: Annotated[bool, typer.Option("--multi", help="Probe the multi-task variants' shared encoders (models/multi; --method, else base.multi_task); one without an image encoder gives an empty result.")] = False,
-    params: ParamsOpt = Path("params.yaml"),
-    set_: SetOpt = None,
-    track: TrackOpt = True,
+    p: Params | None = None,
+    track: bool = True,
 ) -> None:
     """Ridge-regress the object state on each learned feature; R^2 on held-out episodes."""
     from korol.atomic import check_writable, write_json
@@ -37,7 +37,6 @@ def probe(
     from korol.tasks import get_task
     from korol.tracking import make_tracker
 
-    p = read_params(params, set_)
     out = out or Path("metrics") / task / (f"probe_{'_'.join(method)}.json" if multi and method else
                                            "probe_multi.json" if multi else "probe.json")
     check_writable(json_files={out: "probe"})

@@ -9,18 +9,18 @@ from typing import Annotated
 
 import typer
 
-from stages.common import ParamsOpt, SetOpt, handle_errors
+from stages.common import stage
 
 
-@handle_errors
+@stage(raw=True)
 def profile(
     path: Annotated[Path, typer.Argument(help="Profile file, e.g. profiles/paper-10.yaml.")],
     run: Annotated[bool, typer.Option("--run", help="Run the commands (default: print them).")] = False,
     queue: Annotated[bool, typer.Option(help="Queue the experiments (dvc queue start runs them, each in "
                                               "its own copy) instead of running them in the workspace.")] = True,
     seed: Annotated[list[int] | None, typer.Option(help="Only this seed of the profile's (repeatable).")] = None,
-    params: ParamsOpt = Path("params.yaml"),
-    set_: SetOpt = None,
+    params: Path = Path("params.yaml"),
+    set_: list[str] | None = None,
 ) -> None:
     """Check a profile against params.yaml and print (or --run) its `dvc exp run` command per
     seed; --set adds overrides after the profile's (e.g. --set base.tasks=[door] for a first try)."""

@@ -7,10 +7,10 @@ from typing import Annotated
 
 import typer
 
-from stages.common import ParamsOpt, SetOpt, handle_errors, read_params
+from stages.common import read_params, stage
 
 
-@handle_errors
+@stage(raw=True)
 def report(
     metrics: Annotated[Path, typer.Option(help="Folder of the metrics JSON files.")] = Path("metrics"),
     out: Annotated[Path, typer.Option(help="Folder for results.md and results.csv.")] = Path("reports"),
@@ -26,8 +26,8 @@ def report(
         help="With --profile: SEED=FOLDER, the metrics folder of a run of the profile made without "
              "dvc exp (a dvc repro in a copy on another machine; its params.yaml beside the folder); "
              "its tasks that are not all evaluated yet are left out. Repeatable.")] = None,
-    params: ParamsOpt = Path("params.yaml"),
-    set_: SetOpt = None,
+    params: Path = Path("params.yaml"),
+    set_: list[str] | None = None,
 ) -> None:
     """Tabulate every task x method x case distribution of params.yaml from the metrics files
     (with --profile: the mean and spread over the profile's seeds, beside the paper's Table 1)."""

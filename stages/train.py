@@ -7,10 +7,11 @@ from typing import Annotated
 
 import typer
 
-from stages.common import MethodOpt, ParamsOpt, SetOpt, TaskOpt, TrackOpt, handle_errors, read_params
+from korol.config import Params
+from stages.common import MethodOpt, TaskOpt, stage
 
 
-@handle_errors
+@stage(track=True)
 def train(
     task: TaskOpt,
     method: MethodOpt = "korol",
@@ -20,14 +21,13 @@ def train(
         help="Metrics JSON (default: metrics/<task>/<method>_train.json; with --out: <out>_train.json beside it).")] = None,
     plots: Annotated[Path | None, typer.Option(
         help="Folder for loss curves (default: plots/train/<task>; with --out: <out>_curves beside it).")] = None,
-    params: ParamsOpt = Path("params.yaml"),
-    set_: SetOpt = None,
-    track: TrackOpt = True,
     keep_resume: Annotated[bool, typer.Option(
         help="Keep the resume checkpoint <out>.ckpt/latest.pt after a finished run (every trained method; removed by default).")] = False,
     snapshot: Annotated[list[int] | None, typer.Option(
         help="Also save the model as it is after this epoch, as <out stem>.epoch-<N>.pt (KOROL; repeatable: "
              "the reference's selection on its test cases evaluates epochs 50, 100, 150, 200).")] = None,
+    p: Params | None = None,
+    track: bool = True,
 ) -> None:
     """Train a method variant's model (KOROL: feature extractor and Koopman operator)."""
     from korol.atomic import check_writable, output_lock, write_json
@@ -38,7 +38,6 @@ def train(
     from korol.tasks import get_task, list_tasks
     from korol.tracking import make_tracker
 
-    p = read_params(params, set_)
     get_task(task)
     variant = resolve_variant(p, method, task, known_tasks=list_tasks())  # checked before any work
     if out is not None:  # derived outputs follow --out, so an ablation never overwrites the pipeline's

@@ -7,10 +7,11 @@ from typing import Annotated
 
 import typer
 
-from stages.common import ParamsOpt, SetOpt, TaskOpt, TrackOpt, handle_errors, read_params
+from korol.config import Params
+from stages.common import TaskOpt, stage
 
 
-@handle_errors
+@stage(track=True)
 def train_controller(
     task: TaskOpt,
     dataset: Annotated[Path | None, typer.Option(help="Zarr store (default: data/datasets/<task>.zarr).")] = None,
@@ -18,9 +19,8 @@ def train_controller(
     metrics: Annotated[Path | None, typer.Option(
         help="Metrics JSON (default: metrics/<task>/controller.json; with --out: <out>.json beside it); "
              "the loss curve goes beside it as <metrics>_loss.csv.")] = None,
-    params: ParamsOpt = Path("params.yaml"),
-    set_: SetOpt = None,
-    track: TrackOpt = True,
+    p: Params | None = None,
+    track: bool = True,
 ) -> None:
     """Fit the inverse-dynamics MLP on consecutive robot states (ADROIT tasks)."""
     import numpy as np
@@ -33,7 +33,6 @@ def train_controller(
     from korol.tracking import make_tracker
     from korol.training.controller import fit_controller, replay_success
 
-    p = read_params(params, set_)
     cfg = p.train_controller
     spec = get_task(task)
     if out is not None and metrics is None:  # derived outputs follow --out

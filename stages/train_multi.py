@@ -7,21 +7,21 @@ from typing import Annotated
 
 import typer
 
-from stages.common import MethodOpt, ParamsOpt, SetOpt, TrackOpt, handle_errors, read_params
+from korol.config import Params
+from stages.common import MethodOpt, stage
 
 
-@handle_errors
+@stage(track=True)
 def train_multi(
     method: MethodOpt = "korol-multi",
     datasets: Annotated[Path, typer.Option(help="Folder of the Zarr stores (<task>.zarr for each task the variant names).")] = Path("data/datasets"),
     out: Annotated[Path | None, typer.Option(help="Checkpoint (default: models/multi/<method>.pt).")] = None,
     metrics: Annotated[Path | None, typer.Option(help="Metrics JSON (default: metrics/multi/<method>_train.json).")] = None,
     plots: Annotated[Path | None, typer.Option(help="Folder for loss curves (default: plots/train/multi).")] = None,
-    params: ParamsOpt = Path("params.yaml"),
-    set_: SetOpt = None,
-    track: TrackOpt = True,
     keep_resume: Annotated[bool, typer.Option(
         help="Keep the resume checkpoint <out>.ckpt/latest.pt after a finished run (every trained method; removed by default).")] = False,
+    p: Params | None = None,
+    track: bool = True,
 ) -> None:
     """Train a multi-task variant (its settings' tasks) on the union of its tasks' stores."""
     from korol.atomic import check_writable, output_lock, write_json
@@ -32,7 +32,6 @@ def train_multi(
     from korol.tasks import get_task, list_tasks
     from korol.tracking import make_tracker
 
-    p = read_params(params, set_)
     variant = resolve_variant(p, method, known_tasks=list_tasks())
     tasks = getattr(variant.settings, "tasks", None)
     if not tasks:

@@ -7,10 +7,11 @@ from typing import Annotated
 
 import typer
 
-from stages.common import ParamsOpt, SetOpt, TaskOpt, handle_errors, read_params, run_settings
+from korol.config import Params
+from stages.common import TaskOpt, run_settings, stage
 
 
-@handle_errors
+@stage()
 def view(
     task: TaskOpt,
     method: Annotated[str | None, typer.Option(help="Variant: run one evaluation case of it (or, with --demos, draw its features and CAMs on the demo).")] = None,
@@ -22,8 +23,7 @@ def view(
     model: Annotated[Path | None, typer.Option(help="Checkpoint (default: models/<task>/<method>.pt).")] = None,
     controller: Annotated[Path | None, typer.Option(help="Controller (default: models/<task>/controller.pt).")] = None,
     out: Annotated[Path | None, typer.Option(help="Recording (default: plots/view/<task>/<method>-case<k>.rrd or demo-<episode>.rrd).")] = None,
-    params: ParamsOpt = Path("params.yaml"),
-    set_: SetOpt = None,
+    p: Params | None = None,
 ) -> None:
     """Write frames, depth, robot state (planned and executed), object state, learned feature
     and CAM of one episode on one timeline; open it with `rerun <file>.rrd`."""
@@ -33,7 +33,6 @@ def view(
     from korol.tasks import get_task
     from korol.viz.viewer import demo_episode, evaluation_episode, write_recording
 
-    p = read_params(params, set_)
     spec = get_task(task)
     if method is None and demos is None:
         raise KorolError("pass --method (an evaluation case) or --demos (a demo episode), or both")

@@ -46,6 +46,16 @@ def test_every_command_takes_params_and_set(command: str) -> None:
     result = runner.invoke(app, [command, "--help"])
     assert result.exit_code == 0
     assert "--params" in result.output and "--set" in result.output
+    assert "--p " not in result.output  # the validated params a stage gets is no option
+
+
+def test_the_shared_options_are_declared_once() -> None:
+    """--params, --set and --track are declared in stages/common.py (``stage``) and nowhere else."""
+    stages = Path(__file__).resolve().parents[1] / "stages"
+    for path in stages.glob("*.py"):
+        if path.name != "common.py":
+            text = path.read_text()
+            assert not any(name in text for name in ("ParamsOpt", "SetOpt", "TrackOpt", '"--params"')), path.name
 
 
 @pytest.mark.parametrize("stage", STAGES)
