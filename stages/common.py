@@ -36,6 +36,16 @@ BackendOpt = Annotated[str | None, typer.Option(
 
 
 
+def train_outputs(task: str, method: str, out: Path | None, metrics: Path | None,
+                  plots: Path | None) -> tuple[Path, Path, Path]:
+    """``train``'s checkpoint, metrics JSON and curves folder: the pipeline's paths, or with
+    ``--out`` paths beside it (an ablation by hand never overwrites the pipeline's)."""
+    if out is not None:
+        return out, metrics or out.with_name(f"{out.stem}_train.json"), plots or out.with_name(f"{out.stem}_curves")
+    return (Path("models") / task / f"{method}.pt", metrics or Path("metrics") / task / f"{method}_train.json",
+            plots or Path("plots/train") / task)
+
+
 def fail(message: str, code: int = EXIT_BAD_INPUT) -> None:
     """Print ``error: message`` to stderr and exit with ``code`` (no traceback)."""
     typer.echo(f"error: {message}", err=True)

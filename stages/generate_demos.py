@@ -23,28 +23,14 @@ def generate_demos(
     from korol.experts.generate import DemoConfig, generate_demos as run
     from korol.tasks import get_task
     from korol.tracking import make_tracker
-
     from korol.workers import resolve_backend
 
-    backend = resolve_backend(backend)
-    cfg = p.generate_demos
-    spec = get_task(task)
+    backend, spec, cfg = resolve_backend(backend), get_task(task), p.generate_demos  # bad input before any work
     out = out or Path("data/demos") / task
-    demo_cfg = DemoConfig(
-        num_demos=cfg.num_demos, first_seed=cfg.first_seed, max_attempts=cfg.max_attempts,
-        image_size=cfg.image_size, horizon=cfg.horizon, workers=cfg.workers,
-        distribution=cfg.distribution,
-        expert_options={"expert_dir": cfg.expert_dir} if cfg.expert_dir else {},
-    )
     with make_tracker(task, "generate-demos", enabled=track, stage="generate-demos") as tracker:
         tracker.log_params({"generate_demos": cfg.model_dump(), "task": task})
-        report = run(task, out, demo_cfg, backend=backend)
-        tracker.log_metrics({
-            "demo_yield": report.yield_rate, "demos_kept": len(report.kept),
-            "sim_steps_per_s": report.sim_steps_per_s,
-            "render_frames_per_s": report.render_frames_per_s,
-            "bytes_per_episode": report.bytes_per_episode,
-        })
+        report = run(task, out, DemoConfig.from_params(cfg), backend=backend)
+        tracker.log_metrics(report.metrics())
     if report.generated == 0:
         typer.echo(f"{task}: {out} already holds the {len(report.kept)} demos; nothing to do")
         return

@@ -8,7 +8,7 @@ from typing import Annotated
 import typer
 
 from korol.config import Params
-from stages.common import MethodOpt, TaskOpt, stage
+from stages.common import MethodOpt, TaskOpt, stage, train_outputs
 
 
 @stage(track=True)
@@ -21,51 +21,34 @@ def train(
         help="Metrics JSON (default: metrics/<task>/<method>_train.json; with --out: <out>_train.json beside it).")] = None,
     plots: Annotated[Path | None, typer.Option(
         help="Folder for loss curves (default: plots/train/<task>; with --out: <out>_curves beside it).")] = None,
-    keep_resume: Annotated[bool, typer.Option(
-        help="Keep the resume checkpoint <out>.ckpt/latest.pt after a finished run (every trained method; removed by default).")] = False,
-    snapshot: Annotated[list[int] | None, typer.Option(
-        help="Also save the model as it is after this epoch, as <out stem>.epoch-<N>.pt (KOROL; repeatable: "
-             "the reference's selection on its test cases evaluates epochs 50, 100, 150, 200).")] = None,
+    keep_resume: Annotated[bool, typer.Option(help="Keep the resume checkpoint <out>.ckpt/latest.pt after a finished run.")] = False,
+    snapshot: Annotated[list[int] | None, typer.Option(help="Also save the model after this epoch as <out stem>.epoch-<N>.pt "
+                                                         "(KOROL; repeatable, e.g. the reference's 50, 100, 150, 200).")] = None,
     p: Params | None = None,
     track: bool = True,
 ) -> None:
     """Train a method variant's model (KOROL: feature extractor and Koopman operator)."""
     from korol.atomic import check_writable, output_lock, write_json
     from korol.data.store import open_store
-    from korol.errors import KorolError
-    from korol.methods.korol.train import snapshot_path
+    from korol.methods.korol.train import snapshot_paths
     from korol.methods import make_run, resolve_variant
     from korol.tasks import get_task, list_tasks
     from korol.tracking import make_tracker
 
     get_task(task)
     variant = resolve_variant(p, method, task, known_tasks=list_tasks())  # checked before any work
-    if out is not None:  # derived outputs follow --out, so an ablation never overwrites the pipeline's
-        metrics = metrics or out.with_name(f"{out.stem}_train.json")
-        plots = plots or out.with_name(f"{out.stem}_curves")
-    out = out or Path("models") / task / f"{method}.pt"
-    metrics = metrics or Path("metrics") / task / f"{method}_train.json"
-    plots = plots or Path("plots/train") / task
-    snapshots = sorted(set(snapshot or ()))
-    if snapshots and variant.method.name != "korol":
-        raise KorolError(f"--snapshot: only KOROL variants save epoch snapshots ({method} is {variant.method.name})")
-    if snapshots and not 1 <= snapshots[0] <= snapshots[-1] <= variant.settings.epochs:
-        raise KorolError(f"--snapshot {snapshots}: epochs of the run are 1..{variant.settings.epochs}")
-    snapshot_paths = {n: snapshot_path(out, n) for n in snapshots}
-    check_writable(checkpoints=(out, *snapshot_paths.values()), json_files={metrics: "train"}, folders=(plots,),
+    out, metrics, plots = train_outputs(task, method, out, metrics, plots)
+    snapshots = snapshot_paths(out, snapshot or (), variant.method.name, getattr(variant.settings, "epochs", 0))
+    check_writable(checkpoints=(out, *snapshots.values()), json_files={metrics: "train"}, folders=(plots,),
                    csv_files=(plots / f"{method}.csv",))
     with output_lock(out):  # a second train of the same --out is refused, not raced
         store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
-        name = variant.method.name
         with make_tracker(task, f"train-{method}", enabled=track, stage="train", method=method) as tracker:
-            settings = variant.settings.model_dump(mode="json")
-            tracker.log_params({"settings": settings, "base.seed": p.base.seed, "task": task,
-                                "variant": method, "method": name})
-            _, run = make_run(p, method, out, tracker, curves=plots / f"{method}.csv", task=task,
-                              keep_resume=keep_resume)  # again (cheap)
-            run.snapshots = snapshot_paths
+            tracker.log_params({"settings": variant.settings.model_dump(mode="json"), "base.seed": p.base.seed,
+                                "task": task, "variant": method, "method": variant.method.name})
+            _, run = make_run(p, method, out, tracker, curves=plots / f"{method}.csv", task=task, keep_resume=keep_resume)
+            run.snapshots = snapshots
             summary = variant.method.fit(store, run)
             tracker.log_metrics(summary)
-        write_json(metrics, {"task": task, "method": method, "runs": name, **summary}, kind="train")
-    shown = ", ".join(f"{k} {v:.4g}" for k, v in summary.items())
-    typer.echo(f"{task}: {method} ({name}) model {out} ({shown})")
+        write_json(metrics, {"task": task, "method": method, "runs": variant.method.name, **summary}, kind="train")
+    typer.echo(f"{task}: {method} ({variant.method.name}) model {out} ({', '.join(f'{k} {v:.4g}' for k, v in summary.items())})")

@@ -49,6 +49,14 @@ class DemoConfig:
     distribution: str = "env"
     expert_options: dict[str, Any] = field(default_factory=dict)
 
+    @classmethod
+    def from_params(cls, cfg: Any) -> DemoConfig:
+        """The config of params.yaml's ``generate_demos`` section."""
+        return cls(num_demos=cfg.num_demos, first_seed=cfg.first_seed, max_attempts=cfg.max_attempts,
+                   image_size=cfg.image_size, horizon=cfg.horizon, workers=cfg.workers,
+                   distribution=cfg.distribution,
+                   expert_options={"expert_dir": cfg.expert_dir} if cfg.expert_dir else {})
+
 
 @dataclass
 class DemoReport:
@@ -66,6 +74,11 @@ class DemoReport:
     def yield_rate(self) -> float:
         tried = len(self.kept) + len(self.rejected)
         return len(self.kept) / tried if tried else float("nan")
+
+    def metrics(self) -> dict[str, float]:
+        """What the tracker logs of the run."""
+        return {"demo_yield": self.yield_rate, "demos_kept": len(self.kept), "sim_steps_per_s": self.sim_steps_per_s,
+                "render_frames_per_s": self.render_frames_per_s, "bytes_per_episode": self.bytes_per_episode}
 
 
 def rollout_expert(env: TaskEnv, expert: Expert, seed: int, horizon: int) -> tuple[Episode, dict[str, float]]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import torch
@@ -121,3 +122,25 @@ def replay_success(
         history = execute_plan(env, int(store.episode_seeds[int(e)]), plan, controller=controller)
         outcomes.append(bool(env.success(history)))
     return outcomes
+
+
+def train_task_controller(spec: Any, store: Store, cfg: Any, seed: int, tracker: Any) -> tuple[ControllerFit, dict[str, Any]]:
+    """What ``train-controller`` does on an inverse-dynamics task: fit the controller with the
+    ``train_controller`` settings ``cfg``, log its curves, replay the validation demos through it
+    with the predicted and the measured state; return the fit and the metrics summary."""
+    fit = fit_controller(store, epochs=cfg.epochs, batch_size=cfg.batch_size, lr=cfg.lr,
+                         patience=cfg.patience, seed=seed)
+    for row in fit.history:
+        tracker.log_metrics({"train_loss": row["train_loss"], "val_loss": row["val_loss"]}, step=row["epoch"])
+    with spec.make_env(image_size=16) as env:
+        replay = {mode: replay_success(env, store, store.val_episodes, fit.model, mode)
+                  for mode in ("predicted", "measured")}
+    summary = {
+        "task": spec.name, "kind": "inverse_dynamics", "epochs_run": len(fit.history),
+        "best_epoch": fit.best_epoch, "train_loss": fit.history[fit.best_epoch]["train_loss"],
+        "val_loss": fit.best_val_loss,
+        **{f"replay_success_{m}": float(np.mean(r)) for m, r in replay.items()},
+        "replay_episodes": len(store.val_episodes),
+    }
+    tracker.log_metrics({k: v for k, v in summary.items() if isinstance(v, float)})
+    return fit, summary

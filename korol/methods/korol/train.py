@@ -44,6 +44,7 @@ from __future__ import annotations
 
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -54,6 +55,7 @@ import torch
 from korol.data.dct import model_input
 from korol.data.sampler import window_index
 from korol.data.store import Store
+from korol.errors import KorolError
 from korol.koopman import FitInfo, fit_operator, lift, object_slice, plan, rollout, spectral_radius, unlift
 from korol.models.build import build_encoder, resolve_device
 from korol.models.encoder import encoder_adam
@@ -299,6 +301,17 @@ def loss_weights(std: np.ndarray, kind: str, floor: float = 0.05) -> np.ndarray:
 HISTORY_FIELDS = ["epoch", "train_loss", "val_loss", "val_plan_rms", "refit", "spectral_radius", "condition_number",
                   "images_per_s", "lr"]
 
+
+
+def snapshot_paths(out: str | Path, epochs: Sequence[int], method: str, total: int) -> dict[int, Path]:
+    """``{epoch: snapshot_path(out, epoch)}`` for ``train --snapshot``, checked: only KOROL saves
+    snapshots (``method`` is the variant's method), and only of epochs 1..``total``."""
+    wanted = sorted(set(epochs))
+    if wanted and method != "korol":
+        raise KorolError(f"--snapshot: only KOROL variants save epoch snapshots (this one runs {method})")
+    if wanted and not 1 <= wanted[0] <= wanted[-1] <= total:
+        raise KorolError(f"--snapshot {wanted}: epochs of the run are 1..{total}")
+    return {n: snapshot_path(out, n) for n in wanted}
 
 
 def snapshot_path(out: str | Path, epoch: int) -> Path:
