@@ -32,7 +32,7 @@ from korol.evaluation.evaluate import CaseRunner, EvalConfig, evaluate  # noqa: 
 from korol.experts import make_expert  # noqa: E402
 from korol.experts.generate import DemoConfig, generate_demos  # noqa: E402
 from korol.tasks import get_task  # noqa: E402
-from stages.common import run_settings  # noqa: E402
+from korol.evaluation.variant import run_settings  # noqa: E402
 
 
 def _mujoco_handles(env):

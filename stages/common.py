@@ -130,20 +130,6 @@ def encoder_variants(p: Params, task: str, models: Path, only: list[str] | None,
     return found
 
 
-def run_settings(p: Params, method: str, task: str, closed_loop: bool) -> tuple[int, str, dict[str, Any] | None]:
-    """Return how a variant's checkpoint is run, as evaluate and view run it: the re-planning
-    period (with ``closed_loop`` the variant's closed_loop_replan_every, else
-    evaluate.closed_loop_replan_every; without, evaluate.replan_every), the controller's state
-    (the variant's controller_state, else evaluate.controller_state) and its agent settings as a
-    map (None: the agent's defaults)."""
-    from korol.methods import resolve_variant
-
-    variant = resolve_variant(p, method, task)
-    replan = ((variant.closed_loop_replan_every or p.evaluate.closed_loop_replan_every) if closed_loop
-              else p.evaluate.replan_every)
-    return replan, variant.controller_state or p.evaluate.controller_state, variant.evaluate_settings()["agent"]
-
-
 def evaluation_cases(p: Params, cases: int | None, workers: int | None) -> tuple[list[int], int]:
     """Return the case seeds and the worker count of an evaluation: ``--cases`` / ``--workers``
     over ``evaluate.cases`` / ``evaluate.workers``; below 1 is a one-line error."""
@@ -152,8 +138,3 @@ def evaluation_cases(p: Params, cases: int | None, workers: int | None) -> tuple
             raise KorolError(f"{flag} {value}: expected 1 or more")
     n = cases if cases is not None else p.evaluate.cases
     return list(range(p.evaluate.first_seed, p.evaluate.first_seed + n)), workers or p.evaluate.workers
-
-
-def expert_options(p: Params) -> tuple[tuple[str, str], ...]:
-    """The task expert's options from params (``generate_demos.expert_dir``), as EvalConfig takes them."""
-    return (("expert_dir", p.generate_demos.expert_dir),) if p.generate_demos.expert_dir else ()

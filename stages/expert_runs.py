@@ -8,7 +8,8 @@ from typing import Annotated
 import typer
 
 from korol.config import Params
-from stages.common import BackendOpt, TaskOpt, evaluation_cases, expert_options, stage
+from korol.evaluation.variant import expert_options
+from stages.common import BackendOpt, TaskOpt, evaluation_cases, stage
 
 
 @stage(track=True)

@@ -8,7 +8,8 @@ from typing import Annotated
 import typer
 
 from korol.config import Params
-from stages.common import TaskOpt, run_settings, stage
+from korol.evaluation.variant import run_settings
+from stages.common import TaskOpt, stage
 
 
 @stage()
