@@ -33,9 +33,8 @@ def probe(
     from korol.atomic import check_writable, write_json
     from korol.data.store import open_store
     from korol.errors import KorolError
-    from korol.evaluation.probe import Prober
+    from korol.evaluation.probe import probe_variants
     from korol.tasks import get_task
-    from korol.tracking import make_tracker
 
     out = out or Path("metrics") / task / (f"probe_{'_'.join(method)}.json" if multi and method else
                                            "probe_multi.json" if multi else "probe.json")
@@ -47,35 +46,7 @@ def probe(
     if first_frames < 0 or distribution not in ("env", "paper", "reference"):
         raise KorolError(f"--first-frames {first_frames} --distribution {distribution}: expected a number of "
                          "cases >= 0 (0: no first-frame probe) and env, paper or reference")
-    seeds = range(p.evaluate.first_seed, p.evaluate.first_seed + first_frames)
-    prober = Prober(get_task(task), store, p.evaluate.probe_ridge, seeds, distribution)
-    results = {"task": task, "ridge": p.evaluate.probe_ridge, "train_episodes": len(store.train_episodes),
-               "val_episodes": len(store.val_episodes), "variants": {}}
-    if first_frames:
-        results["first_frames"] = {"distribution": distribution, "cases": first_frames, "folds": 5,
-                                   "first_seed": p.evaluate.first_seed, "variants": {}}
-    lines = []
-    for name, agent, payload in variants:
-        trained, with_dct = agent.feature_encoder()
-        res = results["variants"][name] = prober.variant(payload, trained, with_dct)
-        if first_frames:
-            first = results["first_frames"]["variants"][name] = prober.first_frames(payload, trained, with_dct,
-                                                                                     agent.image)
-            lines.append(f"{name} first frames of {first_frames} {distribution} cases {_fmt(first['trained'])} "
-                         f"(untrained {_fmt(first.get('untrained'))})")
-        with make_tracker(task, f"probe-{name}", enabled=track, stage="probe", method=name) as tracker:
-            tracker.log_params({"probe_ridge": p.evaluate.probe_ridge, "task": task, "method": name})
-            tracker.log_metrics({f"probe_r2_{k}": res[k]["mean_r2"] for k in ("trained", "untrained")
-                                 if res[k]["mean_r2"] is not None})
-        lines.append(f"{name} trained {_fmt(res['trained'])}, untrained {_fmt(res['untrained'])}" + (
-            f" (keypoints {_fmt(res['keypoints']['trained'])}, untrained {_fmt(res['keypoints']['untrained'])})"
-            if "keypoints" in res else ""))
+    results, lines = probe_variants(p, get_task(task), store, variants, first_frames, distribution, track)
     write_json(out, results, kind="probe")
     typer.echo(f"{task}: linear probe R^2 of the object state on {results['val_episodes']} held-out "
                f"episodes: {'; '.join(lines) or 'no variant with an image encoder'} -> {out}")
-
-
-def _fmt(probe: dict | None) -> str:
-    """A probe's mean R^2, two decimals ("-" without one)."""
-    v = (probe or {}).get("mean_r2")
-    return "-" if v is None else f"{v:.2f}"

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -38,7 +39,8 @@ from korol.data.store import Store
 from korol.errors import KorolError
 from korol.models.encoder import ObjectEncoder
 
-__all__ = ["ProbeResult", "Prober", "case_frames", "encode_episodes", "encode_frames", "first_frame_probe", "linear_probe"]
+__all__ = ["ProbeResult", "Prober", "case_frames", "encode_episodes", "encode_frames", "first_frame_probe", "linear_probe",
+           "probe_variants"]
 
 
 @dataclass
@@ -250,3 +252,43 @@ class Prober:
         if "multi_task" not in payload:
             first["untrained"] = of(self.initial_encoder(payload, trained))
         return first
+
+
+def probe_variants(p: Any, spec, store: Store, variants: Sequence[tuple[str, Any, dict]], first_frames: int = 0,
+                   distribution: str = "env", track: bool = True) -> tuple[dict[str, Any], list[str]]:
+    """What ``korol-stage probe`` writes for ``variants`` (``(name, agent, payload)`` of each
+    checkpoint with a learned image encoder): probe.json's content and one summary per variant,
+    each variant's probe logged to the tracker (``track``)."""
+    from korol.tracking import make_tracker
+
+    ridge = p.evaluate.probe_ridge
+    seeds = range(p.evaluate.first_seed, p.evaluate.first_seed + first_frames)
+    prober = Prober(spec, store, ridge, seeds, distribution)
+    results: dict[str, Any] = {"task": spec.name, "ridge": ridge, "train_episodes": len(store.train_episodes),
+                               "val_episodes": len(store.val_episodes), "variants": {}}
+    if first_frames:
+        results["first_frames"] = {"distribution": distribution, "cases": first_frames, "folds": 5,
+                                   "first_seed": p.evaluate.first_seed, "variants": {}}
+    lines = []
+    for name, agent, payload in variants:
+        trained, with_dct = agent.feature_encoder()
+        res = results["variants"][name] = prober.variant(payload, trained, with_dct)
+        if first_frames:
+            first = results["first_frames"]["variants"][name] = prober.first_frames(payload, trained, with_dct,
+                                                                                     agent.image)
+            lines.append(f"{name} first frames of {first_frames} {distribution} cases {_mean(first['trained'])} "
+                         f"(untrained {_mean(first.get('untrained'))})")
+        with make_tracker(spec.name, f"probe-{name}", enabled=track, stage="probe", method=name) as tracker:
+            tracker.log_params({"probe_ridge": ridge, "task": spec.name, "method": name})
+            tracker.log_metrics({f"probe_r2_{k}": res[k]["mean_r2"] for k in ("trained", "untrained")
+                                 if res[k]["mean_r2"] is not None})
+        lines.append(f"{name} trained {_mean(res['trained'])}, untrained {_mean(res['untrained'])}" + (
+            f" (keypoints {_mean(res['keypoints']['trained'])}, untrained {_mean(res['keypoints']['untrained'])})"
+            if "keypoints" in res else ""))
+    return results, lines
+
+
+def _mean(probe: dict | None) -> str:
+    """A probe's mean R^2, two decimals ("-" without one)."""
+    v = (probe or {}).get("mean_r2")
+    return "-" if v is None else f"{v:.2f}"
