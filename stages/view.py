@@ -29,10 +29,9 @@ def view(
     """Write frames, depth, robot state (planned and executed), object state, learned feature
     and CAM of one episode on one timeline; open it with `rerun <file>.rrd`."""
     from korol.errors import KorolError
-    from korol.evaluation.evaluate import check_case_seeds
     from korol.methods import load_agent
     from korol.tasks import get_task
-    from korol.viz.viewer import demo_episode, evaluation_episode, write_recording
+    from korol.viz.viewer import demo_episode, evaluation_case, write_recording
 
     spec = get_task(task)
     if method is None and demos is None:
@@ -45,22 +44,8 @@ def view(
         shown = demo_episode(task, demos, episode, agent)
         out = out or Path("plots/view") / task / f"demo-{episode}.rrd"
     else:
-        if case < 0:
-            raise KorolError(f"--case {case}: expected 0 or more")
-        controller = controller or Path("models") / task / "controller.pt"
-        if spec.actuation == "inverse_dynamics" and not controller.is_file():
-            raise KorolError(f"{controller}: controller not found (run korol-stage train-controller --task {task})")
-        cfg = p.evaluate
-        check_case_seeds([cfg.first_seed + case],  # as evaluate refuses them
-                         (model, "model checkpoint", f"run korol-stage train --task {task} --method {method}"),
-                         (controller if spec.actuation == "inverse_dynamics" else None, "controller",
-                          f"run korol-stage train-controller --task {task}"))
-        replan, controller_state, agent_settings = run_settings(p, method, task, closed_loop)  # as evaluate does
-        shown = evaluation_episode(
-            task, method, model, controller if spec.actuation == "inverse_dynamics" else None,
-            cfg.first_seed + case, distribution=distribution or cfg.distributions[0],
-            controller_state=controller_state, agent=agent_settings, image_size=p.generate_demos.image_size,
-            replan_every=replan, horizon=cfg.horizon)
+        shown = evaluation_case(p, task, method, model, controller or Path("models") / task / "controller.pt", case,
+                                distribution, closed_loop)
         out = out or Path("plots/view") / task / f"{method}-case{case}.rrd"
     path = write_recording(shown, out)
     outcome = "" if shown.success is None else (" succeeded" if shown.success else " failed")

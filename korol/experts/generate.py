@@ -270,25 +270,27 @@ def generate_demos(task: str, out: str | Path, cfg: DemoConfig, progress: bool =
     generated = 0
     bar = tqdm(total=cfg.num_demos, initial=len(selection()), desc=f"{task} demos",
                disable=not progress, unit="ep")
-    if needed > 0:
-        for episode, t in _rollouts(task, cfg, todo, horizon, backend):
-            generated += 1
-            for k in timings:
-                timings[k] += t[k]
-            if episode.success:
-                episode.generator = {**asdict(cfg), "horizon": horizon}
-                write_episode(out, episode)
-                done.add(episode.seed)
-                bar.update(1)
-            else:
-                rejected.add(episode.seed)
-            write_json(out / MANIFEST, {"fingerprint": fingerprint, "rejected": sorted(rejected)},
-                       sort_keys=True)
-            if len(selection()) >= cfg.num_demos and all(
-                s in done or s in rejected for s in seeds if s <= max(selection())
-            ):
-                break
-    bar.close()
+    try:  # closed on an error too, so that the error line starts a line of its own
+        if needed > 0:
+            for episode, t in _rollouts(task, cfg, todo, horizon, backend):
+                generated += 1
+                for k in timings:
+                    timings[k] += t[k]
+                if episode.success:
+                    episode.generator = {**asdict(cfg), "horizon": horizon}
+                    write_episode(out, episode)
+                    done.add(episode.seed)
+                    bar.update(1)
+                else:
+                    rejected.add(episode.seed)
+                write_json(out / MANIFEST, {"fingerprint": fingerprint, "rejected": sorted(rejected)},
+                           sort_keys=True)
+                if len(selection()) >= cfg.num_demos and all(
+                    s in done or s in rejected for s in seeds if s <= max(selection())
+                ):
+                    break
+    finally:
+        bar.close()
     kept = selection()
     # The folder holds exactly the selected demos (e.g. after num_demos was lowered).
     for f in out.glob("episode_*.npz"):

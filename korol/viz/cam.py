@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -287,3 +288,34 @@ def _export(store: Store, encoder: ObjectEncoder, with_dct: bool, val_index: int
         summary["parts"], summary["parts_note"] = None, labels or "no scene labels given"
     _write(folder, strip, gif_frames, summary)
     return summary
+
+
+def export_variant_cams(task: str, store: Store, variants: Sequence[tuple[str, Any, dict]], cfg: Any, folder: Path,
+                        demos: Path, device: Any, track: bool = True) -> None:
+    """What ``korol-stage export-cam`` writes into ``folder``: each variant's CAMs of validation
+    episode ``cfg.episode`` (``<variant>/strip.png``, ``episode.gif``, ``cam.json`` with the CAM's
+    share of each scene part when the demo in ``demos`` can be replayed; else it says why), a line
+    per variant, each logged to the tracker."""
+    from korol.tracking import make_tracker
+    from korol.viz.parts import store_episode_labels
+
+    labels: np.ndarray | str | None = None  # the part map of the episode, or why there is none
+    try:  # the scene part under each pixel: an extra of cam.json, so a demo that cannot be replayed only says why
+        if variants:  # no replay when no variant has an image encoder to draw
+            labels = store_episode_labels(store, cfg.episode, demos)
+    except KorolError as exc:
+        labels = str(exc)
+        print(f"{task}: no CAM shares of the scene's parts: {labels}", flush=True)
+    for name, agent, _ in variants:
+        encoder, with_dct = agent.feature_encoder()
+        summary = export_episode_cam(store, encoder.to(device), with_dct, cfg.episode, cfg.frames, folder / name,
+                                     labels=labels)
+        print(f"{task}: {name} CAMs of validation episode {cfg.episode} (store episode {summary['episode']}, "
+              f"seed {summary['seed']}, strip frames {summary['strip_frames']})", flush=True)
+        with make_tracker(task, f"export-cam-{name}", enabled=track, stage="export-cam", method=name) as tracker:
+            tracker.log_params({"export_cam": cfg.model_dump(), "task": task, "method": name})
+            lifts = {f"cam_lift_{part}": v["lift"] for part, v in (summary["parts"] or {}).items() if v["area_share"] > 0}
+            tracker.log_metrics({"cam_scale": summary["scale"], **lifts})
+            for f in ("strip.png", "episode.gif", "cam.json"):
+                tracker.log_artifact(folder / name / f, f"cam/{name}")
+

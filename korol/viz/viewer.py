@@ -193,3 +193,32 @@ def evaluation_episode(task: str, variant: str, model: str | Path, controller: s
         {k.split("/", 1)[1]: v for k, v in rows.items() if k.startswith("measure/")},
         plan=np.asarray(episode.first_chunk), features=features, cam_overlays=cams, success=success,
     )
+
+
+def evaluation_case(p: Any, task: str, method: str, model: Path, controller: Path, case: int,
+                    distribution: str | None = None, closed_loop: bool = False) -> Any:
+    """Evaluation case ``case`` (seed ``evaluate.first_seed + case``) of ``method`` as
+    ``korol-stage evaluate`` runs it (the same checks of the case seed, controller and settings),
+    recorded for the viewer."""
+    from korol.errors import KorolError
+    from korol.evaluation.evaluate import check_case_seeds
+    from korol.evaluation.variant import run_settings
+    from korol.tasks import get_task
+
+    spec = get_task(task)
+    if case < 0:
+        raise KorolError(f"--case {case}: expected 0 or more")
+    if spec.actuation == "inverse_dynamics" and not controller.is_file():
+        raise KorolError(f"{controller}: controller not found (run korol-stage train-controller --task {task})")
+    cfg = p.evaluate
+    check_case_seeds([cfg.first_seed + case],  # as evaluate refuses them
+                     (model, "model checkpoint", f"run korol-stage train --task {task} --method {method}"),
+                     (controller if spec.actuation == "inverse_dynamics" else None, "controller",
+                      f"run korol-stage train-controller --task {task}"))
+    replan, controller_state, agent_settings = run_settings(p, method, task, closed_loop)  # as evaluate does
+    return evaluation_episode(
+        task, method, model, controller if spec.actuation == "inverse_dynamics" else None,
+        cfg.first_seed + case, distribution=distribution or cfg.distributions[0],
+        controller_state=controller_state, agent=agent_settings, image_size=p.generate_demos.image_size,
+        replan_every=replan, horizon=cfg.horizon)
+
