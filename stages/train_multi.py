@@ -18,40 +18,25 @@ def train_multi(
     out: Annotated[Path | None, typer.Option(help="Checkpoint (default: models/multi/<method>.pt).")] = None,
     metrics: Annotated[Path | None, typer.Option(help="Metrics JSON (default: metrics/multi/<method>_train.json).")] = None,
     plots: Annotated[Path | None, typer.Option(help="Folder for loss curves (default: plots/train/multi).")] = None,
-    keep_resume: Annotated[bool, typer.Option(
-        help="Keep the resume checkpoint <out>.ckpt/latest.pt after a finished run (every trained method; removed by default).")] = False,
+    keep_resume: Annotated[bool, typer.Option(help="Keep the resume checkpoint <out>.ckpt/latest.pt after a finished run.")] = False,
     p: Params | None = None,
     track: bool = True,
 ) -> None:
     """Train a multi-task variant (its settings' tasks) on the union of its tasks' stores."""
     from korol.atomic import check_writable, output_lock, write_json
-    from korol.data.multi import MultiStore
-    from korol.data.store import open_store
-    from korol.errors import KorolError
-    from korol.methods import make_run, resolve_variant
-    from korol.tasks import get_task, list_tasks
+    from korol.data.multi import open_multi
+    from korol.methods import make_run, multi_task_variant
     from korol.tracking import make_tracker
 
-    variant = resolve_variant(p, method, known_tasks=list_tasks())
-    tasks = getattr(variant.settings, "tasks", None)
-    if not tasks:
-        raise KorolError(f"{method}: not a multi-task variant (its settings name no tasks); "
-                         f"train it with korol-stage train --task <task> --method {method}")
-    if method in p.base.multi_task and tuple(tasks) != tuple(p.base.multi_tasks):
-        raise KorolError(f"methods.{method}.tasks {list(tasks)} differ from base.multi_tasks "
-                         f"{list(p.base.multi_tasks)}: dvc.yaml evaluates the variants of base.multi_task "
-                         "on base.multi_tasks; set both to the same list")
-    specs = [get_task(t) for t in tasks]
+    variant, tasks = multi_task_variant(p, method)
     out = out or Path("models/multi") / f"{method}.pt"
     metrics = metrics or Path("metrics/multi") / f"{method}_train.json"
     plots = plots or Path("plots/train/multi")
     check_writable(checkpoints=(out,), json_files={metrics: "train-multi"}, folders=(plots,),
                    csv_files=(plots / f"{method}.csv",))
     encoder = getattr(variant.settings, "encoder", None)  # the frames an image method reads
-    keys = () if encoder is None else ("rgbd", "dct") if encoder.channels == "rgbd+dct" else ("rgbd",)
     with output_lock(out):  # a second train-multi of the same --out is refused, not raced
-        store = MultiStore([open_store(datasets / f"{t}.zarr", task=t) for t in tasks], specs, keys)
-        label = "+".join(tasks)
+        store, label = open_multi(datasets, tasks, encoder and encoder.channels), "+".join(tasks)
         with make_tracker("multi", f"train-{method}", enabled=track, stage="train", method=method) as tracker:
             tracker.log_params({"settings": variant.settings.model_dump(mode="json"), "base.seed": p.base.seed,
                                 "tasks": label, "variant": method, "method": variant.method.name})

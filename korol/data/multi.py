@@ -21,13 +21,14 @@ import hashlib
 import json
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from korol.data.store import EpisodeIndex, Store
 from korol.errors import KorolError
 
-__all__ = ["MultiStore", "joint_layout", "require_multi", "task_layout"]
+__all__ = ["MultiStore", "joint_layout", "open_multi", "require_multi", "task_layout"]
 
 
 def joint_layout(specs: Sequence) -> tuple[list[str], dict[str, np.ndarray]]:
@@ -182,3 +183,15 @@ def task_layout(payload: dict, task: str) -> tuple[np.ndarray, int, int]:
                          f"{', '.join(multi['tasks']) if multi else 'one task'}, not on {task}")
     return (np.asarray(multi["joint_index"][task], np.int64), len(multi["robot_state_names"]),
             int(multi["goal_dim"]))
+
+
+def open_multi(datasets: Path, tasks: Sequence[str], channels: str | None) -> MultiStore:
+    """The union of ``datasets/<task>.zarr`` for ``tasks``, with the frames an image method of
+    ``channels`` reads (``rgbd`` or ``rgbd+dct``; None: a ground-truth method reads none)."""
+    from korol.data.store import open_store
+    from korol.tasks import get_task
+
+    keys = () if channels is None else ("rgbd", "dct") if channels == "rgbd+dct" else ("rgbd",)
+    return MultiStore([open_store(Path(datasets) / f"{t}.zarr", task=t) for t in tasks],
+                      [get_task(t) for t in tasks], keys)
+

@@ -34,8 +34,8 @@ and ``cam.json`` records every strip frame's keypoints (``keypoints``: x, y in p
 from __future__ import annotations
 
 import json
-from pathlib import Path
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
