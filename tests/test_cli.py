@@ -91,3 +91,14 @@ def test_installed_console_script_runs() -> None:
     exe = shutil.which("korol-stage") or str(Path(__import__("sys").executable).parent / "korol-stage")
     out = subprocess.run([exe, "--help"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and "export-cam" in out.stdout
+
+
+def test_every_stage_function_is_thin() -> None:
+    """A stage reads its options and calls the library: no function in stages/ over 40 lines."""
+    import ast
+
+    stages = Path(__file__).resolve().parents[1] / "stages"
+    long = [f"{path.name}:{node.name} ({node.end_lineno - node.lineno + 1} lines)"
+            for path in sorted(stages.glob("*.py")) for node in ast.walk(ast.parse(path.read_text()))
+            if isinstance(node, ast.FunctionDef) and node.end_lineno - node.lineno + 1 > 40]
+    assert not long, long

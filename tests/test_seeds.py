@@ -327,7 +327,7 @@ def test_an_experiment_of_fewer_variants_keeps_the_committed_seed_of_the_rest(re
 
 
 def test_a_run_folders_gaps_are_said_once_when_every_task_lacks_the_same_variants() -> None:
-    from stages.report import _not_finished
+    from korol.reporting.profile_report import _not_finished
     assert _not_finished({"door": ["dp-gt"], "tool": ["dp-gt"]}) == "dp-gt on every task"
     assert _not_finished({"door": [], "tool": ["kodex", "dp-gt"]}) == "tool: kodex, dp-gt"
     assert _not_finished({"door": ["dp-gt"]}) == "door: dp-gt"

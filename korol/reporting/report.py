@@ -311,3 +311,33 @@ def replace_block(text: str, block: str, begin: str = BEGIN, end: str = END) -> 
     if start < 0 or stop < 0:
         raise KorolError(f"no '{begin}' ... '{end}' block to replace: add both markers on lines of their own")
     return text[: start + len(begin)] + "\n" + block.rstrip() + "\n" + text[stop:]
+
+
+def write_report(p: Any, metrics: Path, out: Path, chart: Path, curves: Path, loss_chart: Path) -> tuple[str, int, bool]:
+    """The default report of params ``p``'s tasks and variants from ``metrics``: ``out/results.md``
+    and ``results.csv``, the success chart and, where KOROL's curves exist under ``curves``, the
+    loss chart. Return the Markdown, the row count and whether the loss chart was drawn."""
+    from korol.tasks import get_task
+
+    tasks = list(p.base.tasks)
+    rows, missing = collect(metrics, tasks, p.base.methods, p.base.closed_loop,
+                            {t: p.base.multi_task for t in p.base.multi_tasks if p.base.multi_task})
+    if missing:
+        raise KorolError("missing metrics files (run their evaluate stage first): "
+                         + ", ".join(str(m) for m in missing))
+    text = markdown(rows, {t: get_task(t).margin_rule for t in tasks})
+    if p.base.multi_task:
+        pairs = []
+        for name in p.base.multi_task:
+            single = str(p.methods[name]["method"]).removesuffix("-multi")
+            pairs.append((name, single if single in p.base.methods else None))
+        text += multi_task_markdown(rows, p.base.multi_tasks, pairs)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.md").write_text(text)
+    write_csv(rows, out / "results.csv")
+    bar_chart(rows, chart)
+    korol_curves = {t: curves / t / "korol.csv" for t in tasks if (curves / t / "korol.csv").is_file()}
+    if korol_curves:
+        loss_curves(korol_curves, loss_chart)
+    return text, len(rows), bool(korol_curves)
+
