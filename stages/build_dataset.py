@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from korol.config import Params
+from stages import paths
 from stages.common import TaskOpt, stage
 
 
@@ -30,8 +31,8 @@ def build_dataset(
 
     cfg = p.build_dataset
     get_task(task)
-    demos = demos or Path("data/demos") / task
-    out = out or Path("data/datasets") / f"{task}.zarr"
+    demos = demos or paths.demos(task)
+    out = out or paths.dataset(task)
     unfinished = unfinished_demos(demos) if demos.is_dir() else None
     if unfinished and not allow_incomplete:
         raise KorolError(f"{demos}: {unfinished}; rerun korol-stage generate-demos --task {task} to finish it, "

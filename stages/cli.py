@@ -6,9 +6,9 @@ import typer
 
 from stages.build_dataset import build_dataset
 from stages.evaluate import evaluate
+from stages.expert_runs import expert_runs
 from stages.export_cam import export_cam
 from stages.export_demos import export_demos
-from stages.expert_runs import expert_runs
 from stages.flush_runs import flush_runs
 from stages.generate_demos import generate_demos
 from stages.import_demos import import_demos

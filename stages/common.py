@@ -13,6 +13,7 @@ import typer
 
 from korol.config import Params, load_params
 from korol.errors import KorolError, os_error_message
+from stages import paths
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -42,8 +43,7 @@ def train_outputs(task: str, method: str, out: Path | None, metrics: Path | None
     ``--out`` paths beside it (an ablation by hand never overwrites the pipeline's)."""
     if out is not None:
         return out, metrics or out.with_name(f"{out.stem}_train.json"), plots or out.with_name(f"{out.stem}_curves")
-    return (Path("models") / task / f"{method}.pt", metrics or Path("metrics") / task / f"{method}_train.json",
-            plots or Path("plots/train") / task)
+    return paths.model(task, method), metrics or paths.train_metrics(task, method), plots or paths.train_plots(task)
 
 
 def fail(message: str, code: int = EXIT_BAD_INPUT) -> None:
@@ -138,3 +138,25 @@ def evaluation_cases(p: Params, cases: int | None, workers: int | None) -> tuple
             raise KorolError(f"{flag} {value}: expected 1 or more")
     n = cases if cases is not None else p.evaluate.cases
     return list(range(p.evaluate.first_seed, p.evaluate.first_seed + n)), workers or p.evaluate.workers
+
+
+def multi_task_variant(params: Params, name: str) -> tuple[Any, tuple[str, ...]]:
+    """Variant ``name`` of a multi-task method and the tasks it trains on; a variant whose
+    settings name no tasks, or one of ``base.multi_task`` whose tasks differ from
+    ``base.multi_tasks`` (dvc.yaml evaluates it on those), is a one-line error."""
+    from korol.methods import resolve_variant
+    from korol.tasks import get_task, list_tasks
+
+    variant = resolve_variant(params, name, known_tasks=list_tasks())
+    tasks = tuple(getattr(variant.settings, "tasks", None) or ())
+    if not tasks:
+        raise KorolError(f"{name}: not a multi-task variant (its settings name no tasks); "
+                         f"train it with korol-stage train --task <task> --method {name}")
+    if name in params.base.multi_task and tasks != tuple(params.base.multi_tasks):
+        raise KorolError(f"methods.{name}.tasks {list(tasks)} differ from base.multi_tasks "
+                         f"{list(params.base.multi_tasks)}: dvc.yaml evaluates the variants of base.multi_task "
+                         "on base.multi_tasks; set both to the same list")
+    for task in tasks:
+        get_task(task)
+    return variant, tasks
+

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from korol.config import Params
+from stages import paths
 from stages.common import BackendOpt, MethodOpt, TaskOpt, evaluation_cases, stage
 
 
@@ -39,10 +40,10 @@ def evaluate(
 
     backend = resolve_backend(backend)
     seeds, workers = evaluation_cases(p, cases, workers)
-    model = model or Path("models") / task / f"{method}.pt"
-    controller = controller or Path("models") / task / "controller.pt"
-    video_dir = videos or (out.with_name(f"{out.stem}_videos") if out else Path("plots/rollouts") / task / method)
-    out = out or Path("metrics") / task / f"{method}.json"
+    model = model or paths.model(task, method)
+    controller = controller or paths.controller(task)
+    video_dir = videos or (out.with_name(f"{out.stem}_videos") if out else paths.rollouts(task, method))
+    out = out or paths.evaluation(task, method)
     check_writable(json_files={out: "evaluate"}, folders=(video_dir,))
     evaluate_variant(p, task, method, model, controller, out, video_dir, seeds, workers, expert_runs, closed_loop,
                      backend, track)

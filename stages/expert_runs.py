@@ -9,6 +9,7 @@ import typer
 
 from korol.config import Params
 from korol.evaluation.variant import expert_options
+from stages import paths
 from stages.common import BackendOpt, TaskOpt, evaluation_cases, stage
 
 
@@ -34,7 +35,7 @@ def expert_runs(
     seeds, workers = evaluation_cases(p, cases, workers)
     cfg = p.evaluate
     spec = get_task(task)
-    out = out or Path("data/expert_runs") / f"{task}.npz"
+    out = out or paths.expert_runs(task)
     check_writable(npz_files=(out,))
     horizon = cfg.horizon or spec.horizon
     options = expert_options(p)

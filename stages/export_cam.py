@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from korol.config import Params
+from stages import paths
 from stages.common import TaskOpt, encoder_variants, stage
 
 
@@ -31,16 +32,16 @@ def export_cam(
     from korol.viz.cam import export_variant_cams, is_cam_folder, validation_episode
 
     cfg = p.export_cam
-    out = out or Path("plots/cam") / task
+    out = out or paths.cams(task)
     check_writable(folders=(out,))  # a folder that cannot be made or written: one line before the models load
-    variants = encoder_variants(p, task, models or Path("models") / task, method)
-    store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
+    variants = encoder_variants(p, task, models or paths.models(task), method)
+    store = open_store(dataset or paths.dataset(task), task=task)
     validation_episode(store, cfg.episode)  # a bad export_cam.episode: its one-line error before any work
 
     def is_cam_set(folder: Path) -> bool:
         return all(d.is_dir() and is_cam_folder(d) for d in folder.iterdir())
 
     with atomic_dir(out, is_cam_set, "CAM export folder") as tmp:
-        export_variant_cams(task, store, variants, cfg, tmp, demos or Path("data/demos") / task,
+        export_variant_cams(task, store, variants, cfg, tmp, demos or paths.demos(task),
                             resolve_device(p.base.device), track)
     typer.echo(f"{task}: CAMs of {len(variants)} variants -> {out}")

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from korol.config import Params
+from stages import paths
 from stages.common import TaskOpt, stage
 
 
@@ -26,7 +27,7 @@ def export_demos(
     from korol.experts.interchange import export_demos as run
 
     cfg = p.generate_demos
-    src = src or Path("data/datasets") / f"{task}.zarr"
+    src = src or paths.dataset(task)
     out = out or Path("data/export") / (f"{task}.pickle" if format_ == "dapg" else f"korol-{task}-v0")
     report = run(task, src, out, format_, distribution=cfg.distribution, images=images)
     hint = (f"; load it with MINARI_DATASETS_PATH={out.parent} and minari.load_dataset('{out.name}')"

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from korol.config import Params
+from stages import paths
 from stages.common import BackendOpt, TaskOpt, stage
 
 
@@ -20,13 +21,14 @@ def generate_demos(
     track: bool = True,
 ) -> None:
     """Roll out the task's expert, render RGB-D, keep successful episodes."""
-    from korol.experts.generate import DemoConfig, generate_demos as run
+    from korol.experts.generate import DemoConfig
+    from korol.experts.generate import generate_demos as run
     from korol.tasks import get_task
     from korol.tracking import make_tracker
     from korol.workers import resolve_backend
 
     backend, spec, cfg = resolve_backend(backend), get_task(task), p.generate_demos  # bad input before any work
-    out = out or Path("data/demos") / task
+    out = out or paths.demos(task)
     with make_tracker(task, "generate-demos", enabled=track, stage="generate-demos") as tracker:
         tracker.log_params({"generate_demos": cfg.model_dump(), "task": task})
         report = run(task, out, DemoConfig.from_params(cfg), backend=backend)

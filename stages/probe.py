@@ -9,6 +9,7 @@ from typing import Annotated
 import typer
 
 from korol.config import Params
+from stages import paths
 from stages.common import TaskOpt, encoder_variants, stage
 
 
@@ -36,12 +37,12 @@ def probe(
     from korol.evaluation.probe import probe_variants
     from korol.tasks import get_task
 
-    out = out or Path("metrics") / task / (f"probe_{'_'.join(method)}.json" if multi and method else
+    out = out or paths.METRICS / task / (f"probe_{'_'.join(method)}.json" if multi and method else
                                            "probe_multi.json" if multi else "probe.json")
     check_writable(json_files={out: "probe"})
-    variants = encoder_variants(p, task, models or (Path("models/multi") if multi else Path("models") / task),
+    variants = encoder_variants(p, task, models or (paths.MODELS / "multi" if multi else paths.models(task)),
                                 method, multi=multi)
-    store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
+    store = open_store(dataset or paths.dataset(task), task=task)
     distribution = distribution or p.evaluate.distributions[0]
     if first_frames < 0 or distribution not in ("env", "paper", "reference"):
         raise KorolError(f"--first-frames {first_frames} --distribution {distribution}: expected a number of "

@@ -7,16 +7,17 @@ from typing import Annotated
 
 import typer
 
+from stages import paths
 from stages.common import read_params, stage
 
 
 @stage(raw=True)
 def report(
-    metrics: Annotated[Path, typer.Option(help="Folder of the metrics JSON files.")] = Path("metrics"),
-    out: Annotated[Path, typer.Option(help="Folder for results.md and results.csv.")] = Path("reports"),
-    chart: Annotated[Path, typer.Option(help="Success-rate bar chart PNG.")] = Path("plots/report/success.png"),
-    curves: Annotated[Path, typer.Option(help="Folder of the training curves (<task>/korol.csv).")] = Path("plots/train"),
-    loss_chart: Annotated[Path, typer.Option(help="KOROL loss-curve PNG.")] = Path("plots/report/loss.png"),
+    metrics: Annotated[Path, typer.Option(help="Folder of the metrics JSON files.")] = paths.METRICS,
+    out: Annotated[Path, typer.Option(help="Folder for results.md and results.csv.")] = paths.REPORTS,
+    chart: Annotated[Path, typer.Option(help="Success-rate bar chart PNG.")] = paths.SUCCESS_CHART,
+    curves: Annotated[Path, typer.Option(help="Folder of the training curves (<task>/korol.csv).")] = paths.PLOTS / "train",
+    loss_chart: Annotated[Path, typer.Option(help="KOROL loss-curve PNG.")] = paths.LOSS_CHART,
     readme: Annotated[list[Path] | None, typer.Option(
         help="Also rewrite the generated blocks of this Markdown file: the results (report:begin) and "
              "what is reproduced (reproduced:begin, from reports/*.csv); repeatable.")] = None,

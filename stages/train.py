@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from korol.config import Params
+from stages import paths
 from stages.common import MethodOpt, TaskOpt, stage, train_outputs
 
 
@@ -30,8 +31,8 @@ def train(
     """Train a method variant's model (KOROL: feature extractor and Koopman operator)."""
     from korol.atomic import check_writable, output_lock, write_json
     from korol.data.store import open_store
-    from korol.methods.korol.train import snapshot_paths
     from korol.methods import make_run, resolve_variant
+    from korol.methods.korol.train import snapshot_paths
     from korol.tasks import get_task, list_tasks
     from korol.tracking import make_tracker
 
@@ -42,7 +43,7 @@ def train(
     check_writable(checkpoints=(out, *snapshots.values()), json_files={metrics: "train"}, folders=(plots,),
                    csv_files=(plots / f"{method}.csv",))
     with output_lock(out):  # a second train of the same --out is refused, not raced
-        store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
+        store = open_store(dataset or paths.dataset(task), task=task)
         with make_tracker(task, f"train-{method}", enabled=track, stage="train", method=method) as tracker:
             tracker.log_params({"settings": variant.settings.model_dump(mode="json"), "base.seed": p.base.seed,
                                 "task": task, "variant": method, "method": variant.method.name})

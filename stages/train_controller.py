@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from korol.config import Params
+from stages import paths
 from stages.common import TaskOpt, stage
 
 
@@ -32,8 +33,8 @@ def train_controller(
     from korol.training.controller import train_task_controller
 
     spec = get_task(task)
-    metrics = metrics or (out.with_name(f"{out.stem}.json") if out else Path("metrics") / task / "controller.json")
-    out = out or Path("models") / task / "controller.pt"
+    metrics = metrics or (out.with_name(f"{out.stem}.json") if out else paths.controller_metrics(task))
+    out = out or paths.controller(task)
     loss_csv = metrics.with_name(f"{metrics.stem}_loss.csv")
     check_writable(checkpoints=(out,), json_files={metrics: "train-controller"}, csv_files=(loss_csv,))
     if spec.actuation == "pose_tracking":
@@ -41,7 +42,7 @@ def train_controller(
         write_json(metrics, {"task": task, "kind": "pose_tracking"}, kind="train-controller")
         write_text(loss_csv, "epoch,train_loss,val_loss\n")  # no curve: nothing is trained
         return typer.echo(f"{task}: pose tracking executes plans directly; no controller to train ({out})")
-    store = open_store(dataset or Path("data/datasets") / f"{task}.zarr", task=task)
+    store = open_store(dataset or paths.dataset(task), task=task)
     with make_tracker(task, "train-controller", enabled=track, stage="train-controller") as tracker:
         tracker.log_params({"train_controller": p.train_controller.model_dump(), "base.seed": p.base.seed, "task": task})
         fit, summary = train_task_controller(spec, store, p.train_controller, p.base.seed, tracker)

@@ -8,13 +8,14 @@ from typing import Annotated
 import typer
 
 from korol.config import Params
-from stages.common import MethodOpt, stage
+from stages import paths
+from stages.common import MethodOpt, multi_task_variant, stage
 
 
 @stage(track=True)
 def train_multi(
     method: MethodOpt = "korol-multi",
-    datasets: Annotated[Path, typer.Option(help="Folder of the Zarr stores (<task>.zarr for each task the variant names).")] = Path("data/datasets"),
+    datasets: Annotated[Path, typer.Option(help="Folder of the Zarr stores (<task>.zarr for each task the variant names).")] = paths.DATA / "datasets",
     out: Annotated[Path | None, typer.Option(help="Checkpoint (default: models/multi/<method>.pt).")] = None,
     metrics: Annotated[Path | None, typer.Option(help="Metrics JSON (default: metrics/multi/<method>_train.json).")] = None,
     plots: Annotated[Path | None, typer.Option(help="Folder for loss curves (default: plots/train/multi).")] = None,
@@ -25,13 +26,13 @@ def train_multi(
     """Train a multi-task variant (its settings' tasks) on the union of its tasks' stores."""
     from korol.atomic import check_writable, output_lock, write_json
     from korol.data.multi import open_multi
-    from korol.methods import make_run, multi_task_variant
+    from korol.methods import make_run
     from korol.tracking import make_tracker
 
     variant, tasks = multi_task_variant(p, method)
-    out = out or Path("models/multi") / f"{method}.pt"
-    metrics = metrics or Path("metrics/multi") / f"{method}_train.json"
-    plots = plots or Path("plots/train/multi")
+    out = out or paths.multi_model(method)
+    metrics = metrics or paths.multi_train_metrics(method)
+    plots = plots or paths.multi_train_plots()
     check_writable(checkpoints=(out,), json_files={metrics: "train-multi"}, folders=(plots,),
                    csv_files=(plots / f"{method}.csv",))
     encoder = getattr(variant.settings, "encoder", None)  # the frames an image method reads

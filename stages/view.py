@@ -9,6 +9,7 @@ import typer
 
 from korol.config import Params
 from korol.evaluation.variant import run_settings
+from stages import paths
 from stages.common import TaskOpt, stage
 
 
@@ -36,7 +37,7 @@ def view(
     spec = get_task(task)
     if method is None and demos is None:
         raise KorolError("pass --method (an evaluation case) or --demos (a demo episode), or both")
-    model = model or (Path("models") / task / f"{method}.pt" if method else None)
+    model = model or (paths.model(task, method) if method else None)
     if model is not None and not model.is_file():
         raise KorolError(f"{model}: model checkpoint not found (run korol-stage train --task {task} --method {method})")
     if demos is not None:
@@ -44,7 +45,7 @@ def view(
         shown = demo_episode(task, demos, episode, agent)
         out = out or Path("plots/view") / task / f"demo-{episode}.rrd"
     else:
-        shown = evaluation_case(p, task, method, model, controller or Path("models") / task / "controller.pt", case,
+        shown = evaluation_case(p, task, method, model, controller or paths.controller(task), case,
                                 distribution, closed_loop)
         out = out or Path("plots/view") / task / f"{method}-case{case}.rrd"
     path = write_recording(shown, out)

@@ -185,3 +185,44 @@ def test_editing_a_variants_own_module_reruns_its_stages_only(repo: Path, tmp_pa
     assert changed == ["mine.json"], changed
     assert (out / "mine.json").read_text() != before["mine.json"]
 
+
+
+def test_every_path_dvc_yaml_passes_is_the_stages_default(repo: Path) -> None:
+    """dvc.yaml's commands name their inputs and outputs; each is the path the stage takes by
+    default (stages/paths.py), so a stage run by hand reads and writes where the pipeline does."""
+    from stages import paths
+
+    task, method = "door", "korol"
+    expected = {
+        "generate-demos": {"--out": paths.demos(task)},
+        "build-dataset": {"--demos": paths.demos(task), "--out": paths.dataset(task)},
+        "train-controller": {"--dataset": paths.dataset(task), "--out": paths.controller(task),
+                             "--metrics": paths.controller_metrics(task)},
+        "expert-runs": {"--out": paths.expert_runs(task)},
+        "train": {"--dataset": paths.dataset(task), "--out": paths.model(task, method),
+                  "--metrics": paths.train_metrics(task, method), "--plots": paths.train_plots(task)},
+        "evaluate": {"--model": paths.model(task, method), "--controller": paths.controller(task),
+                     "--expert-runs": paths.expert_runs(task), "--out": paths.evaluation(task, method),
+                     "--videos": paths.rollouts(task, method)},
+        "train-multi": {"--out": paths.multi_model(method), "--metrics": paths.multi_train_metrics(method),
+                        "--plots": paths.multi_train_plots(), "--datasets": paths.DATA / "datasets"},
+        "probe": {"--models": paths.models(task), "--dataset": paths.dataset(task), "--out": paths.probe(task)},
+        "export-cam": {"--models": paths.models(task), "--dataset": paths.dataset(task), "--demos": paths.demos(task),
+                       "--out": paths.cams(task)},
+        "report": {"--metrics": paths.METRICS, "--out": paths.REPORTS, "--chart": paths.SUCCESS_CHART,
+                   "--curves": paths.PLOTS / "train", "--loss-chart": paths.LOSS_CHART},
+    }
+    checked = set()
+    for name, stage in _stages(repo).items():
+        cmd = (stage.get("do") or stage)["cmd"]
+        if "--closed-loop" in cmd or "--multi" in cmd or "models/multi/${item.method}" in cmd:
+            continue  # outputs of their own (a closed-loop run, a multi-task model's evaluations)
+        item = method if name == "train_multi" else task
+        cmd = (cmd.replace("${item.task}", task).replace("${item.method}", method).replace("${item}", item))
+        words = cmd.split()
+        command = words[1]
+        for flag, want in expected.get(command, {}).items():
+            if flag in words:
+                assert Path(words[words.index(flag) + 1]) == want, (name, flag)
+                checked.add((command, flag))
+    assert len(checked) >= 20, checked

@@ -54,7 +54,7 @@ from korol.settings import Settings
 __all__ = [
     "Agent", "EncoderSettings", "FitRun", "ImageInput", "Method", "OBSERVATIONS", "Observation",
     "Settings", "Variant", "fit_variant", "get_method", "list_methods", "load_agent", "make_run",
-    "multi_task_variant", "read_model", "register", "resolve_variant",
+    "read_model", "register", "resolve_variant",
 ]
 
 @dataclass
@@ -347,24 +347,3 @@ def fit_variant(params: Any, name: str, store: Any, out: str | Path, tracker: An
     metrics file)."""
     variant, run = make_run(params, name, out, tracker, curves, task=store.task)
     return variant.method.fit(store, run)
-
-
-def multi_task_variant(params: Any, name: str) -> tuple[Variant, tuple[str, ...]]:
-    """Variant ``name`` of a multi-task method and the tasks it trains on; a variant whose
-    settings name no tasks, or one of ``base.multi_task`` whose tasks differ from
-    ``base.multi_tasks`` (dvc.yaml evaluates it on those), is a one-line error."""
-    from korol.tasks import get_task, list_tasks
-
-    variant = resolve_variant(params, name, known_tasks=list_tasks())
-    tasks = tuple(getattr(variant.settings, "tasks", None) or ())
-    if not tasks:
-        raise KorolError(f"{name}: not a multi-task variant (its settings name no tasks); "
-                         f"train it with korol-stage train --task <task> --method {name}")
-    if name in params.base.multi_task and tasks != tuple(params.base.multi_tasks):
-        raise KorolError(f"methods.{name}.tasks {list(tasks)} differ from base.multi_tasks "
-                         f"{list(params.base.multi_tasks)}: dvc.yaml evaluates the variants of base.multi_task "
-                         "on base.multi_tasks; set both to the same list")
-    for task in tasks:
-        get_task(task)
-    return variant, tasks
-
