@@ -94,6 +94,8 @@ def test_a_variants_stages_depend_on_its_own_code_and_settings_only(repo: Path) 
     assert {"korol.methods.korol.train", "korol.models.encoder", "korol.koopman"} <= korol
     assert "korol.models.encoder" not in kodex and "korol.tasks" not in korol | bc | kodex
     assert "korol.tracking" not in korol | bc | kodex  # how runs are logged retrains nothing
+    multi = set(variant_code(base, "korol-multi")["code"]) | set(variant_code(base, "kodex-multi")["code"])
+    assert not {m for m in multi if m.startswith("korol.tasks")}  # the tasks' code retrains no multi-task model
     pipeline = _stages(repo)
     for name in ("train", "evaluate", "evaluate_closed_loop"):
         assert "build/methods/${item.method}.json" in pipeline[name]["deps"], name

@@ -185,13 +185,12 @@ def task_layout(payload: dict, task: str) -> tuple[np.ndarray, int, int]:
             int(multi["goal_dim"]))
 
 
-def open_multi(datasets: Path, tasks: Sequence[str], channels: str | None) -> MultiStore:
-    """The union of ``datasets/<task>.zarr`` for ``tasks``, with the frames an image method of
-    ``channels`` reads (``rgbd`` or ``rgbd+dct``; None: a ground-truth method reads none)."""
+def open_multi(datasets: Path, specs: Sequence, channels: str | None) -> MultiStore:
+    """The union of ``datasets/<task>.zarr`` for the tasks of ``specs`` (their ``TaskSpec``s), with
+    the frames an image method of ``channels`` reads (``rgbd`` or ``rgbd+dct``; None: a
+    ground-truth method reads none)."""
     from korol.data.store import open_store
-    from korol.tasks import get_task
 
     keys = () if channels is None else ("rgbd", "dct") if channels == "rgbd+dct" else ("rgbd",)
-    return MultiStore([open_store(Path(datasets) / f"{t}.zarr", task=t) for t in tasks],
-                      [get_task(t) for t in tasks], keys)
+    return MultiStore([open_store(Path(datasets) / f"{s.name}.zarr", task=s.name) for s in specs], specs, keys)
 
