@@ -238,7 +238,7 @@ def apply_overrides(raw: dict[str, Any], overrides: Sequence[str]) -> dict[str, 
             value = yaml.safe_load(text)
         except yaml.YAMLError as exc:
             raise ConfigError(f"--set {item!r}: value is not valid YAML ({exc.problem})") from None
-        _set_dotted(tree, dotted.strip(), value)
+        _set_dotted(tree, dotted.strip().removeprefix("+"), value)  # +key: DVC's spelling of a key to add
     return tree
 
 

@@ -42,6 +42,9 @@ class Profile:
     sweep_key: str | None = None
     sweep_values: tuple[Any, ...] = ()
     paper: tuple[tuple[str, float], ...] = ()  # (point label, the paper's success %) of swept values
+    # the dotted keys params.yaml does not hold (a variant leaves them at its method's default):
+    # DVC's -S adds such a key only as +key=value
+    absent: frozenset[str] = frozenset()
 
     def paper_rows(self, variant: str, task: str) -> dict[str, dict[str, float]]:
         """``{"<variant> (<point>)": {task: the paper's %}}``, as the report labels swept rows."""
@@ -64,8 +67,11 @@ class Profile:
 
     def commands(self, queue: bool) -> list[list[str]]:
         """The ``dvc exp run`` command line of each experiment of ``runs``."""
+        def dvc(override: str) -> str:
+            return ("+" if override.partition("=")[0] in self.absent else "") + override
+
         return [["dvc", "exp", "run", *(["--queue"] if queue else []), "-n", name,
-                 *(arg for o in overrides for arg in ("-S", o)), "-S", f"base.seed={seed}"]
+                 *(arg for o in overrides for arg in ("-S", dvc(o))), "-S", f"base.seed={seed}"]
                 for _, seed, name, overrides in self.runs()]
 
 
@@ -134,6 +140,8 @@ def load_profile(path: str | Path, params_path: str | Path = "params.yaml", extr
     labels = dict(zip(values, (point for point, _ in profile.points())))
     profile = replace(profile, paper=tuple((labels[v], float(x)) for v, x in paper.items()))
     text = yaml.safe_load(Path(params_path).read_text())
+    keys = {o.partition("=")[0] for _, swept in profile.points() for o in overrides + swept}
+    profile = replace(profile, absent=frozenset(k for k in keys if find_dotted(text, k)[1]))
     source = f"{params_path} with profile {path}" + (" and --set" if extra else "")
     for _, swept in profile.points():
         params = parse_params(apply_overrides(text, overrides + swept), source=source)
@@ -141,12 +149,6 @@ def load_profile(path: str | Path, params_path: str | Path = "params.yaml", extr
         for variant in sorted(set(params.base.methods) | touched):
             for task in params.base.tasks:
                 resolve_variant(params, variant, task, known_tasks=list_tasks())
-    # dvc exp run -S sets only keys params.yaml already has (Hydra's struct mode): refuse any other
-    # here, after the schema's own checks (a typo gets "unknown key"), before a queued experiment fails
-    for override in overrides + tuple(o for _, swept in profile.points() for o in swept):
-        dotted = override.split("=", 1)[0]
-        _, missing = find_dotted(text, dotted)
-        if missing:
-            raise ConfigError(f"{path}: {dotted}: {params_path} has no key {missing}, "
-                              "and dvc exp run -S can only set keys it has; add it to params.yaml first")
+    # a key params.yaml does not hold (a variant at its method's default) is set by DVC's -S only as
+    # +key=value (``commands``); the schema's own checks above refuse a typo ("unknown key")
     return profile

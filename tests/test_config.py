@@ -56,13 +56,13 @@ def _variant_error(path: Path, overrides=(), variant: str = "korol") -> str:
 
 def test_typo_key_names_the_key_the_file_and_the_known_keys(params_file) -> None:
     korol = lambda t: t["methods"]["korol"]  # noqa: E731
-    path = params_file(lambda t: korol(t).update(epoks=korol(t).pop("epochs")))
+    path = params_file(lambda t: korol(t).update(epoks=40))
     message = _variant_error(path)
     assert message.startswith(str(path))
     assert "methods.korol.epoks: unknown key" in message
     assert "did you mean epochs?" in message
-    assert "methods.korol.epochs: missing key" in _variant_error(
-        params_file(lambda t: korol(t).pop("epochs")))
+    assert "methods.korol-multi.tasks: missing key" in _variant_error(  # a setting without a default
+        params_file(lambda t: t["methods"]["korol-multi"].pop("tasks")), variant="korol-multi")
     message = _one_line_error(params_file(lambda t: t.update(trian={"epochs": 3})))
     assert "trian: unknown key" in message
 
@@ -149,3 +149,27 @@ def test_a_params_file_that_is_not_utf8_yaml_of_a_mapping_is_one_line(tmp_path: 
         assert f"expected a mapping of sections (base:, methods:, ...), got a YAML {kind}" in \
             _one_line_error(other, overrides)
     assert "is a folder, not a params file" in _one_line_error(tmp_path, overrides)
+
+
+def test_a_variant_lists_only_what_differs_from_its_methods_defaults() -> None:
+    """params.yaml's methods: no entry repeats a default of its method's settings (or of the
+    encoder's), so each entry reads as what makes that variant."""
+    import yaml
+
+    from korol.methods import get_method
+    from korol.models.settings import EncoderSettings
+
+    repo = Path(__file__).resolve().parents[1]
+    encoder_defaults = EncoderSettings().model_dump()
+    repeated = []
+    for name, entry in yaml.safe_load((repo / "params.yaml").read_text())["methods"].items():
+        fields = get_method(entry["method"]).Settings.model_fields
+        for key, value in entry.items():
+            field = fields.get(key)
+            if key == "encoder" and isinstance(value, dict):
+                repeated += [f"{name}.encoder.{k}" for k, v in value.items() if encoder_defaults.get(k) == v]
+            elif field is not None and not field.is_required() and field.default_factory is None:
+                default = list(field.default) if isinstance(field.default, tuple) else field.default
+                if value == default:
+                    repeated.append(f"{name}.{key}")
+    assert not repeated, repeated

@@ -84,9 +84,6 @@ def test_flatten_writes_one_override_per_leaf() -> None:
     ("params: {}\nsweep: {methods.korol-reference.refit_every: [1, 10]}\npaper: {2: 80}",
      "paper: expected the paper's success % of swept values of methods.korol-reference.refit_every"),
     ("params: {}\nsweep: {a.b: [1], c.d: [2]}", "sweep: expected one params key"),
-    # valid settings, but a key params.yaml lacks: dvc exp run -S would refuse it
-    ("params: {methods: {bc-gt: {per_task: {tool: {epochs: 5}}}}}",
-     "has no key methods.bc-gt.per_task, and dvc exp run -S can only set keys it has"),
 ])
 def test_a_bad_profile_is_one_line(tmp_path: Path, text: str, message: str) -> None:
     path = tmp_path / "bad.yaml"
@@ -94,6 +91,26 @@ def test_a_bad_profile_is_one_line(tmp_path: Path, text: str, message: str) -> N
     with pytest.raises(ConfigError, match=message.replace(".", r"\.")) as info:
         load_profile(path, REPO / "params.yaml")
     assert "\n" not in str(info.value) and str(path) in str(info.value)
+
+
+def test_a_key_params_yaml_leaves_at_its_default_is_added_by_dvc(tmp_path: Path) -> None:
+    """A variant lists only what differs from its method's defaults, so a profile may set a key
+    params.yaml does not hold: its dvc exp run command adds it (+key=value, DVC's spelling), and
+    what DVC writes is what korol reads."""
+    from dvc.utils.hydra import apply_overrides
+
+    path = tmp_path / "p.yaml"
+    path.write_text("params: {methods: {bc-gt: {epochs: 5, per_task: {tool: {epochs: 7}}}, kodex: {ridge: 0}}}")
+    profile = load_profile(path, REPO / "params.yaml")
+    flags = [c[i + 1] for c in profile.commands(queue=True)[:1] for i, arg in enumerate(c) if arg == "-S"]
+    assert "+methods.bc-gt.epochs=5" in flags and "+methods.bc-gt.per_task.tool.epochs=7" in flags
+    assert "+methods.kodex.ridge=0" in flags and "base.seed=0" in flags
+    copy = tmp_path / "params.yaml"
+    shutil.copy(REPO / "params.yaml", copy)
+    apply_overrides(copy, flags)
+    p = load_params(copy)
+    assert p.methods["bc-gt"]["epochs"] == 5 and resolve_variant(p, "bc-gt", "tool").settings.epochs == 7
+    assert load_params(REPO / "params.yaml", flags).model_dump() == p.model_dump()
 
 
 def test_a_sweep_is_one_experiment_per_value_and_seed() -> None:

@@ -41,15 +41,15 @@ __all__ = ["BcAgent", "BcMethod", "BcSettings", "StateMLP"]
 
 
 class BcSettings(Settings):
-    observation: Literal["gt", "image"]  # gt: ground-truth object state; image: encoder feature
-    encoder: EncoderSettings | None  # the image variant's encoder; null for gt
-    hidden: tuple[int, ...] = Field(min_length=1)
-    lr: float = Field(gt=0)
-    lr_decay: float = Field(gt=0, le=1)
-    lr_decay_every: int = Field(gt=0)  # epochs
-    batch_size: int = Field(gt=0)
-    epochs: int = Field(gt=0)
-    validate_every: int = Field(gt=0)  # epochs between the val rows of the curve
+    observation: Literal["gt", "image"] = "gt"  # gt: ground-truth object state; image: encoder feature
+    encoder: EncoderSettings | None = None  # the image variant's encoder; null for gt
+    hidden: tuple[int, ...] = Field((64, 128, 64), min_length=1)
+    lr: float = Field(0.0001, gt=0)
+    lr_decay: float = Field(0.9, gt=0, le=1)
+    lr_decay_every: int = Field(50, gt=0)  # epochs
+    batch_size: int = Field(8, gt=0)
+    epochs: int = Field(1001, gt=0)
+    validate_every: int = Field(50, gt=0)  # epochs between the val rows of the curve
 
     @model_validator(mode="after")
     def _encoder_iff_image(self) -> BcSettings:

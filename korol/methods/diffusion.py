@@ -52,23 +52,23 @@ __all__ = ["DpAgent", "DpAgentSettings", "DpMethod", "DpSettings", "MinMax", "wi
 
 
 class DpSettings(Settings):
-    observation: Literal["gt", "image"]
-    encoder: EncoderSettings | None  # the image variant's (the reference: GroupNorm, feature 512)
-    obs_horizon: int = Field(gt=0)
-    pred_horizon: int = Field(gt=1)
-    action_horizon: int = Field(gt=0)
-    down_dims: tuple[int, ...] = Field(min_length=1)
-    kernel: int = Field(gt=0)
-    groups: int = Field(gt=0)
-    step_dim: int = Field(gt=2)
-    train_steps: int = Field(gt=1)  # DDPM noise levels
-    lr: float = Field(gt=0)
-    weight_decay: float = Field(ge=0)
-    warmup_steps: int = Field(ge=0)
-    batch_size: int = Field(gt=0)
-    epochs: int = Field(gt=0)  # passes over all training windows
-    ema_warmup: bool
-    validate_every: int = Field(gt=0)
+    observation: Literal["gt", "image"] = "gt"
+    encoder: EncoderSettings | None = None  # the image variant's (the reference: GroupNorm, feature 512)
+    obs_horizon: int = Field(2, gt=0)
+    pred_horizon: int = Field(16, gt=1)
+    action_horizon: int = Field(8, gt=0)
+    down_dims: tuple[int, ...] = Field((128, 256, 512), min_length=1)
+    kernel: int = Field(5, gt=0)
+    groups: int = Field(8, gt=0)
+    step_dim: int = Field(128, gt=2)
+    train_steps: int = Field(100, gt=1)  # DDPM noise levels
+    lr: float = Field(0.0003, gt=0)
+    weight_decay: float = Field(1e-06, ge=0)
+    warmup_steps: int = Field(300, ge=0)
+    batch_size: int = Field(256, gt=0)
+    epochs: int = Field(200, gt=0)  # passes over all training windows
+    ema_warmup: bool = False
+    validate_every: int = Field(100, gt=0)
 
     @model_validator(mode="after")
     def _consistent(self) -> DpSettings:

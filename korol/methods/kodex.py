@@ -25,7 +25,7 @@ __all__ = ["KodexAgent", "KodexMethod", "KodexSettings", "plan_errors"]
 
 
 class KodexSettings(Settings):
-    ridge: float = Field(ge=0)  # K = A pinv(G + ridge I); the reference: 0
+    ridge: float = Field(0.001, ge=0)  # K = A pinv(G + ridge I); the reference: 0
 
 
 class KodexAgent(Agent):

@@ -32,10 +32,10 @@ __all__ = ["KodexMultiAgent", "KodexMultiMethod", "KodexMultiSettings", "project
 
 
 class KodexMultiSettings(Settings):
-    ridge: float = Field(ge=0)  # K = A pinv(G + ridge I); the reference: 0
+    ridge: float = Field(0.001, ge=0)  # K = A pinv(G + ridge I); the reference: 0
     tasks: tuple[str, ...] = Field(min_length=2)
-    object_size: int = Field(gt=0)  # the shared object dims (the reference: 8)
-    projection_seed: int = Field(ge=0)  # the reference: 100
+    object_size: int = Field(8, gt=0)  # the shared object dims (the reference: 8)
+    projection_seed: int = Field(100, ge=0)  # the reference: 100
 
 
 def projection(m: int, size: int, seed: int) -> tuple[np.ndarray, np.ndarray]:

@@ -48,20 +48,20 @@ __all__ = ["DmpNet", "NdpAgent", "NdpMethod", "NdpSettings", "dmp_rollout"]
 
 
 class NdpSettings(Settings):
-    observation: Literal["gt", "image"]  # gt: ground-truth object state; image: first frame's feature
-    encoder: EncoderSettings | None  # the image variant's encoder; null for gt
-    basis: int = Field(gt=0)  # N Gaussian basis functions per dimension
-    a_z: float = Field(gt=0)  # b_z = a_z / 4
-    dt: float = Field(gt=0)  # Euler step
-    hidden: tuple[int, ...] = Field(min_length=1)
-    output_scale: float = Field(gt=0)  # the network's output times this (the reference: 1000)
-    horizon: int | None = Field(gt=1)  # trajectory points fitted; null: the demos' length
-    lr: float = Field(gt=0)
-    lr_decay: float = Field(gt=0, le=1)
-    lr_decay_every: int = Field(gt=0)  # epochs
-    batch_size: int = Field(gt=0)
-    epochs: int = Field(gt=0)
-    validate_every: int = Field(gt=0)
+    observation: Literal["gt", "image"] = "gt"  # gt: ground-truth object state; image: first frame's feature
+    encoder: EncoderSettings | None = None  # the image variant's encoder; null for gt
+    basis: int = Field(30, gt=0)  # N Gaussian basis functions per dimension
+    a_z: float = Field(25.0, gt=0)  # b_z = a_z / 4
+    dt: float = Field(0.01, gt=0)  # Euler step
+    hidden: tuple[int, ...] = Field((128, 256, 128), min_length=1)
+    output_scale: float = Field(1000.0, gt=0)  # the network's output times this (the reference: 1000)
+    horizon: int | None = Field(None, gt=1)  # trajectory points fitted; null: the demos' length
+    lr: float = Field(0.001, gt=0)
+    lr_decay: float = Field(0.9, gt=0, le=1)
+    lr_decay_every: int = Field(50, gt=0)  # epochs
+    batch_size: int = Field(8, gt=0)
+    epochs: int = Field(1000, gt=0)
+    validate_every: int = Field(50, gt=0)
 
     @model_validator(mode="after")
     def _encoder_iff_image(self) -> NdpSettings:

@@ -27,28 +27,28 @@ class KorolSettings(Settings):
     """Algorithm 1's settings (``korol.methods.korol.train`` says what each one does, and
     ``korol.methods.korol.schedule`` how the epochs are spent)."""
 
-    encoder: EncoderSettings
-    horizon: int = Field(gt=0)  # N of eq. 5
-    batch_size: int = Field(gt=0)
-    epochs: int = Field(gt=0)
-    sampling: Literal["windows", "demos"]  # an epoch: iterations_per_epoch batches | passes over the demos
-    iterations_per_epoch: int = Field(gt=0)  # sampling windows only
-    passes: int = Field(gt=0)  # sampling demos only: one window per demo per pass (the reference)
-    refit_every: int = Field(ge=0)  # M of Algorithm 1; 0: fit K once before training only
-    refit_offset: int = Field(ge=0)  # refit after c epochs when (c - offset) % M == 0 (reference: 1)
-    first_frame_fraction: float = Field(ge=0, le=1)  # windows per batch starting at t0 = 0 (reference: 0)
-    lr: float = Field(gt=0)
-    lr_schedule: Literal["linear", "step"]
-    lr_final_fraction: float = Field(gt=0, le=1)  # linear: lr * this at the last epoch
-    lr_decay: float = Field(gt=0, le=1)  # step: lr * lr_decay ** (epoch // lr_decay_every)
-    lr_decay_every: int = Field(gt=0)
-    optimiser_per_epoch: bool  # re-create Adam every epoch (the reference)
-    ridge: float = Field(ge=0)  # K = A pinv(G + ridge I); the reference: 0
-    loss: Literal["sum", "reference"]  # sum over steps and dims, mean over windows | the reference's
-    loss_weights: Literal["none", "std"]  # none: the reference's L1; std: each state dim over its std
-    feature_loss_every: int = Field(ge=0)  # > 0: also match K's object part to f_theta every k steps
-    validate_every: int = Field(gt=0)  # epochs between validations (and the last epoch)
-    select: Literal["last", "best"]  # the saved (f_theta, K): the last epoch's, or the lowest val_plan_rms
+    encoder: EncoderSettings = Field(default_factory=EncoderSettings)
+    horizon: int = Field(40, gt=0)  # N of eq. 5
+    batch_size: int = Field(8, gt=0)
+    epochs: int = Field(40, gt=0)
+    sampling: Literal["windows", "demos"] = "windows"  # an epoch: iterations_per_epoch batches | passes over the demos
+    iterations_per_epoch: int = Field(20, gt=0)  # sampling windows only
+    passes: int = Field(1, gt=0)  # sampling demos only: one window per demo per pass (the reference)
+    refit_every: int = Field(20, ge=0)  # M of Algorithm 1; 0: fit K once before training only
+    refit_offset: int = Field(0, ge=0)  # refit after c epochs when (c - offset) % M == 0 (reference: 1)
+    first_frame_fraction: float = Field(0.5, ge=0, le=1)  # windows per batch starting at t0 = 0 (reference: 0)
+    lr: float = Field(0.001, gt=0)
+    lr_schedule: Literal["linear", "step"] = "linear"
+    lr_final_fraction: float = Field(0.1, gt=0, le=1)  # linear: lr * this at the last epoch
+    lr_decay: float = Field(0.9, gt=0, le=1)  # step: lr * lr_decay ** (epoch // lr_decay_every)
+    lr_decay_every: int = Field(10, gt=0)
+    optimiser_per_epoch: bool = False  # re-create Adam every epoch (the reference)
+    ridge: float = Field(0.001, ge=0)  # K = A pinv(G + ridge I); the reference: 0
+    loss: Literal["sum", "reference"] = "sum"  # sum over steps and dims, mean over windows | the reference's
+    loss_weights: Literal["none", "std"] = "std"  # none: the reference's L1; std: each state dim over its std
+    feature_loss_every: int = Field(0, ge=0)  # > 0: also match K's object part to f_theta every k steps
+    validate_every: int = Field(5, gt=0)  # epochs between validations (and the last epoch)
+    select: Literal["last", "best"] = "last"  # the saved (f_theta, K): the last epoch's, or the lowest val_plan_rms
 
 
 def image_agent_parts(payload: Mapping[str, Any]) -> tuple[ObjectEncoder, ImageInput, bool]:
