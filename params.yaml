@@ -56,23 +56,14 @@ export_cam:
 # method's own typed settings; editing one re-runs only that variant's stages. `module:` names a
 # module of your own to import first; `closed_loop_replan_every` overrides the evaluate one.
 methods:
-  # Each entry names its method and lists only what differs from that method's defaults (the
-  # typed settings of korol/methods/<module>.py, which say what each key means; the image
-  # encoder's in korol/models/settings.py). KODex: K = A pinv(G + ridge I), ridge 1e-3.
+  # Each entry lists only what differs from its method's defaults (korol/methods/<module>.py
+  # says what each setting means); docs/methods.md describes every variant.
   kodex:
     method: kodex
-  # KOROL, Algorithm 1 (korol/methods/korol/). Its defaults are the CPU recipe: 40 epochs of 20
-  # batches of 8 windows of 40 steps, lr 1e-3 decayed linearly, K refitted every 20 epochs with
-  # ridge 1e-3, half of each batch's windows from the first frame, the loss weighted by each
-  # state's std (docs/training.md has what each departure from the reference measured). With the
-  # defaults' encoder (ResNet-18 with its global average pool, BatchNorm) that is korol-average.
+  # KOROL's defaults: the CPU recipe with ResNet-18's average pool (docs/training.md)
   korol-average:
     method: korol
-  # The default KOROL: an encoder that keeps where things are (docs/training.md, "Encoders that
-  # keep where things are"): ResNet-18 stopped after layer2 (an 8x8 map at 64 px), GroupNorm, 16
-  # spatial soft-argmax keypoints each with its expected depth, two coordinate channels, and
-  # random-shift augmentation of 4 px in training. korol-keypoints and korol-keypoints-coords are
-  # its steps from korol-average, one option at a time (not in base.methods).
+  # the default KOROL: the keypoint encoder (docs/training.md, "Encoders that keep where things are")
   korol:
     method: korol
     encoder: &keypoints
@@ -88,16 +79,12 @@ methods:
   korol-keypoints-coords:
     method: korol
     encoder: {stages: 2, norm: group, pool: keypoints, keypoint_depth: true, coords: true}
-  # the paper's ablation "no refit of K" (M = infinity): korol with K fitted once before training
-  # (not in base.methods: korol-stage train --task door --method korol-no-refit)
+  # the paper's ablation "no refit of K" (M = infinity)
   korol-no-refit:
     method: korol
     encoder: *keypoints
     refit_every: 0
-  # The paper's multi-tasking K_multi (korol/methods/korol_multi.py): one encoder and one K on
-  # the four ADROIT tasks' stores together, robot states padded to their 30 joints; trained by
-  # korol-stage train-multi, evaluated per task with the task's controller. korol-average's
-  # settings at four times the iterations, so each task's demos get a single-task run's windows.
+  # the paper's K_multi: one encoder and one K on the four ADROIT tasks (korol/methods/korol_multi.py)
   korol-multi:
     method: korol-multi
     tasks: *multi_tasks
@@ -112,16 +99,11 @@ methods:
     tasks: *multi_tasks
     iterations_per_epoch: 80
     encoder: {backbone: resnet50}
-  # the reference's multi-task KODex (korol/methods/kodex_multi.py): one K on the four tasks'
-  # ground-truth object states, each projected by a fixed random linear map to object_size dims
+  # the reference's multi-task KODex (korol/methods/kodex_multi.py)
   kodex-multi:
     method: kodex-multi
     tasks: *multi_tasks
-  # KOROL as the reference code trains it (hychen-naza/KOROL Korol/<Task>_optimal_feature_training.py;
-  # korol/methods/korol/schedule.py): an epoch is one window per demo, lr 1e-4 x0.9 every 10 epochs
-  # with Adam re-created every epoch, K fitted before training and refitted after epochs 51, 101,
-  # ... by A pinv(G) (scipy.linalg.pinv's cutoff, as the reference), the L1 loss summed, the last
-  # epoch kept, ResNet-18 on RGB-D (door: RGB-D + DCT). Profile paper-10 runs it.
+  # KOROL as the reference code trains it (korol/methods/korol/schedule.py; profile paper-10)
   korol-reference: &korol_reference
     method: korol
     epochs: 201
@@ -141,9 +123,7 @@ methods:
       tool: {epochs: 251}
       relocation: {epochs: 501}
       reorientation: {epochs: 16, passes: 10, lr_decay_every: 1, refit_every: 5}
-  # korol-reference for its CAM figure: RGB-D on every task, as the paper takes its CAMs, and
-  # ResNet-18 stopped at the 256-channel stage with a linear head, as the reference's CAM network
-  # (resnet_vis.py): an exact CAM on an 8x8 map at 128 px. Profile paper-10-128 runs it.
+  # korol-reference with the reference's CAM network (profile paper-10-128)
   korol-reference-cam:
     <<: *korol_reference
     encoder: {stages: 3, head: linear}
@@ -152,10 +132,7 @@ methods:
       tool: {epochs: 251}
       relocation: {epochs: 501}
       reorientation: {epochs: 16, passes: 10, lr_decay_every: 1, refit_every: 5}
-  # the reference's multi-task script (Korol/Multitask_optimal_feature_training.py): its schedule
-  # on the four tasks' demos together (an epoch: one window per demo of all tasks), 2001 epochs,
-  # K refitted every 50, ResNet-18 on RGB-D; -34 and -50 are the paper's deeper rows. The paper
-  # profile runs them (a GPU's work: 2001 x 800 windows at 256 px).
+  # the reference's multi-task schedule; -34 and -50: the paper's deeper rows (profile paper)
   korol-multi-reference: &korol_multi_reference
     <<: *korol_reference
     method: korol-multi
@@ -169,9 +146,7 @@ methods:
   korol-multi-reference-50:
     <<: *korol_multi_reference
     encoder: {backbone: resnet50}
-  # Behavior Cloning as the KOROL reference runs it (../shared/notes/baselines.md, "BC"); its
-  # defaults are bc-gt's: an MLP (64, 128, 64) on the ground-truth object state, Adam 1e-4 x0.9
-  # every 50 epochs, 1001 epochs of one random transition per demo
+  # Behavior Cloning as the reference runs it (../shared/notes/baselines.md, "BC")
   bc-gt:
     method: bc
   bc-image:
@@ -181,9 +156,7 @@ methods:
     epochs: 80             # CPU scale, 400 steps (the reference: 1001; docs/params.md)
     validate_every: 40
     closed_loop_replan_every: 1   # closed loop re-encodes every step, as an image policy runs
-  # Neural Dynamic Policies as the KOROL reference runs them (korol/methods/ndp.py); its defaults
-  # are ndp-gt's (30 bases, 1000 epochs). ndp-image at the reference's door epochs, not in
-  # base.methods (no CPU scale yet; profile paper-10's scale: docs/params.md).
+  # Neural Dynamic Policies as the reference runs them (profile paper-10's scale: docs/params.md)
   ndp-gt:
     method: ndp
   ndp-image:
@@ -194,11 +167,7 @@ methods:
     lr_decay_every: 100
     epochs: 3001
     validate_every: 100
-  # Diffusion Policy as the KOROL reference runs it (korol/methods/diffusion.py), at a CPU scale
-  # (its defaults, dp-gt's: U-Net 128/256/512, 200 epochs at batch 256; the reference's
-  # 256/512/1024 and 1000 epochs are profiles/paper.yaml's). Not in base.methods (about 25 min a
-  # task at 2,000 steps on the 2-core CPU); profile paper-10 runs it. docs/params.md has what
-  # this scale measured.
+  # Diffusion Policy at a CPU scale (profile paper-10; the reference's scale: profiles/paper.yaml)
   dp-gt:
     method: diffusion-policy
     controller_state: measured   # the reference: DP's controller sees the measured hand state
