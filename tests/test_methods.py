@@ -102,6 +102,7 @@ def test_a_method_from_a_module_of_ones_own_trains_and_evaluates(insertion_store
     assert result.exit_code == 0, result.output
     res = json.loads((tmp_path / "toy.json").read_text())
     assert res["runs"] == "toy" and res["env"]["cases"] == 2 and res["env"]["plan_rms_mean"] is not None
+    assert res["provenance"]["cpu"] and res["provenance"]["wall_s"] > 0  # where and when it was evaluated
 
     params["methods"]["toy"]["scale"] = "big"
     (tmp_path / "params.yaml").write_text(yaml.safe_dump(params))

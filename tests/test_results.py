@@ -209,6 +209,17 @@ def test_first_frame_probe_is_cross_validated_over_the_cases() -> None:
         first_frame_probe(x[:9], y[:9])
 
 
+def test_provenance_says_where_and_when() -> None:
+    import time
+
+    from korol.provenance import cpu_model, stamp
+
+    started = time.perf_counter() - 2.0
+    mark = stamp(started)
+    assert mark["cpu"] == cpu_model() and mark["cpu"] and mark["cores"] >= 1 and mark["wall_s"] >= 2.0
+    assert mark["date"].endswith("Z") and (len(mark["commit"].removesuffix("-dirty")) == 40 or mark["commit"] == "unknown")
+
+
 def test_the_keypoint_probe_reads_the_keypoint_layer(tmp_path: Path) -> None:
     """``layer="keypoints"`` gives each frame's soft-argmax keypoints (x, y, depth per keypoint),
     the head's input, not the feature, frame for frame; an average-pool encoder has no keypoint
@@ -253,6 +264,11 @@ def _metrics(path: Path, task: str, method: str, rates: dict[str, float], replan
 
 def _write_suite(metrics: Path, task: str = "door") -> None:
     _metrics(metrics / task / "kodex.json", task, "kodex", {"paper": 0.7, "env": 1.0})
+    data = json.loads((metrics / task / "kodex.json").read_text())
+    data["provenance"] = {"commit": "abc", "cpu": "test-cpu", "cores": 2, "threads": 1, "date": "2026-01-01T00:00:00Z",
+                          "wall_s": 12.5}
+    (metrics / task / "kodex.json").write_text(json.dumps(data))
+    (metrics / task / "kodex_train.json").write_text(json.dumps({"provenance": {"wall_s": 3.0}}))
     _metrics(metrics / task / "kodex_closed_loop.json", task, "kodex", {"paper": 0.5, "env": 0.8}, 10)
     _metrics(metrics / task / "mean-plan.json", task, "mean-plan", {"paper": 0.3, "env": 0.9})
     (metrics / task / "probe.json").write_text(json.dumps({"variants": {
@@ -292,6 +308,12 @@ def test_report_cli_writes_tables_chart_and_readme_block(tmp_path: Path, repo: P
     assert "old" not in readme.read_text() and "after" in readme.read_text() and "### door" in readme.read_text()
     lines = (tmp_path / "reports" / "results.csv").read_text().splitlines()
     assert lines[0].startswith("task,method,mode,distribution") and len(lines) == 1 + 6 * 2
+    import csv
+
+    table = list(csv.DictReader(lines))
+    kodex = [r for r in table if r["method"] == "kodex" and r["mode"] == "open loop"]
+    assert kodex[0]["cpu"] == "test-cpu" and kodex[0]["evaluate_wall_s"] == "12.5" and kodex[0]["train_wall_s"] == "3.0"
+    assert all(r["cpu"] == "" for r in table if r["method"] == "korol")  # a file from before provenance
     assert (tmp_path / "success.png").stat().st_size > 5000
 
     (metrics / "door" / "korol.json").unlink()

@@ -4,6 +4,7 @@ distribution, logged and written as ``metrics/<task>/<variant>.json``."""
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Any
 
@@ -11,6 +12,7 @@ from korol.atomic import write_json
 from korol.errors import KorolError
 from korol.evaluation.evaluate import EvalConfig, evaluate_distributions
 from korol.methods import resolve_variant
+from korol.provenance import stamp
 from korol.tasks import get_task
 from korol.tracking import make_tracker
 
@@ -44,6 +46,7 @@ def evaluate_variant(p: Any, task: str, method: str, model: Path, controller: Pa
     """Evaluate variant ``method``'s checkpoint ``model`` on ``seeds`` of each of
     ``evaluate.distributions``, as ``korol-stage evaluate`` does: a line per distribution, the
     run logged (``track``), the results written to ``out`` and returned."""
+    started = time.perf_counter()
     cfg, spec, variant = p.evaluate, get_task(task), resolve_variant(p, method, task)
     replan_every, controller_state, agent = run_settings(p, method, task, closed_loop)
     if not model.is_file():
@@ -79,6 +82,7 @@ def evaluate_variant(p: Any, task: str, method: str, model: Path, controller: Pa
 
         results.update(evaluate_distributions(eval_cfg, cfg.distributions, seeds, workers, cfg.videos, video_dir,
                                               backend, report))
+        results["provenance"] = stamp(started)  # where and when: the report's CSV carries it
         write_json(out, results, kind="evaluate")
         tracker.log_artifact(out)
         for distribution in cfg.distributions:

@@ -36,6 +36,8 @@ class Row:
     mode: str  # "open loop" | "closed loop (k)" | "reference" | "expert"
     by_distribution: dict[str, dict[str, Any]] = field(default_factory=dict)
     probe: tuple[float | None, float | None] | None = None  # (trained, untrained) mean R^2
+    # where and when its evaluation (and training) ran: korol.provenance.stamp of the metrics files
+    provenance: dict[str, Any] = field(default_factory=dict)
 
 
 def _read(path: Path) -> dict[str, Any] | None:
@@ -45,6 +47,17 @@ def _read(path: Path) -> dict[str, Any] | None:
         return None
     except json.JSONDecodeError as exc:
         raise KorolError(f"{path}: not valid JSON ({exc.msg} at line {exc.lineno}); rerun its stage") from None
+
+
+PROVENANCE = ("commit", "cpu", "cores", "threads", "date")
+
+
+def _provenance(evaluated: dict[str, Any], trained: dict[str, Any] | None) -> dict[str, Any]:
+    """The CSV's provenance columns of a row: its evaluation's commit, CPU, cores, threads, date
+    and wall time, and its training's wall time (empty for files written before they were recorded)."""
+    ran = evaluated.get("provenance") or {}
+    return {**{k: ran.get(k) for k in PROVENANCE}, "evaluate_wall_s": ran.get("wall_s"),
+            "train_wall_s": ((trained or {}).get("provenance") or {}).get("wall_s")}
 
 
 def _summary(res: dict[str, Any]) -> dict[str, Any]:
@@ -88,7 +101,8 @@ def collect(metrics: Path, tasks: Sequence[str], methods: Sequence[str],
                 replan = data[dists[0]].get("replan_every", 0)
                 mode = ("reference" if _reference_method(data) else
                         f"closed loop ({replan})" if replan else "open loop")
-                row = Row(task, method, mode, {d: _summary(data[d]) for d in dists})
+                row = Row(task, method, mode, {d: _summary(data[d]) for d in dists},
+                          provenance=_provenance(data, _read(metrics / task / f"{method}_train.json")))
                 found = probe.get("variants", {}).get(method)
                 if found is not None and not suffix:
                     row.probe = (found["trained"]["mean_r2"], found["untrained"]["mean_r2"])
@@ -98,7 +112,7 @@ def collect(metrics: Path, tasks: Sequence[str], methods: Sequence[str],
                     expert = Row(task, "expert", "expert", {d: {
                         "cases": data[d]["cases"], "success_rate": data[d]["expert_success_rate"],
                         "margin_mean": data[d]["expert_margin_mean"], "plan_rms_mean": 0.0,
-                    } for d in dists})
+                    } for d in dists}, provenance=row.provenance)
         if expert is not None:
             rows.append(expert)
     return rows, missing
@@ -195,10 +209,11 @@ def multi_task_markdown(rows: Sequence[Row], tasks: Sequence[str],
 
 
 def write_csv(rows: Sequence[Row], path: Path) -> None:
-    """Write the rows in long form: one line per task, method, mode and distribution."""
+    """Write the rows in long form: one line per task, method, mode and distribution, with where
+    and when each was measured (commit, CPU, cores, threads, date, the evaluate and train wall times)."""
     fields = ["task", "method", "mode", "distribution", "cases", "successes", "success_rate",
               "ci95_low", "ci95_high", "margin_mean", "plan_rms_mean", "plan_final_rms_mean",
-              "probe_r2_trained", "probe_r2_untrained"]
+              "probe_r2_trained", "probe_r2_untrained", *PROVENANCE, "evaluate_wall_s", "train_wall_s"]
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("w", newline="") as f:
         writer = csv.DictWriter(f, fields, extrasaction="ignore")
@@ -206,7 +221,7 @@ def write_csv(rows: Sequence[Row], path: Path) -> None:
         for r in rows:
             for d, s in r.by_distribution.items():
                 writer.writerow({"task": r.task, "method": r.method, "mode": r.mode,
-                                 "distribution": d, **s,
+                                 "distribution": d, **s, **r.provenance,
                                  "probe_r2_trained": r.probe[0] if r.probe else None,
                                  "probe_r2_untrained": r.probe[1] if r.probe else None})
 
