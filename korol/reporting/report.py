@@ -20,6 +20,7 @@ from typing import Any
 
 from korol.errors import KorolError
 from korol.reporting.paper import PAPER_MULTI
+from korol.reporting.table import markdown_table
 
 __all__ = ["Row", "bar_chart", "collect", "has_block", "loss_curves", "markdown", "multi_task_markdown", "replace_block",
            "write_csv"]
@@ -159,8 +160,7 @@ def markdown(rows: Sequence[Row], margin_rules: dict[str, str] | None = None) ->
         for d in dists:
             header += [f"{d}: success (95% CI)", f"{d}: margin", f"{d}: plan error"]
         header.append("probe R^2 (trained / untrained)")
-        out.write("| " + " | ".join(header) + " |\n")
-        out.write("|" + " --- |" * len(header) + "\n")
+        table = []
         for r in task_rows:
             cells = [r.method, r.mode]
             for d in dists:
@@ -173,8 +173,8 @@ def markdown(rows: Sequence[Row], margin_rules: dict[str, str] | None = None) ->
                 cells += [_pct(s.get("success_rate")) + ci, _num(s.get("margin_mean")),
                           _num(s.get("plan_rms_mean"))]
             cells.append("-" if r.probe is None else f"{_num(r.probe[0], 2)} / {_num(r.probe[1], 2)}")
-            out.write("| " + " | ".join(cells) + " |\n")
-        out.write("\n")
+            table.append(cells)
+        out.write(markdown_table(header, table) + "\n")
     return out.getvalue()
 
 
@@ -193,37 +193,30 @@ def multi_task_markdown(rows: Sequence[Row], tasks: Sequence[str],
     out.write(f"### Multi-task: one model on {', '.join(tasks)}\n\n")
     out.write("Success over the same unseen cases as the single-task rows; the single-task variant "
               "trains one model per task on that task's demos only.\n\n")
-    out.write("| variant | distribution | " + " | ".join(tasks) + " |\n")
-    out.write("|" + " --- |" * (len(tasks) + 2) + "\n")
-    for multi, single in pairs:
-        for name, label in ((multi, multi), (single, f"{single} (one model per task)")):
-            if name is None:
-                continue
-            for d in dists:
-                cells = [_pct(rate(t, name, d)) for t in tasks]
-                out.write(f"| {label} | {d} | " + " | ".join(cells) + " |\n")
+    table = [[label, d, *(_pct(rate(t, name, d)) for t in tasks)]
+             for multi, single in pairs
+             for name, label in ((multi, multi), (single, f"{single} (one model per task)")) if name is not None
+             for d in dists]
     paper = PAPER_MULTI["resnet18"]
-    out.write("| paper: KOROL multi-task, ResNet-18, 800 demos | paper | "
-              + " | ".join(f"{paper[t]:.1f}%" if t in paper else "-" for t in tasks) + " |\n\n")
+    table.append(["paper: KOROL multi-task, ResNet-18, 800 demos", "paper",
+                  *(f"{paper[t]:.1f}%" if t in paper else "-" for t in tasks)])
+    out.write(markdown_table(["variant", "distribution", *tasks], table) + "\n")
     return out.getvalue()
 
 
 def write_csv(rows: Sequence[Row], path: Path) -> None:
     """Write the rows in long form: one line per task, method, mode and distribution, with where
-    and when each was measured (commit, CPU, cores, threads, date, the evaluate and train wall times)."""
+    and when each was measured (commit, CPU, cores, threads, date, the evaluate and train wall
+    times); atomically."""
+    from korol.atomic import write_csv as write
+
     fields = ["task", "method", "mode", "distribution", "cases", "successes", "success_rate",
               "ci95_low", "ci95_high", "margin_mean", "plan_rms_mean", "plan_final_rms_mean",
               "probe_r2_trained", "probe_r2_untrained", *PROVENANCE, "evaluate_wall_s", "train_wall_s"]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fields, extrasaction="ignore")
-        writer.writeheader()
-        for r in rows:
-            for d, s in r.by_distribution.items():
-                writer.writerow({"task": r.task, "method": r.method, "mode": r.mode,
-                                 "distribution": d, **s, **r.provenance,
-                                 "probe_r2_trained": r.probe[0] if r.probe else None,
-                                 "probe_r2_untrained": r.probe[1] if r.probe else None})
+    write(path, [{k: v for k, v in {"task": r.task, "method": r.method, "mode": r.mode, "distribution": d, **s,
+                                    **r.provenance, "probe_r2_trained": r.probe[0] if r.probe else None,
+                                    "probe_r2_untrained": r.probe[1] if r.probe else None}.items() if k in fields}
+                 for r in rows for d, s in r.by_distribution.items()], fields)
 
 
 def _panels(n: int, height: float, columns: int = 4):

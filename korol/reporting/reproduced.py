@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from korol.reporting.paper import PAPER_MULTI, paper_value
+from korol.reporting.table import markdown_table
 
 __all__ = ["BEGIN", "END", "PARTS", "Part", "markdown"]
 
@@ -205,9 +206,8 @@ def markdown(reports: Path) -> str:
         "for the reference's where both draw from the same ranges (door, tool, reorientation). Written by "
         "`korol-stage report --readme README.md` from `reports/*.csv`.",
         "",
-        "| part of the paper | tasks | paper | korol, reference cases | gap (points) | korol, paper ranges | how |",
-        "| --- | --- | --- | --- | --- | --- | --- |",
     ]
+    table = []
     for part in PARTS:
         cells, gap, how = {"reference": "-", "paper": "-"}, "-", part.note
         path = reports / f"{part.source[0]}.csv" if part.source else None
@@ -226,6 +226,7 @@ def markdown(reports: Path) -> str:
                 how = f"{how}; not in {path.name} yet"
         elif path is not None:
             how = f"{how}; {path.name} not made yet"
-        lines.append(f"| {part.label} | {', '.join(part.tasks)} | {_cells(columns, part.paper)} | "
-                     f"{cells['reference']} | {gap} | {cells['paper']} | {how} |")
-    return "\n".join(lines) + "\n"
+        table.append([part.label, ", ".join(part.tasks), _cells(columns, part.paper), cells["reference"], gap,
+                      cells["paper"], how])
+    header = ["part of the paper", "tasks", "paper", "korol, reference cases", "gap (points)", "korol, paper ranges", "how"]
+    return "\n".join(lines) + "\n" + markdown_table(header, table)

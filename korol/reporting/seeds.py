@@ -20,6 +20,7 @@ from typing import Any
 from korol.errors import KorolError
 from korol.reporting.paper import paper_value
 from korol.reporting.report import collect
+from korol.reporting.table import markdown_table
 
 __all__ = ["CSV_COLUMNS", "SeedRow", "aggregate", "fill_in", "markdown", "ran", "read_csv", "run_base", "write_csv"]
 
@@ -116,7 +117,7 @@ def markdown(rows: Sequence[SeedRow], demos: int | None = None,
         out.write(f"#### case distribution {dist}: success % over seeds {', '.join(map(str, seeds))}"
                   f" ({', '.join(map(str, cases))} cases each)\n\n")
         header = ["method", "mode"] + [t for t in tasks]
-        out.write("| " + " | ".join(header) + " |\n|" + " --- |" * len(header) + "\n")
+        table = []
         for method, mode in dict.fromkeys((r.method, r.mode) for r in sub):
             cells = [method, mode]
             for task in tasks:
@@ -134,8 +135,8 @@ def markdown(rows: Sequence[SeedRow], demos: int | None = None,
                 elif mode == "open loop" and task in paper_rows.get(method, {}):
                     cell += f" (paper {paper_rows[method][task]:g})"
                 cells.append(cell)
-            out.write("| " + " | ".join(cells) + " |\n")
-        out.write("\n")
+            table.append(cells)
+        out.write(markdown_table(header, table) + "\n")
     return out.getvalue()
 
 
