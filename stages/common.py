@@ -140,8 +140,8 @@ def evaluation_cases(p: Params, cases: int | None, workers: int | None) -> tuple
     return list(range(p.evaluate.first_seed, p.evaluate.first_seed + n)), workers or p.evaluate.workers
 
 
-def multi_task_variant(params: Params, name: str) -> tuple[Any, tuple[str, ...]]:
-    """Variant ``name`` of a multi-task method and the tasks it trains on; a variant whose
+def multi_task_variant(params: Params, name: str) -> tuple[Any, tuple[Any, ...]]:
+    """Variant ``name`` of a multi-task method and the specs of the tasks it trains on; a variant whose
     settings name no tasks, or one of ``base.multi_task`` whose tasks differ from
     ``base.multi_tasks`` (dvc.yaml evaluates it on those), is a one-line error."""
     from korol.methods import resolve_variant
@@ -156,7 +156,5 @@ def multi_task_variant(params: Params, name: str) -> tuple[Any, tuple[str, ...]]
         raise KorolError(f"methods.{name}.tasks {list(tasks)} differ from base.multi_tasks "
                          f"{list(params.base.multi_tasks)}: dvc.yaml evaluates the variants of base.multi_task "
                          "on base.multi_tasks; set both to the same list")
-    for task in tasks:
-        get_task(task)
-    return variant, tasks
+    return variant, tuple(get_task(task) for task in tasks)
 

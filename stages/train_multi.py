@@ -27,10 +27,9 @@ def train_multi(
     from korol.atomic import check_writable, output_lock, write_json
     from korol.data.multi import open_multi
     from korol.methods import make_run
-    from korol.tasks import get_task
     from korol.tracking import make_tracker
 
-    variant, tasks = multi_task_variant(p, method)
+    variant, specs = multi_task_variant(p, method)
     out = out or paths.multi_model(method)
     metrics = metrics or paths.multi_train_metrics(method)
     plots = plots or paths.multi_train_plots()
@@ -38,7 +37,7 @@ def train_multi(
                    csv_files=(plots / f"{method}.csv",))
     encoder = getattr(variant.settings, "encoder", None)  # the frames an image method reads
     with output_lock(out):  # a second train-multi of the same --out is refused, not raced
-        store, label = open_multi(datasets, [get_task(t) for t in tasks], encoder and encoder.channels), "+".join(tasks)
+        store, label = open_multi(datasets, specs, encoder and encoder.channels), "+".join(s.name for s in specs)
         with make_tracker("multi", f"train-{method}", enabled=track, stage="train", method=method) as tracker:
             tracker.log_params({"settings": variant.settings.model_dump(mode="json"), "base.seed": p.base.seed,
                                 "tasks": label, "variant": method, "method": variant.method.name})

@@ -40,6 +40,20 @@ def _small_thread_pools() -> None:
     torch.set_num_threads(1)
 
 
+@pytest.fixture(scope="session")
+def insertion_store(tmp_path_factory) -> Path:
+    """A tiny real store: 3 insertion demos of the scripted expert at 16 px (one for validation)."""
+    from korol.data.store import build_store
+    from korol.experts.generate import DemoConfig, generate_demos
+
+    root = tmp_path_factory.mktemp("insertion")
+    generate_demos("insertion", root / "demos", DemoConfig(num_demos=3, first_seed=0, max_attempts=6,
+                                                           image_size=16), progress=False)
+    build_store("insertion", root / "demos", root / "s.zarr", depth_clip=2.0, chunk_frames=64,
+                val_fraction=0.34, seed=0, progress=False)
+    return root / "s.zarr"
+
+
 @pytest.fixture
 def repo() -> Path:
     """The repository root (where params.yaml and dvc.yaml live)."""

@@ -10,8 +10,7 @@ import numpy as np
 import pytest
 
 from korol.config import load_params
-from korol.data.store import build_store, open_store
-from korol.experts.generate import DemoConfig, generate_demos
+from korol.data.store import open_store
 from korol.methods import fit_variant, list_methods, load_agent
 from korol.rollout.execute import run_episode
 from korol.tasks import get_task
@@ -32,26 +31,16 @@ VARIANTS = {
 MULTI_TASK = {"korol-multi", "kodex-multi"}
 
 
-@pytest.fixture(scope="module")
-def store_path(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("contract")
-    generate_demos("insertion", root / "demos", DemoConfig(num_demos=3, first_seed=0, max_attempts=6,
-                                                           image_size=16), progress=False)
-    build_store("insertion", root / "demos", root / "s.zarr", depth_clip=2.0, chunk_frames=64,
-                val_fraction=0.34, seed=0, progress=False)
-    return root / "s.zarr"
-
-
 def test_every_registered_method_is_covered() -> None:
     assert set(list_methods()) == set(VARIANTS) | MULTI_TASK
 
 
 @pytest.mark.sim
 @pytest.mark.parametrize("method", sorted(VARIANTS))
-def test_fit_save_load_and_one_episode(method: str, store_path: Path, tmp_path: Path) -> None:
+def test_fit_save_load_and_one_episode(method: str, insertion_store: Path, tmp_path: Path) -> None:
     variant, sets = VARIANTS[method]
     params = load_params(REPO / "params.yaml", [f"methods.{variant}.{s}" for s in sets])
-    store = open_store(store_path)
+    store = open_store(insertion_store)
     metrics = fit_variant(params, variant, store, tmp_path / "m.pt")
     assert isinstance(metrics, dict) and (tmp_path / "m.pt").is_file()
     spec = get_task("insertion")

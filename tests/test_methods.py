@@ -14,10 +14,9 @@ import yaml
 from typer.testing import CliRunner
 
 from korol.config import load_params
-from korol.data.store import build_store, open_store
+from korol.data.store import open_store
 from korol.errors import KorolError
 from korol.rollout.execute import run_episode
-from korol.experts.generate import DemoConfig, generate_demos
 from korol.methods import Agent, Observation, fit_variant, load_agent
 from korol.tasks import get_task
 from stages.cli import app
@@ -65,16 +64,6 @@ class ToyMethod(Method):
     def load(self, payload, spec):
         return ToyAgent(payload["demo"].numpy())
 '''
-
-
-@pytest.fixture(scope="module")
-def insertion_store(tmp_path_factory) -> Path:
-    root = tmp_path_factory.mktemp("insertion")
-    generate_demos("insertion", root / "demos", DemoConfig(num_demos=3, first_seed=0, max_attempts=6,
-                                                           image_size=16), progress=False)
-    build_store("insertion", root / "demos", root / "s.zarr", depth_clip=2.0, chunk_frames=64,
-                val_fraction=0.34, seed=0, progress=False)
-    return root / "s.zarr"
 
 
 @pytest.mark.sim

@@ -194,7 +194,8 @@ class Prober:
                  distribution: str = "env") -> None:
         self.spec, self.store, self.ridge = spec, store, ridge
         self.case_seeds, self.distribution = list(case_seeds), distribution
-        self._untrained: dict[str, dict] = {}
+        self._untrained: dict[str, dict] = {}  # the untrained probes, by _initial_key
+        self._initial: dict[str, ObjectEncoder] = {}  # the untrained encoders, by _initial_key
         self._frames: dict[tuple[int, float], tuple] = {}  # (image size, depth clip) -> the cases' first frames
 
     def probe(self, encoder: ObjectEncoder, with_dct: bool, layer: str = "feature") -> dict:
@@ -205,23 +206,25 @@ class Prober:
         return linear_probe(train_x, train_y, val_x, val_y, self.ridge, names=self.spec.object_state_names).as_dict()
 
     def initial_encoder(self, payload: dict, trained: ObjectEncoder) -> ObjectEncoder:
-        """The encoder the training run of ``payload`` started from."""
+        """The encoder the training run of ``payload`` started from (built once per settings and
+        seed of a single-task model)."""
+        key = _initial_key(payload)
+        if key in self._initial:
+            return self._initial[key]
         torch.manual_seed(int(payload["seed"]))
-        if "multi_task" in payload:  # built for the union of the tasks: its sizes, its input scaling
+        if key is None:  # a multi-task model, built for the union of the tasks: its sizes, its input scaling
             untrained = ObjectEncoder(**payload["encoder_config"])
             untrained.set_normalisation(trained.input_mean.clone(), trained.input_std.clone())
             return untrained
         from korol.models.build import build_encoder
         from korol.models.settings import EncoderSettings
 
-        return build_encoder(EncoderSettings(**payload["settings"]["encoder"]), self.store)
+        self._initial[key] = build_encoder(EncoderSettings(**payload["settings"]["encoder"]), self.store)
+        return self._initial[key]
 
     def variant(self, payload: dict, trained: ObjectEncoder, with_dct: bool) -> dict:
         """``{"method", "trained", "untrained"[, "keypoints"]}`` of one variant's checkpoint."""
-        import json
-
-        key = (json.dumps([payload["settings"]["encoder"], int(payload["seed"])], sort_keys=True)
-               if "multi_task" not in payload else None)
+        key = _initial_key(payload)
         if key is None or key not in self._untrained:
             untrained = self.initial_encoder(payload, trained)
             initial = {"feature": self.probe(untrained, with_dct)}
@@ -252,6 +255,16 @@ class Prober:
         if "multi_task" not in payload:
             first["untrained"] = of(self.initial_encoder(payload, trained))
         return first
+
+
+def _initial_key(payload: dict) -> str | None:
+    """What a single-task model's initial encoder is made of (its settings and seed); None for a
+    multi-task model, whose initial encoder is built from its own checkpoint."""
+    import json
+
+    if "multi_task" in payload:
+        return None
+    return json.dumps([payload["settings"]["encoder"], int(payload["seed"])], sort_keys=True)
 
 
 def probe_variants(p: Any, spec, store: Store, variants: Sequence[tuple[str, Any, dict]], first_frames: int = 0,

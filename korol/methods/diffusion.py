@@ -280,7 +280,7 @@ class DpMethod(Method):
                                extra=(lambda: {"step": step[0]}, set_step))
         history = fit_loop(run, store, trainee, cfg.epochs, cfg.validate_every, rng,
                            ["epoch", "train_loss", "val_loss", "lr"], device, run.stop_after)
-        if not history or history[-1]["epoch"] != cfg.epochs:
+        if history is None:
             return {}  # stopped early (FitRun.stop_after)
         return {"final_train_loss": history[-1]["train_loss"], "final_val_loss": history[-1]["val_loss"],
                 "epochs": cfg.epochs, "steps": step[0], "windows": len(obs_frames),

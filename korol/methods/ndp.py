@@ -227,7 +227,7 @@ class NdpMethod(Method):
         trainee = EpochTrainee(train_epoch, validate, payload, modules, extra=(lambda: {"lr": lr[0]}, set_lr))
         history = fit_loop(run, store, trainee, cfg.epochs, cfg.validate_every, rng,
                            ["epoch", "train_loss", "val_plan_rms", "lr"], device, run.stop_after)
-        if not history or history[-1]["epoch"] != cfg.epochs:
+        if history is None:
             return {}  # stopped early (FitRun.stop_after)
         return {"final_train_loss": history[-1]["train_loss"], "final_val_plan_rms": history[-1]["val_plan_rms"],
                 "epochs": cfg.epochs, "steps": cfg.epochs * -(-len(train) // cfg.batch_size), "points": points}

@@ -148,18 +148,18 @@ def remove_resume(latest: Path) -> None:
 
 
 def fit_loop(run: FitRun, store: Store, trainee: Trainee, epochs: int, validate_every: int,
-             rng: np.random.Generator | None, fields: Sequence[str], device: torch.device,
+             rng: np.random.Generator, fields: Sequence[str], device: torch.device,
              stop_after: int | None = None, checkpoint_dir: Path | None = None,
-             code_module: str = __name__) -> list[dict[str, float]]:
+             code_module: str = __name__) -> list[dict[str, float]] | None:
     """Train ``trainee`` for ``epochs`` epochs, validating every ``validate_every`` and after the
     last (each validated epoch one row of the curves, or every epoch with
     ``trainee.rows_every_epoch``; ``fields`` the columns), resuming from ``latest.pt`` in
     ``checkpoint_dir`` (default ``<run.out>.ckpt``) when that run's fingerprint matches; save the
     model after each epoch of ``run.snapshots``, then ``run.out`` from ``trainee.payload()`` and the
     curves to ``run.curves``; return the rows. ``rng`` is the generator the trainee draws its
-    batches from (None: its state holds its generators); ``code_module`` names the code a resume
+    batches from (set in place on a resume); ``code_module`` names the code a resume
     must share when ``run.code`` is not set. ``stop_after`` (tests) ends the run after that many
-    epochs in total, latest.pt written, without ``run.out``."""
+    epochs in total, latest.pt written, without ``run.out``, and returns None."""
     out = Path(run.out)
     latest = (checkpoint_dir or out.with_suffix(".ckpt")) / "latest.pt"
     mark = fingerprint(run, store, device, code_module)
@@ -168,8 +168,7 @@ def fit_loop(run: FitRun, store: Store, trainee: Trainee, epochs: int, validate_
     state = resume_state(latest, mark)
     if state is not None:
         trainee.load_state(state["trainee"])
-        if rng is not None:
-            rng_from_state(state["rng"], rng)
+        rng_from_state(state["rng"], rng)
         torch.set_rng_state(state["torch_rng"])
         history, done = list(state["history"]), int(state["epoch"])
         print(f"resuming {run.variant} training from {latest} after epoch {done}")
@@ -182,7 +181,7 @@ def fit_loop(run: FitRun, store: Store, trainee: Trainee, epochs: int, validate_
     last_write = time.perf_counter()
     for epoch in range(done + 1, epochs + 1):
         if stop_after is not None and epoch - 1 >= stop_after:
-            return history
+            return None
         row = {"epoch": epoch, **trainee.train_epoch(epoch)}
         validated = epoch % validate_every == 0 or epoch == epochs
         if validated or trainee.rows_every_epoch:
@@ -194,7 +193,7 @@ def fit_loop(run: FitRun, store: Store, trainee: Trainee, epochs: int, validate_
             save_checkpoint(run.snapshots[epoch], trainee.payload(epoch))
         if time.perf_counter() - last_write >= CHECKPOINT_EVERY_S or epoch in (epochs, stop_after):
             save_checkpoint(latest, {"fingerprint": mark, "state": {
-                "trainee": trainee.state(), "rng": rng_state(rng) if rng is not None else None,
+                "trainee": trainee.state(), "rng": rng_state(rng),
                 "torch_rng": torch.get_rng_state(), "history": history, "epoch": epoch}})
             last_write = time.perf_counter()
     if run.curves is not None:

@@ -60,7 +60,7 @@ from korol.koopman import FitInfo, fit_operator, lift, object_slice, plan, rollo
 from korol.models.build import build_encoder, resolve_device
 from korol.models.encoder import encoder_adam
 from korol.methods.korol.schedule import Schedule
-from korol.training.loop import Trainee, fit_loop, rng_from_state, rng_state
+from korol.training.loop import Trainee, fit_loop
 
 if TYPE_CHECKING:
     from korol.methods import FitRun
@@ -268,9 +268,7 @@ class KorolTrainer:
         return {
             "encoder": self.encoder.state_dict(), "encoder_config": self.encoder.config,
             "K": self.K.detach().cpu().double(), "optimiser": self.optimiser.state_dict(),
-            "epoch": self.epoch,
-            "numpy_rng": rng_state(self.rng), "torch_rng": torch.get_rng_state(),
-            "best": self.best,
+            "epoch": self.epoch, "best": self.best,  # the fit loop keeps the RNG states
         }
 
     def load_state(self, state: dict[str, Any]) -> None:
@@ -278,8 +276,6 @@ class KorolTrainer:
         self.K = state["K"].float().to(self.device)
         self.optimiser.load_state_dict(state["optimiser"])
         self.epoch = int(state["epoch"])
-        self.rng = rng_from_state(state["numpy_rng"])
-        torch.set_rng_state(state["torch_rng"])
         self.best = dict(state["best"])
 
 
@@ -392,9 +388,9 @@ def train_korol(store: Store, run: FitRun, checkpoint_dir: Path | None = None,
     device = resolve_device(run.device)
     trainer = KorolTrainer(store, cfg, run.seed, device)
     history = fit_loop(run, store, KorolTrainee(trainer, run, store, method, extra), cfg.epochs,
-                       cfg.validate_every, None, HISTORY_FIELDS, device,
+                       cfg.validate_every, trainer.rng, HISTORY_FIELDS, device,
                        stop_after if stop_after is not None else run.stop_after, checkpoint_dir, __name__)
-    if trainer.epoch < cfg.epochs:
+    if history is None:
         return {}  # stopped early
     epoch = trainer.best["epoch"] if cfg.select == "best" else trainer.epoch
     K = trainer.best["K"] if cfg.select == "best" else trainer.K.detach().cpu().double()
