@@ -78,6 +78,33 @@ stages:
     outs:
       - plots/rollouts/${item.task}/${item.method}_closed_loop
 
+  evaluate_disturbed:
+    # not in the paper: each case's object or goal moved once (korol/tasks/disturbance.py); the
+    # planner open loop, re-planning every k steps and event-triggered (the trigger calibrated on
+    # the training store), with and without the move, beside the expert under the same move
+    matrix:
+      task: ${base.tasks}
+      method: ${base.disturbed}
+    cmd: >-
+      korol-stage evaluate-disturbed --task ${item.task} --method ${item.method}
+      --model models/${item.task}/${item.method}.pt --controller models/${item.task}/controller.pt
+      --dataset data/datasets/${item.task}.zarr --expert-runs data/expert_runs/${item.task}.npz
+      --out metrics/${item.task}/${item.method}_disturbed.json
+      --videos plots/rollouts/${item.task}/${item.method}_disturbed
+    deps:
+      - build/methods/${item.method}.json
+      - build/methods/${item.method}.evaluate.json
+      - models/${item.task}/${item.method}.pt
+      - models/${item.task}/controller.pt
+      - data/datasets/${item.task}.zarr
+      - data/expert_runs/${item.task}.npz
+    params: *evaluate_params
+    metrics:
+      - metrics/${item.task}/${item.method}_disturbed.json:
+          cache: false
+    outs:
+      - plots/rollouts/${item.task}/${item.method}_disturbed
+
   train_multi:
     # one model on the stores of base.multi_tasks together (the paper's K_multi), evaluated per task
     # by evaluate_multi through each task's controller
@@ -164,6 +191,7 @@ stages:
       - base.tasks
       - base.methods
       - base.closed_loop
+      - base.disturbed
       - base.multi_task
       - base.multi_tasks
     outs:

@@ -9,6 +9,9 @@ base:
   # also evaluated re-planning (evaluate_closed_loop); none by default: the paper and the
   # reference run every method open loop (docs/params.md has what re-planning cost and gave)
   closed_loop: []
+  # also evaluated under disturbance (evaluate_disturbed: open loop, every k steps, event-triggered,
+  # beside the expert); none by default, profiles/disturbance.yaml runs kodex and korol
+  disturbed: []
   # multi-task variants (one model on several tasks' stores: train_multi), evaluated on each of
   # multi_tasks with that task's controller
   multi_task: [korol-multi, kodex-multi]
@@ -47,6 +50,10 @@ evaluate:
   distributions: [paper, env]   # each gets its own results (metrics/<task>/<method>.json)
   probe_ridge: 1.0e-3    # linear probe: object feature -> ground-truth object state
   horizon: null          # steps per case; null: the task's own (e.g. longer for imported demos)
+  perturb: false         # move each case's object or goal once, mid-episode (korol/tasks/disturbance.py)
+  # event-triggered re-planning (evaluate-disturbed): re-plan when the one-step surprise passes
+  # this quantile of its value over the training demos' frames (korol/rollout/trigger.py)
+  trigger_quantile: 0.999
 
 export_cam:
   episode: 0

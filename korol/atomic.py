@@ -179,7 +179,7 @@ OUTPUT_MARKER = "korol_output"
 # ``method-code``: build/methods' files, recognised by their shape instead (a ``variant`` name and
 # a ``code`` map of module names to sha256 digests), since they are DVC dependencies of every
 # stage of a variant and a marker added to them would re-run every cached result.
-JSON_KINDS = ("train", "train-multi", "train-controller", "evaluate", "probe", "method-code")
+JSON_KINDS = ("train", "train-multi", "train-controller", "evaluate", "evaluate-disturbed", "probe", "method-code")
 
 # The header lines of the CSV files korol writes (``write_csv`` refuses any other, so this list
 # stays whole); a CSV at an output path is korol's when its first line is one of them.

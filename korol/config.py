@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, PrivateAttr, ValidationError, ValidationInfo, field_validator, model_validator
 from pydantic_core import PydanticCustomError
 
 from korol.errors import KorolError
@@ -44,9 +44,9 @@ class _Section(BaseModel):
 
     @field_validator("*", mode="before")
     @classmethod
-    def _no_bool_for_numbers(cls, value: Any) -> Any:
-        # pydantic's lax mode reads ``epochs: true`` as 1; no field here is a boolean
-        if isinstance(value, bool):
+    def _no_bool_for_numbers(cls, value: Any, info: ValidationInfo) -> Any:
+        # pydantic's lax mode reads ``epochs: true`` as 1; only a field declared bool takes one
+        if isinstance(value, bool) and cls.model_fields[info.field_name].annotation not in (bool, "bool"):
             raise PydanticCustomError("bool_not_allowed", "expected a number or a name, not a boolean")
         return value
 
@@ -64,6 +64,7 @@ class BaseParams(_Section):
     closed_loop: tuple[str, ...]  # of those, the variants also evaluated re-planning (evaluate_closed_loop)
     multi_task: tuple[str, ...]  # multi-task variants dvc.yaml trains once (train_multi), evaluates per task
     multi_tasks: tuple[str, ...]  # the tasks they train on and are evaluated on (each variant's own tasks)
+    disturbed: tuple[str, ...] = ()  # of base.methods, the planners also evaluated under disturbance
     device: Literal["cpu", "cuda", "auto"]
 
 
@@ -110,6 +111,8 @@ class EvaluateParams(_Section):
     distributions: tuple[Distribution, ...] = Field(min_length=1)  # each gets its own results
     probe_ridge: float = Field(gt=0)  # the linear probe's ridge, on standardised features
     horizon: int | None = Field(default=None, gt=0)  # steps per case; null: the task's own
+    perturb: bool = False  # move each case's object or goal once (korol.tasks.disturbance)
+    trigger_quantile: float = Field(0.999, gt=0, lt=1)  # event-triggered re-planning (korol.rollout.trigger)
 
 
 class ExportCamParams(_Section):
@@ -143,14 +146,15 @@ class Params(_Section):
         for name, entry in self.methods.items():
             if not isinstance(entry.get("method"), str):
                 raise ValueError(f"methods.{name}.method: missing key (the registered method the variant runs)")
-        for key in ("methods", "closed_loop", "multi_task"):
+        for key in ("methods", "closed_loop", "multi_task", "disturbed"):
             unknown = [v for v in getattr(self.base, key) if v not in self.methods]
             if unknown:
                 raise ValueError(f"base.{key}: {unknown[0]!r} is not a variant of methods "
                                  f"(known: {', '.join(sorted(self.methods))})")
-        extra = [v for v in self.base.closed_loop if v not in self.base.methods]
-        if extra:
-            raise ValueError(f"base.closed_loop: {extra[0]!r} is not in base.methods; add it there too")
+        for key in ("closed_loop", "disturbed"):
+            extra = [v for v in getattr(self.base, key) if v not in self.base.methods]
+            if extra:
+                raise ValueError(f"base.{key}: {extra[0]!r} is not in base.methods; add it there too")
         outside = [t for t in self.base.multi_tasks if t not in self.base.tasks]
         if self.base.multi_task and outside:
             raise ValueError(f"base.multi_tasks: {outside[0]!r} is not in base.tasks (its store is built "

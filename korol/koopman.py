@@ -33,7 +33,9 @@ __all__ = [
     "lift",
     "lifted_dim",
     "object_slice",
+    "one_step_residuals",
     "plan",
+    "predict_object",
     "robot_slice",
     "rollout",
     "spectral_radius",
@@ -292,6 +294,20 @@ def rollout(K: Any, z0: Any, steps: int) -> Any:
         for t in range(steps):
             out[:, t + 1] = out[:, t] @ Kt
     return out[0] if single else out
+
+
+def predict_object(K: Any, x: Any, o: Any) -> np.ndarray:
+    """Return the object part ``(..., m)`` of one step of K from robot states x ``(..., n)`` and
+    object states or features o ``(..., m)``: o_{t+1} as the operator predicts it (numpy)."""
+    x, o = np.asarray(x, np.float64), np.asarray(o, np.float64)
+    z = lift(x, o) @ np.asarray(K, np.float64).T
+    return z[..., object_slice(x.shape[-1], o.shape[-1])]
+
+
+def one_step_residuals(K: Any, episodes: Iterable[tuple[np.ndarray, np.ndarray]]) -> list[np.ndarray]:
+    """Return, per ``(robot states (T, n), object states or features (T, m))`` episode, the
+    observed minus predicted object part over its consecutive frames, ``(T - 1, m)``."""
+    return [np.asarray(o[1:], np.float64) - predict_object(K, x[:-1], o[:-1]) for x, o in episodes]
 
 
 def plan(K: Any, x0: Any, o0: Any, steps: int) -> Any:

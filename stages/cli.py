@@ -6,6 +6,7 @@ import typer
 
 from stages.build_dataset import build_dataset
 from stages.evaluate import evaluate
+from stages.evaluate_disturbed import evaluate_disturbed
 from stages.expert_runs import expert_runs
 from stages.export_cam import export_cam
 from stages.export_demos import export_demos
@@ -39,6 +40,7 @@ for name, command in [
     ("train-multi", train_multi),
     ("expert-runs", expert_runs),
     ("evaluate", evaluate),
+    ("evaluate-disturbed", evaluate_disturbed),
     ("probe", probe),
     ("export-cam", export_cam),
     ("report", report),

@@ -41,6 +41,10 @@ def evaluation(task: str, method: str) -> Path:
     return METRICS / task / f"{method}.json"
 
 
+def disturbed(task: str, method: str) -> Path:
+    return METRICS / task / f"{method}_disturbed.json"
+
+
 def train_metrics(task: str, method: str) -> Path:
     return METRICS / task / f"{method}_train.json"
 

@@ -28,6 +28,8 @@ import numpy as np
 
 from korol.errors import KorolError
 from korol.rollout.execute import PlanDiverged, RecordingEnv, run_episode
+from korol.rollout.trigger import Trigger
+from korol.tasks.disturbance import case_disturbance
 from korol.evaluation.expert_runs import ExpertRun, read_expert_runs, roll_out_expert
 from korol.methods import load_agent
 from korol.models.controller import load_controller
@@ -69,6 +71,10 @@ class EvalConfig:
     expert_runs: str | None = None  # with expert_reference: its stored runs (korol.evaluation.expert_runs), else rolled out
     expert_options: tuple[tuple[str, str], ...] = ()  # e.g. (("expert_dir", "/path"),)
     agent: Mapping[str, Any] | None = None  # the variant's evaluate-time settings (None: the agent's defaults)
+    perturb: bool = False  # move the task's object or goal once per case (korol.tasks.disturbance)
+    trigger_quantile: float = 0.0  # > 0: event-triggered re-planning (korol.rollout.trigger) at this quantile
+    dataset: str | None = None  # the model's training store: the trigger is calibrated on its demos
+    trigger: Trigger | None = None  # the calibrated trigger (``evaluate`` makes it once for every worker)
 
 
 @dataclass
@@ -86,6 +92,11 @@ class CaseResult:
     plan_final_rms: float | None = None
     expert_success: bool | None = None
     expert_margin: float | None = None
+    replans: int = 0  # the agent's calls after the first
+    triggered: list[int] | None = None  # with a trigger: the steps at which it made the agent re-plan
+    disturbance: dict[str, Any] | None = None  # with perturb: its step and offset
+    ms_per_step: float | None = None  # the decision's wall time per control step: mean, and the slowest step
+    ms_per_step_max: float | None = None
 
 
 def _plan_errors(plan: np.ndarray, expert: np.ndarray) -> tuple[float, float]:
@@ -121,14 +132,16 @@ class CaseRunner:
         self.controller = (make_policy_controller(self.env, model, cfg.controller_state)
                            if model is not None else None)
         self.expert = None
-        if cfg.expert_reference and not cfg.expert_runs:
+        if cfg.expert_reference and (not cfg.expert_runs or cfg.perturb):  # stored runs are undisturbed
             from korol.experts import make_expert
 
             self.expert = make_expert(self.spec, **dict(cfg.expert_options))
 
     def run_expert(self, seed: int, horizon: int) -> ExpertRun:
-        """Roll the task's expert out from case ``seed`` (no rendering)."""
-        return roll_out_expert(self.env, self.expert, seed, horizon)
+        """Roll the task's expert out from case ``seed`` (no rendering), disturbed as the
+        method's run is when the config perturbs."""
+        return roll_out_expert(self.env, self.expert, seed, horizon,
+                               case_disturbance(seed, horizon) if self.cfg.perturb else None)
 
     def run(self, seed: int, video: Path | None = None, expert: ExpertRun | None = None) -> CaseResult:
         """Run case ``seed``; ``expert``: the expert's stored run of it (else rolled out here when
@@ -139,19 +152,29 @@ class CaseRunner:
         env = RecordingEnv(self.env) if video is not None else self.env
         timer = _Timer()
         plan = margin = None
+        finer: dict[str, Any] = {}
+        disturbance = case_disturbance(seed, horizon) if self.cfg.perturb else None
         start = time.perf_counter()
         try:
             episode = run_episode(env, seed, self.agent, horizon, self.cfg.replan_every,
-                                  controller=self.controller, on_act=timer)
+                                  controller=self.controller, on_act=timer, disturbance=disturbance,
+                                  trigger=self.cfg.trigger)
             history = episode.history
             plan = episode.first_chunk if episode.calls == 1 else None  # open loop: the one plan
             success, final = bool(self.env.success(history)), dict(history[-1])
             margin = float(self.env.margin(history))
+            decide_ms = 1000.0 * np.asarray(episode.decide_s)
+            finer.update(replans=episode.calls - 1, ms_per_step=float(decide_ms.mean()),
+                         ms_per_step_max=float(decide_ms.max()))
+            if self.cfg.trigger is not None:
+                finer["triggered"] = episode.triggered
+            if episode.disturbance is not None:
+                finer["disturbance"] = episode.disturbance.to_dict()
         except PlanDiverged:  # a diverged rollout is a failed case, not a crash
             success, final, plan = False, {"plan_diverged": 1.0}, None
         sim_s = time.perf_counter() - start - timer.seconds
         plan_s = timer.seconds
-        finer: dict[str, Any] = {"margin": margin}
+        finer["margin"] = margin
         if expert is not None:
             finer.update(expert_success=expert.success, expert_margin=expert.margin)
             if plan is not None:
@@ -229,7 +252,9 @@ def evaluate(
         (cfg.controller, "controller checkpoint", f"run korol-stage train-controller --task {cfg.task}"))
     video_for = {s: str(video_dir / f"case_{s}.gif") for s in seeds[:videos]} if video_dir else {}
     stored: dict[int, ExpertRun] = {}
-    if cfg.expert_reference and cfg.expert_runs:  # checked here, before any worker starts
+    if cfg.trigger_quantile and cfg.trigger is None:
+        cfg = replace(cfg, trigger=calibrate_trigger(cfg))
+    if cfg.expert_reference and cfg.expert_runs and not cfg.perturb:  # checked here, before any worker starts
         stored = read_expert_runs(cfg.expert_runs, cfg.task, cfg.distribution, seeds,
                                   cfg.horizon or get_task(cfg.task).horizon)
     bar = tqdm(total=len(seeds), desc=f"{cfg.task} {cfg.method}", disable=not progress, unit="case")
@@ -249,6 +274,9 @@ def evaluate(
         "controller_state": cfg.controller_state,
         **({"agent": dict(cfg.agent)} if cfg.agent is not None else {}),  # e.g. Diffusion Policy's sampler
         "replan_every": cfg.replan_every,
+        "perturb": cfg.perturb,
+        **({"trigger": {"quantile": cfg.trigger.quantile, "threshold": cfg.trigger.threshold}}
+           if cfg.trigger is not None else {}),
         "cases": n,
         "successes": k,
         "success_rate": k / n if n else float("nan"),
@@ -256,12 +284,42 @@ def evaluate(
         "ci95_high": hi,
         "diverged": sum("plan_diverged" in r.final for r in results),
         **summarise(results),
+        **decision_speed(results),
         "mean_plan_s": float(np.mean([r.plan_s for r in results])),
         "mean_sim_s": float(np.mean([r.sim_s for r in results])),
         "seeds": {"first": min(seeds), "last": max(seeds)},
         "per_case": [asdict(r) for r in results],
         "videos": sorted(video_for.values()),
     }
+
+
+def calibrate_trigger(cfg: EvalConfig) -> Trigger:
+    """Return the event trigger of ``cfg``'s model, calibrated on its training store's demos."""
+    from korol.data.store import open_store
+
+    if not cfg.dataset:
+        raise KorolError(f"{cfg.task} {cfg.method}: event-triggered re-planning is calibrated on the "
+                         "model's training demos: pass --dataset data/datasets/<task>.zarr")
+    agent = load_agent(Path(cfg.model), cfg.method, get_task(cfg.task), cfg.agent)
+    try:
+        residuals = agent.watched_residuals(open_store(cfg.dataset))
+    except NotImplementedError:
+        raise KorolError(f"{cfg.method}: its agent predicts nothing it could watch; event-triggered re-planning "
+                         "needs a Koopman planner (korol, korol-multi, kodex)") from None
+    return Trigger.calibrate(residuals, cfg.trigger_quantile)
+
+
+def decision_speed(results: list[CaseResult]) -> dict[str, float | None]:
+    """Return the decision's mean milliseconds per control step over the cases, the slowest
+    step of any case and the control rate the mean allows (Hz)."""
+    means = [r.ms_per_step for r in results if r.ms_per_step is not None]
+    if not means:
+        return {"ms_per_step": None, "ms_per_step_max": None, "control_hz": None, "replans_mean": None}
+    mean = float(np.mean(means))
+    return {"ms_per_step": mean, "ms_per_step_max": float(max(r.ms_per_step_max for r in results
+                                                               if r.ms_per_step_max is not None)),
+            "control_hz": 1000.0 / mean if mean > 0 else None,
+            "replans_mean": float(np.mean([r.replans for r in results]))}
 
 
 def summarise(results: list[CaseResult]) -> dict[str, float | None]:

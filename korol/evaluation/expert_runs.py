@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import json
 import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -26,6 +27,7 @@ import numpy as np
 from korol.atomic import write_npz
 from korol.errors import KorolError
 from korol.tasks.base import TaskEnv
+from korol.tasks.disturbance import Disturbance
 from korol.workers import fan_out
 
 __all__ = ["ExpertRun", "read_expert_runs", "roll_out_expert", "roll_out_experts", "write_expert_runs"]
@@ -42,12 +44,20 @@ class ExpertRun:
     margin: float
 
 
-def roll_out_expert(env: TaskEnv, expert: Any, seed: int, horizon: int) -> ExpertRun:
-    """Roll the task's expert out from case ``seed`` (no rendering)."""
+def roll_out_expert(env: TaskEnv, expert: Any, seed: int, horizon: int,
+                    disturbance: Callable[[TaskEnv], Disturbance] | None = None) -> ExpertRun:
+    """Roll the task's expert out from case ``seed`` (no rendering); ``disturbance`` (given the
+    reset env) moves the object or goal as it does for the methods (the expert reacts to the
+    state it observes)."""
     history = [env.reset(seed)]
+    moved = disturbance(env) if disturbance is not None else None
     expert.reset(env, seed)
     states = [env.robot_state()]
-    for _ in range(horizon):
+    for t in range(horizon):
+        if moved is not None and t == moved.step:
+            env.set_disturbed_value(env.disturbed_value() + np.asarray(moved.offset))
+            if hasattr(expert, "layout_changed"):  # a scripted expert plans from the layout once
+                expert.layout_changed(env)
         history.append(env.step(np.asarray(expert.act(env), np.float64)))
         states.append(env.robot_state())
     return ExpertRun(np.asarray(states), bool(env.success(history[1:])), float(env.margin(history[1:])))

@@ -60,12 +60,16 @@ def evaluate_variant(p: Any, task: str, method: str, model: Path, controller: Pa
                  if spec.actuation == "inverse_dynamics" else "plan tracked by OSC")
     loop = ("closed loop, the policy asked again after each chunk" if variant.method.kind == "policy"
             else f"re-planning every {replan_every} steps" if replan_every else "open loop")
+    if cfg.perturb:
+        loop += ", each case disturbed once"
     eval_cfg = EvalConfig(
         task=task, method=method, model=str(model), controller=str(controller), controller_state=controller_state,
         agent=agent, image_size=p.generate_demos.image_size, horizon=cfg.horizon, replan_every=replan_every,
         expert_reference=not replan_every,  # the expert's own run per case gives the plan error (open loop only)
-        expert_options=expert_options(p), expert_runs=str(expert_runs) if expert_runs and not replan_every else None)
-    run_name = f"evaluate-{method}" + (f"-replan{replan_every}" if replan_every else "")
+        expert_options=expert_options(p), expert_runs=str(expert_runs) if expert_runs and not replan_every else None,
+        perturb=cfg.perturb)
+    run_name = (f"evaluate-{method}" + (f"-replan{replan_every}" if replan_every else "")
+                + ("-perturbed" if cfg.perturb else ""))
     with make_tracker(task, run_name, enabled=track, stage="evaluate", method=method,
                       replan_every=str(replan_every)) as tracker:
         tracker.log_params({"evaluate": {**cfg.model_dump(), "cases": len(seeds), "replan_every": replan_every,

@@ -125,13 +125,22 @@ class ScriptedExpert:
         self.base_speed, self.yaw_speed, self.jitter = speed, yaw_speed, jitter
 
     def reset(self, env: TaskEnv, seed: int) -> None:
-        self.rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5C41]))
+        self.seed = int(seed)
+        self.rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0x5C41]))
         self.speed = self.base_speed * self.rng.uniform(0.8, 1.2)
-        start = env.robot_state()
-        self.target = start[:3].copy()
-        self.yaw = float(start[5])
-        self.waypoints = self.planner(env.layout(), start, self.rng)
+        self.start = env.robot_state()
+        self.target = self.start[:3].copy()
+        self.yaw = float(self.start[5])
+        self.waypoints = self.planner(env.layout(), self.start, self.rng)
         self.index, self.waited = 0, 0
+
+    def layout_changed(self, env: TaskEnv) -> None:
+        """Re-plan the waypoints on the env's new layout (a disturbance moved the target, the
+        sorter or the teapot), with the same random draws as at the reset, and go on from the
+        current waypoint."""
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, 0x5C41]))
+        rng.uniform(0.8, 1.2)  # the speed's draw, so the planner's draws are the reset's
+        self.waypoints = self.planner(env.layout(), self.start, rng)
 
     @property
     def done(self) -> bool:

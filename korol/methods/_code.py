@@ -28,7 +28,8 @@ __all__ = ["EVALUATION_CODE", "evaluate_settings", "evaluation_code", "import_cl
 
 # what every evaluate stage runs besides the variant's own method: modules, and packages whose
 # every file counts (the task registry imports its tasks by name, which an import closure misses)
-EVALUATION_CODE = ("stages.evaluate", "stages.common", "korol.evaluation.variant", "korol.evaluation.evaluate",
+EVALUATION_CODE = ("stages.evaluate", "stages.evaluate_disturbed", "stages.common", "korol.evaluation.variant",
+                   "korol.evaluation.evaluate", "korol.evaluation.disturbed",
                    "korol.rollout", "korol.evaluation.expert_runs", "korol.models.controller",
                    "korol.workers", "korol.tasks", "korol.experts")
 

@@ -18,7 +18,7 @@ from pydantic import Field
 from korol.atomic import write_text
 from korol.checkpoint import save_checkpoint
 from korol.data.store import Store
-from korol.koopman import fit_operator, lift, lifted_dim, plan
+from korol.koopman import fit_operator, lift, lifted_dim, one_step_residuals, plan, predict_object
 from korol.methods import Agent, FitRun, Method, Observation, Settings, register
 
 __all__ = ["KodexAgent", "KodexMethod", "KodexSettings", "plan_errors"]
@@ -43,6 +43,16 @@ class KodexAgent(Agent):
     def act(self, observations: Sequence[Observation], steps_left: int) -> np.ndarray:
         now = observations[-1]
         return self.plan_from(now.robot_state, now.object_state, steps_left)
+
+    def watched(self, obs: Observation) -> np.ndarray:
+        return np.asarray(obs.object_state, np.float64)
+
+    def predict_watched(self, robot_state: np.ndarray, watched: np.ndarray) -> np.ndarray:
+        return predict_object(self.K, robot_state, watched)
+
+    def watched_residuals(self, store: Store) -> list[np.ndarray]:
+        return one_step_residuals(self.K, ((store.episode(int(e), "robot_state"), store.episode(int(e), "object_state"))
+                                           for e in store.train_episodes))
 
 
 def plan_errors(agent: KodexAgent, store: Store, episodes) -> np.ndarray:

@@ -39,7 +39,15 @@ class MultiTaskAgent(Agent):
         self.needs, self.image = inner.needs, inner.image
 
     def pad(self, obs: Observation) -> Observation:
-        """Return ``obs`` in the shared layout (zeros where the task has no joint or goal)."""
+        """Return ``obs`` in the shared layout (zeros where the task has no joint or goal); the
+        same object for the same observation, so the inner agent encodes it once."""
+        last = getattr(self, "_last", None)
+        if last is not None and last[0] is obs:
+            return last[1]
+        self._last = (obs, self._padded(obs))
+        return self._last[1]
+
+    def _padded(self, obs: Observation) -> Observation:
         robot = np.zeros(self.n)
         robot[self.joints] = obs.robot_state
         goal = np.zeros(self.goal_dim)
@@ -52,6 +60,26 @@ class MultiTaskAgent(Agent):
 
     def feature(self, obs: Observation) -> np.ndarray:
         return self.inner.feature(self.pad(obs))
+
+    def watched(self, obs: Observation) -> np.ndarray:
+        return self.feature(obs)
+
+    def predict_watched(self, robot_state: np.ndarray, watched: np.ndarray) -> np.ndarray:
+        robot = np.zeros(self.n)
+        robot[self.joints] = robot_state
+        return self.inner.predict_watched(robot, watched)
+
+    def watched_residuals(self, store: Any) -> list[np.ndarray]:
+        """The residuals on one task's store (its own demos, padded into the shared layout)."""
+        from korol.koopman import one_step_residuals
+
+        def padded(e: int) -> tuple[np.ndarray, np.ndarray]:
+            x = store.episode(e, "robot_state")
+            robot = np.zeros((len(x), self.n))
+            robot[:, self.joints] = x
+            return robot, self.inner.store_features(store, e, goal_dim=self.goal_dim)
+
+        return one_step_residuals(self.inner.K, (padded(int(e)) for e in store.train_episodes))
 
     def feature_encoder(self) -> tuple[Any, bool]:
         return self.inner.feature_encoder()

@@ -321,6 +321,38 @@ def replace_block(text: str, block: str, begin: str = BEGIN, end: str = END) -> 
     return text[: start + len(begin)] + "\n" + block.rstrip() + "\n" + text[stop:]
 
 
+def disturbance_markdown(metrics: Path, tasks: Sequence[str], methods: Sequence[str]) -> str:
+    """The disturbance table (``korol-stage evaluate-disturbed``): per task and variant, open loop,
+    re-planning every k steps, event-triggered re-planning and the expert, each disturbed and
+    undisturbed, with re-plans per episode and the decision's ms per step; empty without results."""
+    from korol.reporting.table import markdown_table
+
+    body = []
+    for task in tasks:
+        for method in methods:
+            data = _read(metrics / task / f"{method}_disturbed.json")
+            if data is None:
+                continue
+            rows = data["rows"]
+            for row, label in (("open", "open loop"), ("every_k", f"every {data['replan_every']} steps"),
+                               ("event", f"event-triggered (q {data['trigger']['quantile']})")):
+                d, u = rows[row]["disturbed"], rows[row]["undisturbed"]
+                body.append([task, method, label, _pct(d["success_rate"]), _pct(u["success_rate"]),
+                             f"{d['replans_mean']:.2f} / {u['replans_mean']:.2f}",
+                             f"{d['ms_per_step']:.2f} ({d['ms_per_step_max']:.0f} max)",
+                             f"{d['control_hz']:.0f}" if d.get("control_hz") else "-"])
+            body.append([task, method, "the expert, same cases", _pct(data["expert"]["disturbed"]),
+                         _pct(data["expert"]["undisturbed"]), "-", "-", "-"])
+    if not body:
+        return ""
+    head = ["task", "variant", "execution", "success, disturbed", "undisturbed",
+            "re-plans per episode (disturbed / undisturbed)", "ms per step, disturbed", "control rate (Hz)"]
+    return ("\n## Under disturbance\n\nEach case's object or goal is moved once, at a step and by an offset drawn "
+            "from the case seed (korol/tasks/disturbance.py); the same cases undisturbed beside them. "
+            "Milliseconds per step are the decision's (encode, plan or re-plan, the controller), not the "
+            "simulator's.\n\n" + markdown_table(head, body) + "\n")
+
+
 def write_report(p: Any, metrics: Path, out: Path, chart: Path, curves: Path, loss_chart: Path) -> tuple[str, int, bool]:
     """The default report of params ``p``'s tasks and variants from ``metrics``: ``out/results.md``
     and ``results.csv``, the success chart and, where KOROL's curves exist under ``curves``, the
@@ -340,6 +372,7 @@ def write_report(p: Any, metrics: Path, out: Path, chart: Path, curves: Path, lo
             single = str(p.methods[name]["method"]).removesuffix("-multi")
             pairs.append((name, single if single in p.base.methods else None))
         text += multi_task_markdown(rows, p.base.multi_tasks, pairs)
+    text += disturbance_markdown(metrics, tasks, p.base.disturbed)
     out.mkdir(parents=True, exist_ok=True)
     (out / "results.md").write_text(text)
     write_csv(rows, out / "results.csv")

@@ -56,6 +56,22 @@ class Agent:
         ``AgentSettings``); only called for methods that have them."""
         raise NotImplementedError
 
+    def watched(self, obs: Observation) -> np.ndarray | None:
+        """Return what the agent's model predicts besides the robot, from one observation
+        (KOROL: the object feature; KODex: the object state), or None when it predicts nothing
+        (``korol.rollout.trigger``)."""
+        return None
+
+    def predict_watched(self, robot_state: np.ndarray, watched: np.ndarray) -> np.ndarray:
+        """Return the next step's watched vector that one step of the agent's model predicts."""
+        raise NotImplementedError(f"{type(self).__name__} predicts nothing it could watch")
+
+    def watched_residuals(self, store: Any) -> list[np.ndarray]:
+        """Return, per training episode of a store, the one-step residuals (observed - predicted
+        watched vector) over its consecutive frames, ``(T - 1, m)``: what the trigger is
+        calibrated on."""
+        raise NotImplementedError(f"{type(self).__name__} predicts nothing it could watch")
+
     def feature_encoder(self) -> tuple[Any, bool] | None:
         """Return ``(encoder, with_dct)`` when the agent has a learned image encoder (an
         ``ObjectEncoder``: probe and CAM export use it), else None."""

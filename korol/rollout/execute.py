@@ -14,7 +14,9 @@ policy's chunks one after another.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -22,7 +24,9 @@ import numpy as np
 from korol.errors import KorolError
 from korol.rollout.agent import Agent, Observation
 from korol.rollout.controller import Controller
+from korol.rollout.trigger import Trigger
 from korol.tasks.base import Measures, TaskEnv
+from korol.tasks.disturbance import Disturbance
 
 __all__ = ["Controller", "Episode", "PlanDiverged", "RecordingEnv", "execute_plan", "observe", "run_episode"]
 
@@ -109,15 +113,23 @@ class RecordingEnv:
 @dataclass
 class Episode:
     """One executed episode: the measures of each step, the first chunk the agent returned
-    (an open-loop planner's whole plan) and how many times it was asked."""
+    (an open-loop planner's whole plan), how many times it was asked, the steps at which an
+    event trigger made it re-plan, and the seconds each step's decision took (``decide_s``:
+    the agent's calls, the trigger's encoding and test, the controller; not the simulator or
+    its rendering)."""
 
     history: list[Measures]
     first_chunk: np.ndarray
     calls: int
+    triggered: list[int] = field(default_factory=list)
+    decide_s: list[float] = field(default_factory=list)
+    disturbance: Disturbance | None = None
 
 
 def run_episode(env: TaskEnv, seed: int, agent: Agent, horizon: int, replan_every: int = 0,
-                controller: Controller | None = None, on_act=None) -> Episode:
+                controller: Controller | None = None, on_act=None,
+                disturbance: Disturbance | Callable[[TaskEnv], Disturbance] | None = None,
+                trigger: Trigger | None = None) -> Episode:
     """Reset ``env`` to case ``seed`` and let ``agent`` act for ``horizon`` steps.
 
     Each call's chunk ``(k + 1, n)`` is executed step by step as ``execute_plan`` does (row t and
@@ -125,6 +137,11 @@ def run_episode(env: TaskEnv, seed: int, agent: Agent, horizon: int, replan_ever
     first ``replan_every`` of them when that is set (closed loop: a planner re-plans every k
     steps from what it observes then); then the agent is asked again until the horizon is done.
     ``replan_every = 0`` with a planner is the paper's open loop: one plan, executed whole.
+    With a ``trigger`` (``korol.rollout.trigger``) the agent is observed after every step and
+    re-plans when what it observes leaves its model's one-step prediction (event-triggered
+    re-planning; with ``replan_every`` too, whichever comes first). ``disturbance`` moves the
+    task's object or goal before the action of its step (``korol.tasks.disturbance``; a callable
+    is given the freshly reset env and returns the case's disturbance).
     An agent with ``history > 1`` is observed after every step; ``on_act`` wraps each call
     (for timing).
 
@@ -142,30 +159,50 @@ def run_episode(env: TaskEnv, seed: int, agent: Agent, horizon: int, replan_ever
         raise KorolError(f"replan_every must be >= 0, got {replan_every}")
     _check_actuation(env.spec, controller)
     env.reset(seed)
+    if callable(disturbance):
+        disturbance = disturbance(env)
     agent.reset()
     seen: deque[Observation] = deque(maxlen=max(1, agent.history))
     seen.append(observe(env, agent))
     history: list[Measures] = []
+    decide = [0.0] * horizon
+    clock = time.perf_counter
+    watch = trigger.start(agent, seen[-1]) if trigger is not None else None
     carried = list(env.spec.commanded_dims) if env.spec.actuation == "pose_tracking" else []
-    first, calls, t, last_target = None, 0, 0, None
+    first, calls, t, last_target, triggered = None, 0, 0, None, []
     while t < horizon:
         def act() -> np.ndarray:
             return agent.act(list(seen), horizon - t)
 
+        began = clock()
         chunk = _checked_chunk(env.spec, act() if on_act is None else on_act(act), horizon - t, t)
+        decide[t] += clock() - began
         if carried and last_target is not None:
             chunk[:, carried] += last_target[carried] - chunk[0, carried]
         calls += 1
         first = chunk if first is None else first
         steps = len(chunk) - 1 if not replan_every else min(len(chunk) - 1, replan_every)
         for k in range(steps):
+            if disturbance is not None and t + k == disturbance.step:
+                env.set_disturbed_value(env.disturbed_value() + np.asarray(disturbance.offset))
+            began = clock()
             action = chunk[k + 1] if controller is None else controller(chunk[k], chunk[k + 1])
+            decide[t + k] += clock() - began
             history.append(env.step(np.asarray(action, dtype=np.float64)))
-            if agent.history > 1 or (k == steps - 1 and t + steps < horizon):
+            last = t + k + 1 == horizon
+            if agent.history > 1 or (k == steps - 1 and not last) or (watch is not None and not last):
                 seen.append(observe(env, agent))
+            if watch is not None and not last:
+                began = clock()
+                fired = watch.fired(seen[-1])
+                decide[t + k] += clock() - began
+                if fired and k < steps - 1:  # re-plan now from what it sees
+                    triggered.append(t + k + 1)
+                    steps = k + 1
+                    break
         last_target = chunk[steps]
         t += steps
-    return Episode(history, first, calls)
+    return Episode(history, first, calls, triggered, decide, disturbance)
 
 
 def _check_actuation(spec, controller: Controller | None) -> None:

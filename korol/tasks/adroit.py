@@ -58,6 +58,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from korol.tasks.base import Measures, TaskEnv
+from korol.tasks.disturbance import DisturbanceSpec
 from korol.tasks.registry import CameraSpec, TaskSpec, register_task
 
 # The 24 hand joints in qpos order: 2 wrist, then the fingers (little finger and thumb have 5).
@@ -176,6 +177,21 @@ class AdroitEnv(TaskEnv):
         mujoco.mj_forward(self.model, self.data)
         return self.measures()
 
+    # the disturbed quantity (``korol.tasks.disturbance``): a placement key and the components
+    # of its row that move
+    disturbed: ClassVar[tuple[str, tuple[int, ...]] | None] = None
+
+    def disturbed_value(self) -> np.ndarray:
+        key, components = self.disturbed
+        return self._placement_row(key)[list(components)].copy()
+
+    def set_disturbed_value(self, value: np.ndarray) -> None:
+        import mujoco
+
+        key, components = self.disturbed
+        self._placement_row(key)[list(components)] = np.asarray(value, np.float64)
+        mujoco.mj_forward(self.model, self.data)
+
     def _draw_paper_case(self, rng: np.random.Generator) -> None:
         """Overwrite the env's draw with the paper's ranges (tasks whose spec says they differ)."""
         raise NotImplementedError(f"{self.spec.name}: paper_cases_differ without a paper draw")
@@ -272,6 +288,12 @@ class AdroitEnv(TaskEnv):
 class DoorEnv(AdroitEnv):
     env_id = "AdroitHandDoor-v1"
     placement = {"door_body_pos": ("body_pos", "frame")}
+    # sideways and up or down, before the hand reaches the handle (moving it towards the hand
+    # could push the door through the fingers)
+    disturbed = ("door_body_pos", (0, 2))
+    disturbance = DisturbanceSpec("door frame position (x, z)", window=(5, 15),
+                                  magnitude=((0.05, 0.1), (0.04, 0.08)),
+                                  bounds=(PAPER_RANGES["door"][0], PAPER_RANGES["door"][2]))
 
     def _setup(self) -> None:
         hinge = self.model.joint("door_hinge")
@@ -305,6 +327,9 @@ class ToolEnv(AdroitEnv):
     env_id = "AdroitHandHammer-v1"
     placement = {"board_pos": ("body_pos", "nail_board")}
     derived = {"target_pos": (3,)}  # the nail's world position, which follows from the board's
+    disturbed = ("board_pos", (2,))
+    disturbance = DisturbanceSpec("nail board height", window=(5, 15), magnitude=((0.04, 0.08),),
+                                  bounds=REFERENCE_RANGES["tool"])
 
     def object_state(self) -> np.ndarray:
         from gymnasium_robotics.utils.rotations import quat2euler
@@ -338,6 +363,10 @@ class RelocationEnv(AdroitEnv):
     env_id = "AdroitHandRelocate-v1"
     placement = {"obj_pos": ("body_pos", "Object"), "target_pos": ("site_pos", "target")}
     derived = {"hand_qpos": (30,), "palm_pos": (3,)}  # qpos[:30] and the palm site's position
+    disturbed = ("target_pos", (0, 1, 2))
+    disturbance = DisturbanceSpec("relocation target position", window=(10, 30),
+                                  magnitude=((0.1, 0.15), (0.1, 0.15), (0.0, 0.05)),
+                                  bounds=PAPER_RANGES["relocation"])
 
     def _draw_paper_case(self, rng: np.random.Generator) -> None:
         self.model.body("Object").pos[:2] = 0.0
@@ -375,6 +404,20 @@ PEN_REST_ANG_SPEED = 1.0  # rad/s: a pen held still in the fingers still turns a
 class ReorientationEnv(AdroitEnv):
     env_id = "AdroitHandPen-v1"
     placement = {"desired_orien": ("body_quat", "target")}  # the goal's quaternion (w, x, y, z)
+    disturbance = DisturbanceSpec("pen goal orientation (Euler x, y)", window=(10, 30),
+                                  magnitude=((0.4, 0.8), (0.4, 0.8)), bounds=REFERENCE_RANGES["reorientation"])
+
+    def disturbed_value(self) -> np.ndarray:
+        from gymnasium_robotics.utils.rotations import quat2euler
+
+        return quat2euler(self.model.body("target").quat.copy())[:2]
+
+    def set_disturbed_value(self, value: np.ndarray) -> None:
+        import mujoco
+        from gymnasium_robotics.utils.rotations import euler2quat
+
+        self.model.body("target").quat[:] = euler2quat(np.array([*np.asarray(value, np.float64), 0.0]))
+        mujoco.mj_forward(self.model, self.data)
 
     def _direction(self, top: str, bottom: str) -> np.ndarray:
         d = self._site(top) - self._site(bottom)

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from korol.errors import KorolError
+from korol.tasks.disturbance import DisturbanceSpec
 from korol.tasks.registry import TaskSpec
 
 __all__ = ["DISTRIBUTIONS", "Measures", "TaskEnv"]
@@ -33,6 +34,10 @@ class TaskEnv(ABC):
     much it was met or missed. ``distribution`` (one of ``DISTRIBUTIONS``) picks where ``reset``
     draws the case from.
     """
+
+    # what evaluate's ``perturb`` moves during an episode (``korol.tasks.disturbance``); None:
+    # the task cannot be disturbed
+    disturbance: DisturbanceSpec | None = None
 
     def __init__(self, spec: TaskSpec, image_size: int = 64, distribution: str = "env") -> None:
         if distribution not in DISTRIBUTIONS:
@@ -95,6 +100,15 @@ class TaskEnv(ABC):
     def segment(self) -> np.ndarray:
         """Return the geom id seen at each pixel of ``render``'s image (H, W), -1 for none."""
         raise KorolError(f"{self.spec.name}: this task's env cannot segment its images")
+
+    def disturbed_value(self) -> np.ndarray:
+        """Return the quantity ``disturbance`` moves, now (e.g. the door frame's position)."""
+        raise KorolError(f"{self.spec.name}: this task defines no disturbance")
+
+    def set_disturbed_value(self, value: np.ndarray) -> None:
+        """Move the quantity ``disturbance`` moves to ``value`` (states, frames and measures
+        follow at once)."""
+        raise KorolError(f"{self.spec.name}: this task defines no disturbance")
 
     def init_state_layout(self) -> dict[str, tuple[int, ...]]:
         """Return the keys and shapes of an initial state in the task's own terms (what

@@ -74,11 +74,14 @@ class TaskSpec:
             return "paper" if self.paper_cases_differ else "env"
         return distribution
 
+    def adapter_class(self) -> type[TaskEnv]:
+        """Return the env adapter's class (imports its module, not yet the simulator)."""
+        module_name, _, class_name = self.adapter.partition(":")
+        return getattr(importlib.import_module(module_name), class_name)
+
     def make_env(self, image_size: int = 64, **overrides: Any) -> TaskEnv:
         """Return a new env adapter for this task (imports the simulator now)."""
-        module_name, _, class_name = self.adapter.partition(":")
-        cls = getattr(importlib.import_module(module_name), class_name)
-        return cls(self, image_size=image_size, **{**self.adapter_kwargs, **overrides})
+        return self.adapter_class()(self, image_size=image_size, **{**self.adapter_kwargs, **overrides})
 
     def to_dict(self) -> dict[str, Any]:
         """Return the spec as plain JSON-able data (for episode files and store attributes)."""

@@ -159,9 +159,11 @@ def demo_episode(task: str, src: str | Path, index: int, agent: Any = None) -> V
 def evaluation_episode(task: str, variant: str, model: str | Path, controller: str | Path | None,
                        seed: int, *, distribution: str, controller_state: str, image_size: int,
                        replan_every: int = 0, horizon: int | None = None,
-                       agent: Mapping[str, Any] | None = None) -> ViewEpisode:
+                       agent: Mapping[str, Any] | None = None, perturb: bool = False) -> ViewEpisode:
     """Run one evaluation case of a trained variant, as ``korol-stage evaluate`` does, and
-    return what it did: frames, executed and planned states, features and CAMs."""
+    return what it did: frames, executed and planned states, features and CAMs (``perturb``:
+    with the case's disturbance, named in the title)."""
+    from korol.tasks.disturbance import case_disturbance
     from korol.data.store import rgbd_from_render
     from korol.evaluation.evaluate import CaseRunner, EvalConfig
     from korol.rollout.execute import RecordingEnv, run_episode
@@ -175,7 +177,8 @@ def evaluation_episode(task: str, variant: str, model: str | Path, controller: s
     try:
         tape = RecordingEnv(runner.env)
         episode = run_episode(tape, seed, agent, horizon or spec.horizon, replan_every,
-                              controller=runner.controller)
+                              controller=runner.controller,
+                              disturbance=case_disturbance(seed, horizon or spec.horizon) if perturb else None)
         success = bool(runner.env.success(episode.history))
     finally:
         runner.close()
@@ -185,6 +188,10 @@ def evaluation_episode(task: str, variant: str, model: str | Path, controller: s
         rgbd = np.stack([rgbd_from_render(r, d, agent.image.depth_clip) for r, d in zip(rows["rgb"], rows["depth"])])
         features, cams = _features_and_cams(agent, rgbd, rows["goal"], rows["rgb"])
     mode = "open loop" if not replan_every else f"re-planning every {replan_every} steps"
+    if episode.disturbance is not None:
+        moved = episode.disturbance
+        mode += (f"; {runner.env.disturbance.moves} moved by "
+                 f"({', '.join(f'{o:+.3f}' for o in moved.offset)}) at step {moved.step}")
     return ViewEpisode(
         f"{task} {variant} case {seed} ({distribution} distribution, {mode})",
         rows["rgb"], rows["depth"].astype(np.float32), rows["robot_state"],
@@ -220,5 +227,5 @@ def evaluation_case(p: Any, task: str, method: str, model: Path, controller: Pat
         task, method, model, controller if spec.actuation == "inverse_dynamics" else None,
         cfg.first_seed + case, distribution=distribution or cfg.distributions[0],
         controller_state=controller_state, agent=agent_settings, image_size=p.generate_demos.image_size,
-        replan_every=replan, horizon=cfg.horizon)
+        replan_every=replan, horizon=cfg.horizon, perturb=cfg.perturb)
 

@@ -16,7 +16,7 @@ from pydantic import Field
 from korol.data.dct import model_input
 from korol.data.store import Store
 from korol.errors import KorolError
-from korol.koopman import lifted_dim, plan
+from korol.koopman import lifted_dim, one_step_residuals, plan, predict_object
 from korol.methods import Agent, EncoderSettings, FitRun, ImageInput, Method, Observation, Settings, register
 from korol.models.encoder import ObjectEncoder
 
@@ -77,10 +77,40 @@ class KorolAgent(Agent):
     def __init__(self, encoder: ObjectEncoder, K: np.ndarray, image: ImageInput, with_dct: bool) -> None:
         self.encoder, self.image, self.with_dct = encoder.eval(), image, with_dct
         self.K = np.asarray(K, np.float64)
+        self._last: tuple[Observation, np.ndarray] | None = None  # one encoding per observation
 
     def feature(self, obs: Observation) -> np.ndarray:
         """Return the object feature (m,) of an observation's frame (and goal)."""
-        return encode_observation(self.encoder, obs, self.with_dct).double().numpy()
+        if self._last is None or self._last[0] is not obs:
+            self._last = (obs, encode_observation(self.encoder, obs, self.with_dct).double().numpy())
+        return self._last[1]
+
+    def watched(self, obs: Observation) -> np.ndarray:
+        return self.feature(obs)
+
+    def predict_watched(self, robot_state: np.ndarray, watched: np.ndarray) -> np.ndarray:
+        return predict_object(self.K, robot_state, watched)
+
+    def watched_residuals(self, store: Store) -> list[np.ndarray]:
+        return one_step_residuals(self.K, ((store.episode(int(e), "robot_state"), self.store_features(store, int(e)))
+                                           for e in store.train_episodes))
+
+    @torch.no_grad()
+    def store_features(self, store: Store, episode: int, goal_dim: int | None = None, batch: int = 64) -> np.ndarray:
+        """Return the features (T, m) of a store episode's frames, as ``feature`` encodes them
+        (``goal_dim``: the goals zero-padded to that width, as a multi-task agent pads them)."""
+        rgbd = store.episode(episode, "rgbd")
+        dct = store.episode(episode, "dct") if self.with_dct and store.has("dct") else None
+        goal = store.episode(episode, "goal") if store.has("goal") else np.zeros((len(rgbd), 0), np.float32)
+        if goal_dim is not None:
+            goal = np.pad(goal, ((0, 0), (0, goal_dim - goal.shape[1])))
+        out = []
+        for i in range(0, len(rgbd), batch):
+            image = torch.from_numpy(model_input(rgbd[i:i + batch], None if dct is None else dct[i:i + batch],
+                                                 with_dct=self.with_dct))
+            g = torch.from_numpy(goal[i:i + batch].astype(np.float32)) if goal.shape[1] else None
+            out.append(self.encoder(image, g).double().numpy())
+        return np.concatenate(out)
 
     def act(self, observations: Sequence[Observation], steps_left: int) -> np.ndarray:
         now = observations[-1]

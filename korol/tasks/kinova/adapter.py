@@ -29,6 +29,7 @@ import numpy as np
 
 from korol.errors import KorolError
 from korol.tasks.base import Measures, TaskEnv
+from korol.tasks.disturbance import DisturbanceSpec
 from korol.tasks.kinova import rules
 from korol.tasks.registry import TaskSpec
 
@@ -106,6 +107,13 @@ class KinovaEnv(TaskEnv):
 
     def object_state(self) -> np.ndarray:
         return self.env.object_state()
+
+    def disturbed_value(self) -> np.ndarray:
+        return self.env.moved_xy()
+
+    def set_disturbed_value(self, value: np.ndarray) -> None:
+        self.env.move_xy(np.asarray(value, np.float64))
+        self._refresh()
 
     def layout(self) -> dict[str, Any]:
         """Return the privileged poses of this episode (for scripted experts)."""
@@ -201,6 +209,9 @@ class KinovaEnv(TaskEnv):
 
 class ToyRelocationEnv(KinovaEnv):
     env_name = "KorolToyRelocation"
+    disturbance = DisturbanceSpec("target frame position (x, y)", window=(5, 20),
+                                  magnitude=((0.04, 0.08), (0.04, 0.08)),
+                                  bounds=((-0.12, 0.04), (-0.20, 0.20)))  # envs.KorolToyRelocation's ranges
 
     def success(self, history: Sequence[Measures]) -> bool:
         return bool(history) and rules.toy_released_in_target(history[-1])
@@ -211,6 +222,9 @@ class ToyRelocationEnv(KinovaEnv):
 
 class TeapotPickupEnv(KinovaEnv):
     env_name = "KorolTeapotPickup"
+    disturbance = DisturbanceSpec("teapot position (x, y)", window=(5, 15),
+                                  magnitude=((0.03, 0.06), (0.03, 0.06)),
+                                  bounds=((-0.04, 0.08), (-0.15, 0.15)))  # envs.KorolTeapotPickup's ranges
 
     def success(self, history: Sequence[Measures]) -> bool:
         return rules.pickup_success(history)
@@ -221,6 +235,9 @@ class TeapotPickupEnv(KinovaEnv):
 
 class CubeInsertionEnv(KinovaEnv):
     env_name = "KorolCubeInsertion"
+    disturbance = DisturbanceSpec("shape sorter position (x, y)", window=(5, 20),
+                                  magnitude=((0.03, 0.06), (0.03, 0.06)),
+                                  bounds=((-0.10, 0.04), (-0.18, 0.18)))  # envs.KorolCubeInsertion's ranges
 
     def success(self, history: Sequence[Measures]) -> bool:
         return bool(history) and rules.cube_in_sorter(history[-1])

@@ -128,6 +128,26 @@ class KorolKinovaTask(ManipulationEnv):
         """Set the episode's layout (object poses, fixed bodies) from ``rng``."""
         raise NotImplementedError
 
+    # the object a disturbance moves (``korol.tasks.disturbance``): a fixed body or a free one
+    disturbed_object = None
+
+    def moved_xy(self) -> np.ndarray:
+        """Return the (x, y) of the object a disturbance moves."""
+        obj = getattr(self, self.disturbed_object)
+        if obj.joints:
+            return self._free_pose(obj)[0][:2]
+        return self.sim.model.body_pos[self._body_id(obj)][:2].copy()
+
+    def move_xy(self, xy) -> None:
+        """Move that object to (x, y), at rest (its height and yaw kept)."""
+        obj = getattr(self, self.disturbed_object)
+        if obj.joints:
+            start = self._free_qpos(obj).start
+            self.sim.data.qpos[start:start + 2] = xy
+            self.sim.data.qvel[self._free_qvel(obj)] = 0.0
+        else:
+            self.sim.model.body_pos[self._body_id(obj)][:2] = xy
+
     def _place_fixed(self, obj, xy, yaw: float, z: float = TABLE_TOP) -> None:
         bid = self._body_id(obj)
         self.sim.model.body_pos[bid] = (xy[0], xy[1], z)
@@ -220,6 +240,7 @@ class KorolToyRelocation(KorolKinovaTask):
     target_x_range = (-0.12, 0.04)  # beyond x ~ 0.05 the shoulder nears its 32 Nm limit
     target_y_range = (-0.20, 0.20)
     target_yaw_range = (-np.pi / 4, np.pi / 4)
+    disturbed_object = "target"
 
     def _make_objects(self):
         self.toy = O.toy()
@@ -270,6 +291,7 @@ class KorolTeapotPickup(KorolKinovaTask):
     teapot_yaw_range = (-np.pi / 4, np.pi / 4)  # 0: handle towards the robot (-x)
     settle_steps = 2
     rest_z = TABLE_TOP + dims.TEAPOT_BODY_HALF_HEIGHT
+    disturbed_object = "teapot"
 
     def _make_objects(self):
         self.teapot = O.teapot()
@@ -321,6 +343,7 @@ class KorolCubeInsertion(KorolKinovaTask):
     sorter_x_range = (-0.10, 0.04)
     sorter_y_range = (-0.18, 0.18)
     sorter_yaw_range = (-np.pi / 4, np.pi / 4)
+    disturbed_object = "sorter"
 
     def _make_objects(self):
         self.cube = O.cube()
