@@ -80,6 +80,19 @@ methods:
       keypoint_depth: true
       coords: true
       shift: 4
+  # K learned end to end by the rollout loss (korol/methods/korol/__init__.py, k_update), not
+  # refitted only: from the least-squares fit with Algorithm 1's refits, and from the identity
+  # with none (as "Going with the Flow", arXiv 2602.07413, learns its operator)
+  korol-k-learned:
+    method: korol
+    encoder: *keypoints
+    k_update: gradient
+  korol-k-identity:
+    method: korol
+    encoder: *keypoints
+    k_update: gradient
+    k_init: identity
+    refit_every: 0
   korol-keypoints:
     method: korol
     encoder: {stages: 2, norm: group, pool: keypoints, keypoint_depth: true}

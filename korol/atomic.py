@@ -192,7 +192,10 @@ CSV_HEADERS = frozenset({
     "plan_rms_mean,plan_final_rms_mean,probe_r2_trained,probe_r2_untrained",  # report's results.csv, before provenance
     "task,method,mode,distribution,cases,successes,success_rate,ci95_low,ci95_high,margin_mean,"
     "plan_rms_mean,plan_final_rms_mean,probe_r2_trained,probe_r2_untrained,commit,cpu,cores,threads,date,"
-    "evaluate_wall_s,train_wall_s",  # report's results.csv
+    "evaluate_wall_s,train_wall_s",  # report's results.csv, before the decision's speed
+    "task,method,mode,distribution,cases,successes,success_rate,ci95_low,ci95_high,margin_mean,"
+    "plan_rms_mean,plan_final_rms_mean,probe_r2_trained,probe_r2_untrained,ms_per_step,control_hz,commit,cpu,"
+    "cores,threads,date,evaluate_wall_s,train_wall_s",  # report's results.csv
     "task,method,mode,distribution,seed,cases,success_rate",  # a profile report's seeds CSV
 })
 

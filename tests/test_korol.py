@@ -13,7 +13,8 @@ from korol.config import load_params
 from korol.data.store import open_store
 from korol.models.encoder import HarmonicEmbedding, ObjectEncoder
 from korol.methods import Observation, load_agent, make_run, resolve_variant
-from korol.methods.korol.train import train_korol
+from korol.errors import KorolError
+from korol.methods.korol.train import KorolTrainee, KorolTrainer, train_korol
 from tests.synthetic import blob_image, make_blob_store
 
 
@@ -372,3 +373,36 @@ def test_epoch_snapshots_are_the_model_as_it_was_after_that_epoch(blob_store, tm
     result = CliRunner().invoke(app, ["train", "--task", "door", "--method", "kodex", "--snapshot", "50",
                                       "--params", str(repo / "params.yaml"), "--no-track"])
     assert result.exit_code == 2 and "only KOROL variants save epoch snapshots" in result.output
+
+
+def test_k_learned_end_to_end_moves_k_from_its_fit_and_from_the_identity(blob_store, tmp_path: Path) -> None:
+    """k_update gradient: K is trained by the rollout loss (here without refits), from the
+    least-squares fit or from the identity; with k_update refit and no refit K stays the fit."""
+    from korol.koopman import lifted_dim
+
+    def trained(*extra: str) -> tuple[torch.Tensor, KorolTrainer]:
+        params = _params(tmp_path, "methods.korol.epochs=2", "methods.korol.refit_every=0", *extra)
+        trainer = KorolTrainer(blob_store, resolve_variant(params, "korol").settings, seed=0)
+        trainee = KorolTrainee(trainer, make_run(params, "korol", tmp_path / "k.pt")[1], blob_store, "korol", None)
+        trainee.begin()
+        start = trainer.K.detach().clone()
+        for epoch in (1, 2):
+            trainee.train_epoch(epoch)
+        return start, trainer
+
+    start, fixed = trained()
+    assert torch.equal(start, fixed.K)
+    start, learned = trained("+methods.korol.k_update=gradient", "+methods.korol.k_lr=1.0e-3")
+    assert torch.allclose(start, fixed.K)  # the same first fit ...
+    change = (learned.K.detach() - start).abs().max().item()
+    assert 0 < change and torch.isfinite(learned.K).all()  # ... then moved by the loss
+    start, identity = trained("+methods.korol.k_update=gradient", "+methods.korol.k_init=identity")
+    p = lifted_dim(identity.n, identity.encoder.config["feature_size"])
+    assert torch.equal(start, torch.eye(p)) and not torch.equal(identity.K.detach(), torch.eye(p))
+
+
+def test_k_init_identity_needs_a_learned_k(tmp_path: Path) -> None:
+    from korol.config import ConfigError
+
+    with pytest.raises((ConfigError, KorolError), match="k_update: gradient"):
+        resolve_variant(_params(tmp_path, "+methods.korol.k_init=identity"), "korol").settings

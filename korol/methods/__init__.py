@@ -255,6 +255,8 @@ def _validated(method: Method, raw: Mapping[str, Any], where: str, source: str,
         return model.model_validate(raw)
     except ValidationError as exc:
         err = sorted(exc.errors(), key=lambda e: e["type"] != "extra_forbidden")[0]  # a typo first
+        if not err["loc"]:  # a check across settings (a model validator): its message says what to change
+            raise ConfigError(f"{source}: {where}: {str(err['msg']).removeprefix('Value error, ')}") from None
         key = ".".join(str(k) for k in err["loc"])
         known = ", ".join(sorted(model.model_fields))
         close = difflib.get_close_matches(str(err["loc"][-1]), list(model.model_fields), n=1)

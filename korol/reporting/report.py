@@ -63,7 +63,8 @@ def _provenance(evaluated: dict[str, Any], trained: dict[str, Any] | None) -> di
 
 def _summary(res: dict[str, Any]) -> dict[str, Any]:
     keys = ("cases", "successes", "success_rate", "ci95_low", "ci95_high", "margin_mean",
-            "plan_rms_mean", "plan_final_rms_mean", "expert_success_rate", "expert_margin_mean")
+            "plan_rms_mean", "plan_final_rms_mean", "expert_success_rate", "expert_margin_mean",
+            "ms_per_step", "control_hz")
     return {k: res.get(k) for k in keys}
 
 
@@ -154,12 +155,13 @@ def markdown(rows: Sequence[Row], margin_rules: dict[str, str] | None = None) ->
         out.write(f"### {task}\n\n")
         if margin_rules and task in margin_rules:
             out.write(f"Margin: {margin_rules[task]}. Plan error: RMS of the planned robot states "
-                      "against the expert's own trajectory from the same case. Cases per "
+                      "against the expert's own trajectory from the same case. Ms per step: the "
+                      "decision's mean wall time per control step (encode, plan, the controller). Cases per "
                       "distribution: " + ", ".join(f"{d} {cases[d]}" for d in dists) + ".\n\n")
         header = ["method", "mode"]
         for d in dists:
             header += [f"{d}: success (95% CI)", f"{d}: margin", f"{d}: plan error"]
-        header.append("probe R^2 (trained / untrained)")
+        header += ["probe R^2 (trained / untrained)", "ms per step"]
         table = []
         for r in task_rows:
             cells = [r.method, r.mode]
@@ -173,6 +175,8 @@ def markdown(rows: Sequence[Row], margin_rules: dict[str, str] | None = None) ->
                 cells += [_pct(s.get("success_rate")) + ci, _num(s.get("margin_mean")),
                           _num(s.get("plan_rms_mean"))]
             cells.append("-" if r.probe is None else f"{_num(r.probe[0], 2)} / {_num(r.probe[1], 2)}")
+            speed = next((s["ms_per_step"] for s in r.by_distribution.values() if s.get("ms_per_step") is not None), None)
+            cells.append("-" if speed is None else f"{speed:.2f}")
             table.append(cells)
         out.write(markdown_table(header, table) + "\n")
     return out.getvalue()
@@ -212,7 +216,8 @@ def write_csv(rows: Sequence[Row], path: Path) -> None:
 
     fields = ["task", "method", "mode", "distribution", "cases", "successes", "success_rate",
               "ci95_low", "ci95_high", "margin_mean", "plan_rms_mean", "plan_final_rms_mean",
-              "probe_r2_trained", "probe_r2_untrained", *PROVENANCE, "evaluate_wall_s", "train_wall_s"]
+              "probe_r2_trained", "probe_r2_untrained", "ms_per_step", "control_hz", *PROVENANCE,
+              "evaluate_wall_s", "train_wall_s"]
     write(path, [{k: v for k, v in {"task": r.task, "method": r.method, "mode": r.mode, "distribution": d, **s,
                                     **r.provenance, "probe_r2_trained": r.probe[0] if r.probe else None,
                                     "probe_r2_untrained": r.probe[1] if r.probe else None}.items() if k in fields}

@@ -11,7 +11,7 @@ from typing import Any, Literal
 
 import numpy as np
 import torch
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from korol.data.dct import model_input
 from korol.data.store import Store
@@ -47,8 +47,21 @@ class KorolSettings(Settings):
     loss: Literal["sum", "reference"] = "sum"  # sum over steps and dims, mean over windows | the reference's
     loss_weights: Literal["none", "std"] = "std"  # none: the reference's L1; std: each state dim over its std
     feature_loss_every: int = Field(0, ge=0)  # > 0: also match K's object part to f_theta every k steps
+    # K learned end to end (not in the paper; "Going with the Flow", arXiv 2602.07413): a parameter
+    # trained by the same rollout loss at k_lr (scaled by the schedule as lr is), from the least-
+    # squares fit or the identity, still refitted every refit_every epochs when that is > 0
+    k_update: Literal["refit", "gradient"] = "refit"
+    k_init: Literal["lstsq", "identity"] = "lstsq"  # k_update gradient only
+    k_lr: float = Field(1e-4, gt=0)
     validate_every: int = Field(5, gt=0)  # epochs between validations (and the last epoch)
     select: Literal["last", "best"] = "last"  # the saved (f_theta, K): the last epoch's, or the lowest val_plan_rms
+
+    @model_validator(mode="after")
+    def _k_init_needs_gradient(self) -> KorolSettings:
+        if self.k_init == "identity" and self.k_update != "gradient":
+            raise ValueError("k_init identity: a K that is only refitted starts from the least-squares fit; "
+                             "set k_update: gradient")
+        return self
 
 
 def image_agent_parts(payload: Mapping[str, Any]) -> tuple[ObjectEncoder, ImageInput, bool]:

@@ -56,7 +56,7 @@ from korol.data.dct import model_input
 from korol.data.sampler import window_index
 from korol.data.store import Store
 from korol.errors import KorolError
-from korol.koopman import FitInfo, fit_operator, lift, object_slice, plan, rollout, spectral_radius, unlift
+from korol.koopman import FitInfo, fit_operator, lift, lifted_dim, object_slice, plan, rollout, spectral_radius, unlift
 from korol.models.build import build_encoder, resolve_device
 from korol.models.encoder import encoder_adam
 from korol.methods.korol.schedule import Schedule
@@ -113,19 +113,27 @@ class KorolTrainer:
         weights = loss_weights(s.stats("robot_state")["std"], self.cfg.loss_weights)
         self.loss_weights = torch.from_numpy(weights).to(self.device)
         self.encoder = build_encoder(self.cfg.encoder, s).to(self.device)
+        self.k_learned = self.cfg.k_update == "gradient"
+        if self.k_learned:  # a parameter from the start, so that the optimiser holds it
+            p = lifted_dim(self.n, self.encoder.config["feature_size"])
+            self.K = torch.nn.Parameter(torch.eye(p, device=self.device))
         self.optimiser = self.new_optimiser()
         lengths = s.episode_ends - s.episode_starts
         # N of eq. 5, shortened to the shortest episode if need be (one N for train and val)
         self.horizon = int(min(self.cfg.horizon, lengths.min() - 1))
         self.schedule = Schedule(self.cfg, s.episode_ends, s.train_episodes, self.horizon)
         self.val_windows = window_index(s.episode_ends, s.val_episodes, self.horizon)
-        self.K = torch.zeros(0)
+        if not self.k_learned:
+            self.K = torch.zeros(0)
         self.fit_info: FitInfo | None = None
         self.epoch = 0
         self.best: dict[str, Any] = {}  # epoch, val_plan_rms, encoder, K of the lowest val_plan_rms
 
     def new_optimiser(self) -> torch.optim.Adam:
-        return encoder_adam(self.encoder.parameters(), self.cfg.lr, self.device)
+        groups = [{"params": list(self.encoder.parameters()), "lr_scale": 1.0}]
+        if self.k_learned:  # K at k_lr, following the schedule as the encoder's lr does
+            groups.append({"params": [self.K], "lr_scale": self.cfg.k_lr / self.cfg.lr})
+        return encoder_adam(groups, self.cfg.lr, self.device)
 
     def record(self, row: dict[str, float]) -> None:
         """With ``select = best``, consider an epoch's row (the fit loop keeps the rows)."""
@@ -157,7 +165,11 @@ class KorolTrainer:
             frames = np.arange(self.frames.starts[e], self.frames.ends[e])
             trajectories.append(lift(self.frames.robot[frames].astype(np.float64), self.encode(frames)))
         K, info = fit_operator(trajectories, ridge=self.cfg.ridge, return_info=True)
-        self.K = torch.from_numpy(K).float().to(self.device)
+        if self.k_learned:
+            with torch.no_grad():
+                self.K.copy_(torch.from_numpy(K).float())
+        else:
+            self.K = torch.from_numpy(K).float().to(self.device)
         self.fit_info = info
         return info
 
@@ -227,7 +239,7 @@ class KorolTrainer:
         if self.cfg.optimiser_per_epoch:
             self.optimiser = self.new_optimiser()
         for group in self.optimiser.param_groups:
-            group["lr"] = self.schedule.lr(self.epoch)
+            group["lr"] = self.schedule.lr(self.epoch) * group.get("lr_scale", 1.0)
         losses, images = [], 0
         per_window = len(self.window_offsets())
         for windows in self.schedule.epoch_batches(self.rng):
@@ -273,7 +285,11 @@ class KorolTrainer:
 
     def load_state(self, state: dict[str, Any]) -> None:
         self.encoder.load_state_dict(state["encoder"])
-        self.K = state["K"].float().to(self.device)
+        if self.k_learned:
+            with torch.no_grad():
+                self.K.copy_(state["K"].float())
+        else:
+            self.K = state["K"].float().to(self.device)
         self.optimiser.load_state_dict(state["optimiser"])
         self.epoch = int(state["epoch"])
         self.best = dict(state["best"])
@@ -338,7 +354,8 @@ class KorolTrainee(Trainee):
 
     def begin(self) -> dict[str, float]:
         t = self.trainer
-        info = t.refit_operator()
+        identity = t.k_learned and self.run.settings.k_init == "identity"
+        info = None if identity else t.refit_operator()  # K learned from the identity: no first fit
         return _row(0, float("nan"), t.validate(), t.plan_rms(self.store.val_episodes), True, info,
                     float("nan"), t.schedule.lr(0))
 
