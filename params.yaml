@@ -54,6 +54,9 @@ evaluate:
   # event-triggered re-planning (evaluate-disturbed): re-plan when the one-step surprise passes
   # this quantile of its value over the training demos' frames (korol/rollout/trigger.py)
   trigger_quantile: 0.999
+  # of what: executions, the planner's own undisturbed runs of the training demos' cases; demos,
+  # the demos' frames (korol/evaluation/evaluate.py, calibrate_trigger)
+  trigger_calibration: executions
 
 export_cam:
   episode: 0

@@ -113,6 +113,7 @@ class EvaluateParams(_Section):
     horizon: int | None = Field(default=None, gt=0)  # steps per case; null: the task's own
     perturb: bool = False  # move each case's object or goal once (korol.tasks.disturbance)
     trigger_quantile: float = Field(0.999, gt=0, lt=1)  # event-triggered re-planning (korol.rollout.trigger)
+    trigger_calibration: Literal["executions", "demos"] = "executions"  # of what that quantile is taken
 
 
 class ExportCamParams(_Section):

@@ -97,6 +97,18 @@ def test_the_trigger_replans_once_after_a_move_and_recovers_where_open_loop_fail
     assert len(event.decide_s) == HORIZON and all(s >= 0 for s in event.decide_s)
 
 
+def test_a_threshold_from_the_planners_own_runs_is_that_quantile_of_their_scores() -> None:
+    env, agent, trigger = ReachEnv(), ExactPlanner(), _trigger()
+    silent = Trigger(trigger.scale, float("inf"), 0.5)
+    moved = run_episode(env, 3, agent, HORIZON, disturbance=case_disturbance(3, HORIZON), trigger=silent)
+    # a score after every step but the first (nothing to compare) and the last (nothing left to plan)
+    assert moved.triggered == [] and len(moved.scores) == HORIZON - 2
+    step = moved.disturbance.step  # moved before step's action: seen after it, scores[step - 1]
+    assert moved.scores[step - 1] > 100 and max(moved.scores[:step - 1] + moved.scores[step + 1:]) == 0
+    raised = silent.with_threshold(np.array([1.0, 2.0, 3.0]), "executions")
+    assert raised.threshold == 2.0 and raised.calibration == "executions" and raised.scale is silent.scale
+
+
 def test_nothing_triggers_when_nothing_moves() -> None:
     env, agent = ReachEnv(), ExactPlanner()
     for seed in range(5):

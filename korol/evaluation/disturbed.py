@@ -56,7 +56,8 @@ def evaluate_disturbed(p: Any, task: str, method: str, model: Path, controller: 
     base = EvalConfig(task=task, method=method, model=str(model), controller=str(controller),
                       controller_state=controller_state, agent=agent, image_size=p.generate_demos.image_size,
                       horizon=cfg.horizon, distribution=distribution, expert_options=expert_options(p),
-                      trigger_quantile=cfg.trigger_quantile, dataset=str(dataset))
+                      trigger_quantile=cfg.trigger_quantile, trigger_calibration=cfg.trigger_calibration,
+                      dataset=str(dataset))
     trigger = calibrate_trigger(base)  # raises for a planner that predicts nothing it could watch
     configs = {"open": replace(base, trigger=None, trigger_quantile=0.0),
                "every_k": replace(base, trigger=None, trigger_quantile=0.0, replan_every=k),
@@ -67,11 +68,11 @@ def evaluate_disturbed(p: Any, task: str, method: str, model: Path, controller: 
     results: dict[str, Any] = {
         "task": task, "method": method, "distribution": distribution, "replan_every": k,
         "disturbance": {"moves": moved.moves, "window": list(moved.window), "magnitude": [list(m) for m in moved.magnitude]},
-        "trigger": {"quantile": trigger.quantile, "threshold": trigger.threshold}, "rows": {}, "per_case": {}}
+        "trigger": trigger.describe(), "rows": {}, "per_case": {}}
     with make_tracker(task, f"evaluate-disturbed-{method}", enabled=track, stage="evaluate_disturbed",
                       method=method) as tracker:
         tracker.log_params({"task": task, "method": method, "distribution": distribution, "cases": len(seeds),
-                            "replan_every": k, "trigger_quantile": trigger.quantile})
+                            "replan_every": k, **{f"trigger_{key}": v for key, v in trigger.describe().items()}})
         for row in ROWS:
             for disturbed in (True, False):
                 # the expert's own run of each case, disturbed alike, once (with the open-loop row)

@@ -73,6 +73,7 @@ class EvalConfig:
     agent: Mapping[str, Any] | None = None  # the variant's evaluate-time settings (None: the agent's defaults)
     perturb: bool = False  # move the task's object or goal once per case (korol.tasks.disturbance)
     trigger_quantile: float = 0.0  # > 0: event-triggered re-planning (korol.rollout.trigger) at this quantile
+    trigger_calibration: str = "executions"  # of what the quantile is taken: executions | demos (calibrate_trigger)
     dataset: str | None = None  # the model's training store: the trigger is calibrated on its demos
     trigger: Trigger | None = None  # the calibrated trigger (``evaluate`` makes it once for every worker)
 
@@ -275,8 +276,7 @@ def evaluate(
         **({"agent": dict(cfg.agent)} if cfg.agent is not None else {}),  # e.g. Diffusion Policy's sampler
         "replan_every": cfg.replan_every,
         "perturb": cfg.perturb,
-        **({"trigger": {"quantile": cfg.trigger.quantile, "threshold": cfg.trigger.threshold}}
-           if cfg.trigger is not None else {}),
+        **({"trigger": cfg.trigger.describe()} if cfg.trigger is not None else {}),
         "cases": n,
         "successes": k,
         "success_rate": k / n if n else float("nan"),
@@ -294,19 +294,37 @@ def evaluate(
 
 
 def calibrate_trigger(cfg: EvalConfig) -> Trigger:
-    """Return the event trigger of ``cfg``'s model, calibrated on its training store's demos."""
+    """Return the event trigger of ``cfg``'s model, calibrated on its training store's demos
+    (``korol.rollout.trigger``): the scale of each dimension from the demos' frames, and the
+    threshold, with ``trigger_calibration = executions``, from the planner's own open-loop runs of
+    the training demos' cases (their seeds, undisturbed; ``demos``: from the demos' frames)."""
     from korol.data.store import open_store
 
     if not cfg.dataset:
         raise KorolError(f"{cfg.task} {cfg.method}: event-triggered re-planning is calibrated on the "
                          "model's training demos: pass --dataset data/datasets/<task>.zarr")
-    agent = load_agent(Path(cfg.model), cfg.method, get_task(cfg.task), cfg.agent)
+    store = open_store(cfg.dataset)
+    runner = CaseRunner(replace(cfg, trigger=None, trigger_quantile=0.0, perturb=False, expert_reference=False))
     try:
-        residuals = agent.watched_residuals(open_store(cfg.dataset))
-    except NotImplementedError:
-        raise KorolError(f"{cfg.method}: its agent predicts nothing it could watch; event-triggered re-planning "
-                         "needs a Koopman planner (korol, korol-multi, kodex)") from None
-    return Trigger.calibrate(residuals, cfg.trigger_quantile)
+        try:
+            residuals = runner.agent.watched_residuals(store)
+        except NotImplementedError:
+            raise KorolError(f"{cfg.method}: its agent predicts nothing it could watch; event-triggered re-planning "
+                             "needs a Koopman planner (korol, korol-multi, kodex)") from None
+        demos = Trigger.calibrate(residuals, cfg.trigger_quantile)
+        if cfg.trigger_calibration == "demos":
+            return demos
+        seeds = [int(store.episode_seeds[e]) for e in store.train_episodes]
+        if min(seeds) < 0:
+            raise KorolError(f"{cfg.dataset}: its demos have no case seeds to run (imported); "
+                             "set evaluate.trigger_calibration=demos")
+        silent = replace(demos, threshold=float("inf"))
+        horizon = cfg.horizon or runner.spec.horizon
+        scores = [run_episode(runner.env, s, runner.agent, horizon, controller=runner.controller,
+                              trigger=silent).scores for s in seeds]
+    finally:
+        runner.close()
+    return demos.with_threshold(np.concatenate(scores), "executions")
 
 
 def decision_speed(results: list[CaseResult]) -> dict[str, float | None]:

@@ -124,6 +124,7 @@ class Episode:
     triggered: list[int] = field(default_factory=list)
     decide_s: list[float] = field(default_factory=list)
     disturbance: Disturbance | None = None
+    scores: list[float] = field(default_factory=list)  # the trigger's score after each step but the first and last
 
 
 def run_episode(env: TaskEnv, seed: int, agent: Agent, horizon: int, replan_every: int = 0,
@@ -202,7 +203,7 @@ def run_episode(env: TaskEnv, seed: int, agent: Agent, horizon: int, replan_ever
                     break
         last_target = chunk[steps]
         t += steps
-    return Episode(history, first, calls, triggered, decide, disturbance)
+    return Episode(history, first, calls, triggered, decide, disturbance, watch.scores if watch is not None else [])
 
 
 def _check_actuation(spec, controller: Controller | None) -> None:

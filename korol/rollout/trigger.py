@@ -40,6 +40,18 @@ class Trigger:
     scale: np.ndarray  # (m,) the std of the residual's change per watched dimension, floored
     threshold: float
     quantile: float
+    calibration: str = "demos"  # of what the quantile was taken: the demos' frames, or executions
+
+    def with_threshold(self, scores: np.ndarray, calibration: str) -> Trigger:
+        """Return this trigger with the threshold at its quantile of ``scores`` (the scores of
+        the planner's own runs, each episode's first, which has nothing to compare, left out)."""
+        from dataclasses import replace
+
+        return replace(self, threshold=float(np.quantile(np.asarray(scores, np.float64), self.quantile)),
+                       calibration=calibration)
+
+    def describe(self) -> dict[str, object]:
+        return {"quantile": self.quantile, "threshold": self.threshold, "calibration": self.calibration}
 
     @classmethod
     def calibrate(cls, residuals: Sequence[np.ndarray], quantile: float, floor: float = 1e-3) -> Trigger:
@@ -74,7 +86,7 @@ class Watch:
     def __init__(self, trigger: Trigger, agent: Agent, first: Observation) -> None:
         self.trigger, self.agent = trigger, agent
         self.robot, self.watched = first.robot_state, agent.watched(first)
-        self.previous: np.ndarray | None = None  # the previous step's residual
+        self.previous: np.ndarray | None = None  # the previous step's residual (None: the first step)
         self.rest = False  # the step after a firing: its residual falls back from the jump
         self.scores: list[float] = []
 
@@ -83,9 +95,11 @@ class Watch:
         predicted = self.agent.predict_watched(self.robot, self.watched)
         self.robot, self.watched = now.robot_state, self.agent.watched(now)
         residual = self.watched - predicted
-        score = 0.0 if self.previous is None else self.trigger.score(residual - self.previous)
+        first = self.previous is None
+        score = 0.0 if first else self.trigger.score(residual - self.previous)
         self.previous = residual
-        self.scores.append(score)
+        if not first:
+            self.scores.append(score)
         fired = score > self.trigger.threshold and not self.rest
         self.rest = fired
         return fired
