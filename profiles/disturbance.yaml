@@ -5,8 +5,8 @@ description: >-
   once (korol/tasks/disturbance.py); KODex and KOROL run open loop, re-planning every
   closed_loop_replan_every (10) steps and event-triggered (korol/rollout/trigger.py), each with and
   without the move, beside the task expert under the same move. The report's "Under disturbance"
-  table. On the 2-core CPU the four tasks' evaluate-disturbed stages take about 40 min beside the
-  default's training (docs/disturbance.md).
+  table. On the 2-core CPU the eight evaluate-disturbed stages took about 28 min beside another
+  job, on top of the default's stages of these tasks (docs/disturbance.md).
 seeds: [0]
 params:
   base:

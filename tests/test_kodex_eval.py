@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 
 from korol.data.episodes import Episode, write_episode
 from korol.data.store import build_store, open_store
+from korol.evaluation.evaluate import TIMINGS as _TIMINGS
 from korol.evaluation.evaluate import EvalConfig, evaluate, wilson_interval
 from korol.experts.generate import DemoConfig, generate_demos
 from korol.models.controller import load_controller, save_controller
@@ -153,9 +154,6 @@ def _kodex_config(root: Path) -> EvalConfig:
     return EvalConfig(task="door", method="kodex", model=str(root / "kodex.pt"),
                       controller=str(root / "controller.pt"), controller_state="predicted",
                       image_size=16, distribution="env")
-
-
-_TIMINGS = ("plan_s", "sim_s")
 
 
 def _outcomes(per_case: list[dict]) -> list[dict]:

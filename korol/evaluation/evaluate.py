@@ -37,7 +37,7 @@ from korol.tasks.registry import get_task
 from korol.rollout.controller import make_policy_controller
 from korol.workers import fan_out
 
-__all__ = ["CaseResult", "CaseRunner", "EvalConfig", "check_case_seeds", "evaluate", "evaluate_distributions", "summarise",
+__all__ = ["TIMINGS", "CaseResult", "CaseRunner", "EvalConfig", "check_case_seeds", "evaluate", "evaluate_distributions", "summarise",
            "wilson_interval"]
 
 
@@ -76,6 +76,10 @@ class EvalConfig:
     trigger_calibration: str = "executions"  # of what the quantile is taken: executions | demos (calibrate_trigger)
     dataset: str | None = None  # the model's training store: the trigger is calibrated on its demos
     trigger: Trigger | None = None  # the calibrated trigger (``evaluate`` makes it once for every worker)
+
+
+# the CaseResult fields that are wall times: they differ from run to run, the rest do not
+TIMINGS = ("plan_s", "sim_s", "ms_per_step", "ms_per_step_max")
 
 
 @dataclass
