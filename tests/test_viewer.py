@@ -95,3 +95,42 @@ def test_view_errors_are_one_line(trained: Path) -> None:
                     "--controller", str(trained / "controller.pt"), "--case", "1", *SMALL,
                     "--set", "evaluate.first_seed=0", "--set", "generate_demos.first_seed=300"], code=2)
     assert "include 1 seeds of the demos" in said and "set evaluate.first_seed >=" in said
+
+
+def test_a_disturbed_case_is_named_in_the_recording_and_seen_in_its_object_state(trained: Path) -> None:
+    import numpy as np
+
+    from korol.viz.viewer import evaluation_episode
+
+    said = _invoke(["view", "--task", "door", "--method", "korol", "--model", str(trained / "korol.pt"),
+                    "--controller", str(trained / "controller.pt"), "--out", str(trained / "moved.rrd"), *SMALL,
+                    "--set", "evaluate.perturb=true"])
+    assert "door frame position (x, z) moved by" in said
+    episode = evaluation_episode("door", "korol", trained / "korol.pt", trained / "controller.pt", 100_000,
+                                 distribution="env", controller_state="predicted", image_size=16, perturb=True)
+    door_x = episode.object_state[:, 4]  # the frame's x: moved once, between two recorded states
+    jumps = np.flatnonzero(np.abs(np.diff(door_x)) > 0.01)
+    assert len(jumps) == 1 and 5 <= jumps[0] <= 15
+
+
+def test_evaluate_disturbed_writes_every_row_disturbed_and_not(trained: Path) -> None:
+    import json
+
+    out = trained / "korol_disturbed.json"
+    said = _invoke(["evaluate-disturbed", "--task", "door", "--method", "korol", "--model", str(trained / "korol.pt"),
+                    "--controller", str(trained / "controller.pt"), "--dataset", str(trained / "door.zarr"),
+                    "--out", str(out), "--videos", str(trained / "dv"), "--cases", "2", "--workers", "1", *SMALL,
+                    "--set", f"generate_demos.expert_dir={DAPG_DIR}", "--set", "evaluate.videos=0", "--no-track"])
+    assert "korol event disturbed" in said
+    data = json.loads(out.read_text())
+    assert set(data["rows"]) == {"open", "every_k", "event"} and data["trigger"]["calibration"] == "executions"
+    for row in data["rows"].values():
+        assert set(row) == {"disturbed", "undisturbed"} and row["disturbed"]["cases"] == 2
+    assert data["rows"]["open"]["disturbed"]["replans_mean"] == 0 and data["rows"]["every_k"]["disturbed"]["replans_mean"] == 6
+    moved = data["per_case"]["open"]["disturbed"]
+    assert [c["disturbance"] for c in moved] == [c["disturbance"] for c in data["per_case"]["event"]["disturbed"]]
+    assert all(c["disturbance"] is None for c in data["per_case"]["open"]["undisturbed"])
+    assert set(data["expert"]) == {"disturbed", "undisturbed"}
+    _invoke(["evaluate-disturbed", "--task", "door", "--method", "mean-plan", "--model", str(trained / "korol.pt"),
+             "--controller", str(trained / "controller.pt"), "--dataset", str(trained / "door.zarr"),
+             "--out", str(trained / "x.json"), "--cases", "1", *SMALL, "--no-track"], code=2)
