@@ -8,7 +8,6 @@ from typing import Annotated
 import typer
 
 from korol.config import Params
-from korol.evaluation.variant import expert_options
 from stages import paths
 from stages.common import BackendOpt, TaskOpt, evaluation_cases, stage
 
@@ -27,27 +26,27 @@ def expert_runs(
     (--expert-runs) for the plan error and the expert's own success instead of rolling it out."""
     from korol.atomic import check_writable
     from korol.evaluation.expert_runs import roll_out_experts, write_expert_runs
+    from korol.evaluation.variant import expert_options
     from korol.tasks import get_task
     from korol.tracking import make_tracker
     from korol.workers import resolve_backend
 
     backend = resolve_backend(backend)
     seeds, workers = evaluation_cases(p, cases, workers)
-    cfg = p.evaluate
     spec = get_task(task)
     out = out or paths.expert_runs(task)
     check_writable(npz_files=(out,))
-    horizon = cfg.horizon or spec.horizon
+    horizon = p.evaluate.horizon or spec.horizon
     options = expert_options(p)
     runs = {}
     with make_tracker(task, "expert-runs", enabled=track, stage="expert-runs") as tracker:
-        tracker.log_params({"evaluate": {**cfg.model_dump(), "cases": len(seeds)}, "task": task})
-        for distribution in cfg.distributions:
+        tracker.log_params({"evaluate": {**p.evaluate.model_dump(), "cases": len(seeds)}, "task": task})
+        for distribution in p.evaluate.distributions:
             drawn = spec.drawn(distribution)  # as evaluate draws them
             if drawn not in runs:
                 runs[drawn] = (seeds, roll_out_experts(task, drawn, seeds, horizon, options,
                                                        workers=workers, backend=backend))
-        for distribution in cfg.distributions:  # a name evaluate asks for, drawn as another
+        for distribution in p.evaluate.distributions:  # a name evaluate asks for, drawn as another
             runs.setdefault(distribution, runs[spec.drawn(distribution)])
         write_expert_runs(out, task, horizon, options, runs)
         wins = {d: sum(r.success for r in cases) for d, (_, cases) in runs.items()}

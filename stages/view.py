@@ -8,7 +8,6 @@ from typing import Annotated
 import typer
 
 from korol.config import Params
-from korol.evaluation.variant import run_settings
 from stages import paths
 from stages.common import TaskOpt, stage
 
@@ -30,6 +29,7 @@ def view(
     """Write frames, depth, robot state (planned and executed), object state, learned feature
     and CAM of one episode on one timeline; open it with `rerun <file>.rrd`."""
     from korol.errors import KorolError
+    from korol.evaluation.variant import run_settings
     from korol.methods import load_agent
     from korol.tasks import get_task
     from korol.viz.viewer import demo_episode, evaluation_case, write_recording

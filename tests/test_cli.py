@@ -6,6 +6,7 @@ from __future__ import annotations
 import re
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -102,3 +103,12 @@ def test_every_stage_function_is_thin() -> None:
             for path in sorted(stages.glob("*.py")) for node in ast.walk(ast.parse(path.read_text()))
             if isinstance(node, ast.FunctionDef) and node.end_lineno - node.lineno + 1 > 40]
     assert not long, long
+
+
+def test_the_command_starts_without_the_heavy_libraries() -> None:
+    """Every DVC stage is a fresh `korol-stage` process: loading the command must not import torch,
+    MuJoCo, MLflow or zarr; each stage imports what it uses inside its body (docs/budgets.md)."""
+    heavy = ("torch", "mujoco", "mlflow", "zarr", "robosuite", "gymnasium")
+    code = f"import sys, stages.cli; print(' '.join(m for m in {heavy!r} if m in sys.modules))"
+    loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert loaded == [], f"importing stages.cli loads {loaded}; import them inside the stage function"
