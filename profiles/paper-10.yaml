@@ -1,15 +1,17 @@
 description: >-
   Table 1's 10-demo column on a CPU: the four ADROIT tasks, KOROL on the reference code's schedule
   (methods.korol-reference) at 64x64, the default's CPU recipe (methods.korol, the keypoint encoder) and that recipe with
-  the average-pool encoder (methods.korol-average) beside it, KODex,
+  the average-pool encoder (methods.korol-average) beside it, that recipe with K learned end to end
+  (methods.korol-k-learned: from the least-squares fit, refitted as Algorithm 1 does; korol-k-identity:
+  from the identity, never refitted; docs/disturbance.md), KODex,
   BC, NDP and Diffusion Policy with ground truth and on images (at their CPU scales) and the
   trivial references on the same 200 unseen cases of each case distribution, 5 training seeds.
 seeds: [0, 1, 2, 3, 4]
 params:
   base:
     tasks: [door, tool, relocation, reorientation]
-    methods: [kodex, korol-reference, korol, korol-average, bc-gt, bc-image, ndp-gt, ndp-image, dp-gt, dp-image, mean-plan,
-              nearest-demo]
+    methods: [kodex, korol-reference, korol, korol-average, korol-k-learned, korol-k-identity, bc-gt, bc-image, ndp-gt,
+              ndp-image, dp-gt, dp-image, mean-plan, nearest-demo]
     closed_loop: []
     multi_task: []
     multi_tasks: []
