@@ -5,8 +5,10 @@ description: >-
   once (korol/tasks/disturbance.py); KODex and KOROL run open loop, re-planning every
   closed_loop_replan_every (10) steps and event-triggered (korol/rollout/trigger.py), each with and
   without the move, beside the task expert under the same move. The report's "Under disturbance"
-  table. On the 2-core CPU the eight evaluate-disturbed stages took about 28 min beside another
-  job, on top of the default's stages of these tasks (docs/disturbance.md).
+  table. On the 2-core CPU, at low priority beside other jobs, `dvc exp run` of the eight
+  evaluate_disturbed stages took 106 min from a fresh clone (the four tasks' demos, stores,
+  controllers, KODex, KOROL and expert runs first), 37 of them the eight stages (docs/disturbance.md;
+  their results: reports/disturbance/).
 seeds: [0]
 params:
   base:
