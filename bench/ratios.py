@@ -32,7 +32,7 @@ from korol.evaluation.evaluate import CaseRunner, EvalConfig, evaluate  # noqa: 
 from korol.experts import make_expert  # noqa: E402
 from korol.experts.generate import DemoConfig, generate_demos  # noqa: E402
 from korol.tasks import get_task  # noqa: E402
-from korol.evaluation.variant import run_settings  # noqa: E402
+from korol.evaluation.variant import expert_options, run_settings  # noqa: E402
 
 
 def _mujoco_handles(env):
@@ -96,28 +96,35 @@ def bench_generation(task: str, demos: int, image_size: int, raw: dict[str, floa
 def bench_evaluation(task: str, method: str, cases: int, params, raw: dict[str, float]) -> str:
     spec = get_task(task)
     _, controller_state, agent = run_settings(params, method, task, closed_loop=False)
+    # as the evaluate stage runs it: the expert's runs read from expert_runs' file where there is one
+    stored = Path(f"data/expert_runs/{task}.npz")
     cfg = EvalConfig(task=task, method=method, model=f"models/{task}/{method}.pt",
                      controller=f"models/{task}/controller.pt" if spec.actuation == "inverse_dynamics" else None,
                      controller_state=controller_state, agent=agent,
-                     image_size=params.generate_demos.image_size, distribution="env", expert_reference=True)
+                     image_size=params.generate_demos.image_size, distribution="env", expert_reference=True,
+                     expert_runs=str(stored) if stored.is_file() else None,
+                     expert_options=expert_options(params))
     seeds = list(range(params.evaluate.first_seed, params.evaluate.first_seed + cases))
     start = time.perf_counter()
     res = evaluate(cfg, seeds, workers=1, progress=False)
     per_case = (time.perf_counter() - start) / cases
-    runner = CaseRunner(cfg)  # the expert's share on its own: its rollout of the same cases
-    try:
-        start = time.perf_counter()
-        for seed in seeds:
-            runner.run_expert(seed, spec.horizon)
-        expert = (time.perf_counter() - start) / cases
-    finally:
-        runner.close()
+    expert = 0.0
+    if cfg.expert_runs is None:  # rolled out in each case: its share on its own, the same cases
+        runner = CaseRunner(cfg)
+        try:
+            start = time.perf_counter()
+            for seed in seeds:
+                runner.run_expert(seed, spec.horizon)
+            expert = (time.perf_counter() - start) / cases
+        finally:
+            runner.close()
     limit = spec.horizon * raw["substeps"] * raw["step_s"]
     plan, sim = res["mean_plan_s"], res["mean_sim_s"]
+    source = f"the expert's rollout {expert:.3f} s" if cfg.expert_runs is None else f"the expert's runs read from {stored}"
     return (f"evaluation ({task}, {method})".ljust(34)
             + f"{per_case:8.3f} s/case     limit {limit:7.3f} s (mj_step x {spec.horizon * raw['substeps']:.0f})"
-            f"  ratio {limit / per_case:5.2f}  (plan {plan:.3f} s, execution {sim:.3f} s, the expert's "
-            f"rollout {expert:.3f} s, set-up and the rest {per_case - plan - sim - expert:.3f} s)")
+            f"  ratio {limit / per_case:5.2f}  (plan {plan:.3f} s, execution {sim:.3f} s, {source}, "
+            f"set-up and the rest {per_case - plan - sim - expert:.3f} s)")
 
 
 def main() -> None:
