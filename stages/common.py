@@ -34,6 +34,9 @@ MethodOpt = Annotated[str, typer.Option("--method", help="Method name, e.g. koro
 BackendOpt = Annotated[str | None, typer.Option(
     help="Where the workers run: local (processes) or ray ($RAY_ADDRESS, else a local cluster); "
     "default $KOROL_FANOUT, else local. The results are the same.")]
+# a trained variant's checkpoint and the task's controller, as evaluate, evaluate-disturbed and view take them
+ModelOpt = Annotated[Path | None, typer.Option(help="Checkpoint (default: models/<task>/<method>.pt).")]
+ControllerOpt = Annotated[Path | None, typer.Option(help="Controller (default: models/<task>/controller.pt).")]
 
 
 

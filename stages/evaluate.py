@@ -9,15 +9,15 @@ import typer
 
 from korol.config import Params
 from stages import paths
-from stages.common import BackendOpt, MethodOpt, TaskOpt, evaluation_cases, stage
+from stages.common import BackendOpt, ControllerOpt, MethodOpt, ModelOpt, TaskOpt, evaluation_cases, stage
 
 
 @stage(track=True)
 def evaluate(
     task: TaskOpt,
     method: MethodOpt = "korol",
-    model: Annotated[Path | None, typer.Option(help="Checkpoint (default: models/<task>/<method>.pt).")] = None,
-    controller: Annotated[Path | None, typer.Option(help="Controller (default: models/<task>/controller.pt).")] = None,
+    model: ModelOpt = None,
+    controller: ControllerOpt = None,
     out: Annotated[Path | None, typer.Option(help="Metrics JSON (default: metrics/<task>/<method>.json).")] = None,
     videos: Annotated[Path | None, typer.Option(
         help="Rollout GIFs (default: plots/rollouts/<task>/<method>; with --out: <out>_videos beside it).")] = None,

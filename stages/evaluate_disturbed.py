@@ -9,15 +9,15 @@ import typer
 
 from korol.config import Params
 from stages import paths
-from stages.common import BackendOpt, MethodOpt, TaskOpt, evaluation_cases, stage
+from stages.common import BackendOpt, ControllerOpt, MethodOpt, ModelOpt, TaskOpt, evaluation_cases, stage
 
 
 @stage(track=True)
 def evaluate_disturbed(
     task: TaskOpt,
     method: MethodOpt = "korol",
-    model: Annotated[Path | None, typer.Option(help="Checkpoint (default: models/<task>/<method>.pt).")] = None,
-    controller: Annotated[Path | None, typer.Option(help="Controller (default: models/<task>/controller.pt).")] = None,
+    model: ModelOpt = None,
+    controller: ControllerOpt = None,
     dataset: Annotated[Path | None, typer.Option(
         help="The model's training store: the event trigger is calibrated on its demos "
         "(default: data/datasets/<task>.zarr).")] = None,

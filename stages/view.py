@@ -9,7 +9,7 @@ import typer
 
 from korol.config import Params
 from stages import paths
-from stages.common import TaskOpt, stage
+from stages.common import ControllerOpt, ModelOpt, TaskOpt, stage
 
 
 @stage()
@@ -21,8 +21,8 @@ def view(
     case: Annotated[int, typer.Option(help="Evaluation case k: seed evaluate.first_seed + k.")] = 0,
     distribution: Annotated[str | None, typer.Option(help="Case distribution (default: the first of evaluate.distributions).")] = None,
     closed_loop: Annotated[bool, typer.Option("--closed-loop", help="Re-plan every k steps as evaluate --closed-loop does (default: evaluate.replan_every, 0 = open loop).")] = False,
-    model: Annotated[Path | None, typer.Option(help="Checkpoint (default: models/<task>/<method>.pt).")] = None,
-    controller: Annotated[Path | None, typer.Option(help="Controller (default: models/<task>/controller.pt).")] = None,
+    model: ModelOpt = None,
+    controller: ControllerOpt = None,
     out: Annotated[Path | None, typer.Option(help="Recording (default: plots/view/<task>/<method>-case<k>.rrd or demo-<episode>.rrd).")] = None,
     p: Params | None = None,
 ) -> None:
