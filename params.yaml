@@ -40,7 +40,7 @@ train_controller:
   patience: 50           # epochs without a better validation loss before stopping
 
 evaluate:
-  cases: 50
+  cases: 25              # per case distribution; the profiles' tables: 50 or 200 (docs/budgets.md)
   first_seed: 100000
   workers: 2
   controller_state: predicted   # predicted (KOROL's reference) | measured (KODex's)
@@ -49,6 +49,9 @@ evaluate:
   videos: 1              # rollout GIFs per draw (the first cases); each costs 2.5 s of CPU on insertion
   distributions: [paper, env]   # each gets its own results (metrics/<task>/<method>.json)
   probe_ridge: 1.0e-3    # linear probe: object feature -> ground-truth object state
+  # the probe reads every k-th frame of each episode, its first included (door, the average-pool
+  # KOROL at 4 against 1: mean R^2 0.356 against 0.347 trained; docs/budgets.md)
+  probe_frame_every: 4
   horizon: null          # steps per case; null: the task's own (e.g. longer for imported demos)
   perturb: false         # move each case's object or goal once, mid-episode (korol/tasks/disturbance.py)
   # event-triggered re-planning (evaluate-disturbed): re-plan when the one-step surprise passes
@@ -112,6 +115,7 @@ methods:
     method: korol-multi
     tasks: *multi_tasks
     iterations_per_epoch: 80
+    encoder: *keypoints    # the default KOROL's encoder (docs/budgets.md has what it changed)
   korol-multi-34:          # the paper's ResNet-34 and ResNet-50 rows (not in base.multi_task here)
     method: korol-multi
     tasks: *multi_tasks
@@ -176,7 +180,7 @@ methods:
     method: bc
     observation: image
     encoder: {}            # the defaults' encoder, trained jointly
-    epochs: 80             # CPU scale, 400 steps (the reference: 1001; docs/params.md)
+    epochs: 40             # CPU scale, 200 steps on 40 demos (the reference: 1001; 80 gave the same 0/50 on door and insertion, docs/params.md)
     validate_every: 40
     closed_loop_replan_every: 1   # closed loop re-encodes every step, as an image policy runs
   # Neural Dynamic Policies as the reference runs them (profile paper-10's scale: docs/params.md)

@@ -43,8 +43,9 @@ def _mujoco_handles(env):
 
 
 def raw_costs(task: str, image_size: int, seed: int = 0) -> dict[str, float]:
-    """Seconds of one ``mj_step``, mj_steps per env step, seconds of one RGB-D render, measured on
-    the states of an expert rollout (contacts and all) of case ``seed``."""
+    """Seconds of one ``mj_step`` (the median of five passes over the same states), mj_steps per
+    env step, seconds of one RGB-D render, measured on the states of an expert rollout (contacts
+    and all) of case ``seed``."""
     import mujoco
 
     spec = get_task(task)
@@ -63,11 +64,17 @@ def raw_costs(task: str, image_size: int, seed: int = 0) -> dict[str, float]:
             states.append(state)
         env.render()  # the renderer and its GL context first
         per_step = int(np.median(substeps))
-        start = time.perf_counter()
-        for state in states:
-            for _ in range(per_step):
-                mujoco.mj_step(model, state)
-        step_s = (time.perf_counter() - start) / (len(states) * per_step)
+        runs = []  # the median of five passes: one pass varied 1.7x between runs of the bench
+        for _ in range(5):
+            replay = [mujoco.MjData(model) for _ in states]
+            for copy, state in zip(replay, states):
+                mujoco.mj_copyData(copy, model, state)
+            start = time.perf_counter()
+            for copy in replay:
+                for _ in range(per_step):
+                    mujoco.mj_step(model, copy)
+            runs.append((time.perf_counter() - start) / (len(states) * per_step))
+        step_s = float(np.median(runs))
         sample = states[:: max(1, len(states) // 20)]
         start = time.perf_counter()
         for _ in range(3):

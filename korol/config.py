@@ -110,6 +110,7 @@ class EvaluateParams(_Section):
     videos: int = Field(ge=0)
     distributions: tuple[Distribution, ...] = Field(min_length=1)  # each gets its own results
     probe_ridge: float = Field(gt=0)  # the linear probe's ridge, on standardised features
+    probe_frame_every: int = Field(1, gt=0)  # the probe reads every k-th frame of each episode (its first included)
     horizon: int | None = Field(default=None, gt=0)  # steps per case; null: the task's own
     perturb: bool = False  # move each case's object or goal once (korol.tasks.disturbance)
     trigger_quantile: float = Field(0.999, gt=0, lt=1)  # event-triggered re-planning (korol.rollout.trigger)

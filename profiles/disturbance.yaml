@@ -18,3 +18,5 @@ params:
     disturbed: [kodex, korol]
     multi_task: []
     multi_tasks: []
+  evaluate:
+    cases: 50           # the default evaluates 25

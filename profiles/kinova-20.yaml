@@ -17,3 +17,5 @@ params:
     multi_tasks: []
   generate_demos:
     num_demos: 25          # build_dataset.val_fraction 0.2 keeps 5 for validation: 20 training demos
+  evaluate:
+    cases: 50           # the default evaluates 25

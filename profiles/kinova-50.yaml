@@ -19,3 +19,5 @@ params:
     multi_tasks: []
   generate_demos:
     num_demos: 63          # build_dataset.val_fraction 0.2 keeps 13 for validation: 50 training demos
+  evaluate:
+    cases: 50           # the default evaluates 25

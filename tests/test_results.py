@@ -246,6 +246,44 @@ def test_the_keypoint_probe_reads_the_keypoint_layer(tmp_path: Path) -> None:
         encode_episodes(ObjectEncoder(4, 8, 32, 0, "resnet18"), store, store.train_episodes, False, layer="keypoints")
 
 
+def test_the_probe_reads_every_kth_frame_and_the_demos_first_frames(tmp_path: Path) -> None:
+    """``probe_frame_every: k`` probes every k-th frame of each episode, its first included, and
+    the frames are those of the full encoding; the keypoint layer and the feature come from one
+    pass and equal their separate encodings; ``demo_first_frames`` is the probe of the episodes'
+    first frames alone (fitted on the training demos', scored on the held-out ones)."""
+    import torch
+
+    from types import SimpleNamespace
+
+    from korol.evaluation.probe import Prober, encode_episodes, encode_layers, linear_probe
+    from korol.models.encoder import ObjectEncoder
+
+    store = open_store(make_blob_store(tmp_path, episodes=24, steps=6))
+    torch.manual_seed(0)
+    enc = ObjectEncoder(4, 8, 32, 0, "resnet18", stages=2, pool="keypoints", keypoints=6,
+                        keypoint_depth=True, norm="group")
+    episodes = store.train_episodes
+    every_frame, objects = encode_episodes(enc, store, episodes, with_dct=False)
+    layers, sub_objects, starts = encode_layers(enc, store, episodes, False, ("feature", "keypoints"), every=4)
+    lengths = [len(store.episode(int(e), "object_state")) for e in episodes]
+    rows = np.concatenate([offset + np.arange(0, n, 4) for offset, n in zip(np.cumsum([0] + lengths[:-1]), lengths)])
+    assert np.allclose(layers["feature"], every_frame[rows], atol=1e-5)
+    assert np.array_equal(sub_objects, objects[rows])
+    assert np.allclose(layers["keypoints"], encode_episodes(enc, store, episodes, False, layer="keypoints", every=4)[0])
+    first_rows = np.cumsum([0] + lengths[:-1])
+    assert np.allclose(layers["feature"][starts], every_frame[first_rows], atol=1e-5)
+    with pytest.raises(KorolError, match="stride 0"):
+        encode_layers(enc, store, episodes, False, every=0)
+
+    spec = SimpleNamespace(object_state_names=("blob_x", "blob_y"))  # what the probe reads of a task spec
+    prober = Prober(spec, store, 1e-3, every=4)
+    probes = prober.probe(enc, with_dct=False)
+    val, val_y, val_first = encode_layers(enc, store, store.val_episodes, False, every=4)
+    expected = linear_probe(layers["feature"][starts], sub_objects[starts], val["feature"][val_first],
+                            val_y[val_first], 1e-3, names=spec.object_state_names).as_dict()
+    assert probes["demo_first_frames"] == expected and set(probes) == {"feature", "keypoints", "demo_first_frames"}
+
+
 # --- the report ------------------------------------------------------------------------------
 
 

@@ -1,8 +1,9 @@
 """Linear probe: how much of the ground-truth object state a learned object feature carries.
 
 A ridge regression from the feature (standardised with the training frames' mean and std, plus a
-bias) to each ground-truth object-state dimension is fitted on every frame of the training
-episodes and scored on every frame of the held-out (validation) episodes:
+bias) to each ground-truth object-state dimension is fitted on the frames of the training
+episodes and scored on the frames of the held-out (validation) episodes (every frame, or every
+``evaluate.probe_frame_every``-th of each episode, its first included):
 
     W = argmin_W  (1/N) ||Y - [X 1] W||^2 + ridge ||W_x||^2,
     R^2_d = 1 - sum_t (y_td - yhat_td)^2 / sum_t (y_td - mean_t y_td)^2   (held-out frames).
@@ -18,7 +19,10 @@ head's input: each keypoint's x, y and depth). The two differ by the head, a lea
 keypoints to the few feature dimensions the rollout loss asks for: the keypoint probe says where
 the encoder found the object, the feature probe what of it the lift is given.
 
-``first_frame_probe`` asks what a plan is made from: the feature of the *first* frame of unseen
+``demo_first_frames`` is the same probe on the episodes' first frames alone (fitted on the training
+demos', scored on the held-out demos'): the frame a plan is made from, on the store's demos.
+
+``first_frame_probe`` asks what a plan is made from on evaluation cases: the feature of the *first* frame of unseen
 evaluation cases (the same case seeds and distribution evaluate runs), against the object state
 that defines each case (the door's position, the relocation target). Its R^2 is cross-validated
 over the cases (fold k holds the cases i with i % folds == k; every case is predicted by a probe
@@ -39,8 +43,8 @@ from korol.data.store import Store
 from korol.errors import KorolError
 from korol.models.encoder import ObjectEncoder
 
-__all__ = ["ProbeResult", "Prober", "case_frames", "encode_episodes", "encode_frames", "first_frame_probe", "linear_probe",
-           "probe_variants"]
+__all__ = ["ProbeResult", "Prober", "case_frames", "encode_episodes", "encode_frames", "encode_layers", "first_frame_probe",
+           "linear_probe", "probe_variants"]
 
 
 @dataclass
@@ -99,23 +103,38 @@ def _score(test_y: np.ndarray, pred: np.ndarray, names: Sequence[str] | None) ->
     return ProbeResult(r2, names)
 
 
-@torch.no_grad()
 def encode_episodes(encoder: ObjectEncoder, store: Store, episodes: Sequence[int],
-                    with_dct: bool, batch: int = 64, layer: str = "feature") -> tuple[np.ndarray, np.ndarray]:
-    """Return the features (T, m) of every frame of ``episodes`` and their object states (T, d).
+                    with_dct: bool, batch: int = 64, layer: str = "feature",
+                    every: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Return the features (T, m) of every ``every``-th frame of ``episodes`` (each episode's
+    first frame included) and their object states (T, d).
 
     ``layer="keypoints"``: the keypoint layer (T, K * 2 or 3) of a ``pool: keypoints`` encoder
     instead of its feature."""
-    if layer not in ("feature", "keypoints"):
-        raise KorolError(f"probe layer {layer!r}: expected feature or keypoints")
-    if layer == "keypoints" and encoder.keypoints is None:
-        raise KorolError("the keypoint probe needs an encoder with pool: keypoints")
+    encoded, objects, _ = encode_layers(encoder, store, episodes, with_dct, (layer,), batch, every)
+    return encoded[layer], objects
+
+
+@torch.no_grad()
+def encode_layers(encoder: ObjectEncoder, store: Store, episodes: Sequence[int], with_dct: bool,
+                  layers: Sequence[str] = ("feature",), batch: int = 64,
+                  every: int = 1) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    """Encode every ``every``-th frame of ``episodes`` once for all of ``layers`` (``feature``,
+    ``keypoints``): ``({layer: (T, m)}, object states (T, d), each episode's first row (E,))``."""
+    for layer in layers:
+        if layer not in ("feature", "keypoints"):
+            raise KorolError(f"probe layer {layer!r}: expected feature or keypoints")
+        if layer == "keypoints" and encoder.keypoints is None:
+            raise KorolError("the keypoint probe needs an encoder with pool: keypoints")
+    if every < 1:
+        raise KorolError(f"probe frame stride {every}: expected 1 or more (every frame: 1)")
     encoder.eval()
-    features, objects = [], []
+    out: dict[str, list[np.ndarray]] = {layer: [] for layer in layers}
+    objects, starts, row = [], [], 0
     for e in episodes:
-        rgbd = store.episode(int(e), "rgbd")
-        dct = store.episode(int(e), "dct") if with_dct else None
-        goal = store.episode(int(e), "goal")  # (T, 0) for tasks without one
+        rgbd = store.episode(int(e), "rgbd")[::every]
+        dct = store.episode(int(e), "dct")[::every] if with_dct else None
+        goal = store.episode(int(e), "goal")[::every]  # (T, 0) for tasks without one
         wanted = int(encoder.config.get("goal_dim", goal.shape[1]))
         if wanted > goal.shape[1]:  # a multi-task encoder: zeros where this task has no goal
             goal = np.pad(goal, ((0, 0), (0, wanted - goal.shape[1])))
@@ -123,13 +142,17 @@ def encode_episodes(encoder: ObjectEncoder, store: Store, episodes: Sequence[int
             sl = slice(start, start + batch)
             image = torch.from_numpy(model_input(rgbd[sl], dct[sl] if dct is not None else None,
                                                  with_dct=with_dct))
-            if layer == "keypoints":
-                features.append(encoder.pool(encoder.feature_map(image), image).double().numpy())
-                continue
-            g = torch.from_numpy(np.asarray(goal[sl], np.float32)) if goal.shape[1] else None
-            features.append(encoder(image, g).double().numpy())
-        objects.append(store.episode(int(e), "object_state"))
-    return np.concatenate(features), np.concatenate(objects).astype(np.float64)
+            pooled = encoder.pool(encoder.feature_map(image), image)
+            if "keypoints" in out:
+                out["keypoints"].append(pooled.double().numpy())
+            if "feature" in out:
+                g = torch.from_numpy(np.asarray(goal[sl], np.float32)) if goal.shape[1] else None
+                out["feature"].append(encoder.from_pooled(pooled, g).double().numpy())
+        objects.append(store.episode(int(e), "object_state")[::every])
+        starts.append(row)
+        row += len(rgbd)
+    return ({layer: np.concatenate(v) for layer, v in out.items()},
+            np.concatenate(objects).astype(np.float64), np.asarray(starts, int))
 
 
 def first_frame_probe(x: np.ndarray, y: np.ndarray, ridge: float = 1e-3, folds: int = 5,
@@ -191,19 +214,32 @@ class Prober:
     Variants whose encoders start alike (the same settings and seed) share one untrained probe."""
 
     def __init__(self, spec, store: Store, ridge: float, case_seeds: Sequence[int] = (),
-                 distribution: str = "env") -> None:
+                 distribution: str = "env", every: int = 1) -> None:
         self.spec, self.store, self.ridge = spec, store, ridge
-        self.case_seeds, self.distribution = list(case_seeds), distribution
+        self.case_seeds, self.distribution, self.every = list(case_seeds), distribution, every
         self._untrained: dict[str, dict] = {}  # the untrained probes, by _initial_key
         self._initial: dict[str, ObjectEncoder] = {}  # the untrained encoders, by _initial_key
         self._frames: dict[tuple[int, float], tuple] = {}  # (image size, depth clip) -> the cases' first frames
 
-    def probe(self, encoder: ObjectEncoder, with_dct: bool, layer: str = "feature") -> dict:
-        """The probe of ``encoder``'s feature (or keypoint layer) on the store's held-out episodes."""
-        s = self.store
-        train_x, train_y = encode_episodes(encoder, s, s.train_episodes, with_dct, layer=layer)
-        val_x, val_y = encode_episodes(encoder, s, s.val_episodes, with_dct, layer=layer)
-        return linear_probe(train_x, train_y, val_x, val_y, self.ridge, names=self.spec.object_state_names).as_dict()
+    def probe(self, encoder: ObjectEncoder, with_dct: bool) -> dict[str, dict]:
+        """The probes of ``encoder`` on the store's episodes, each frame encoded once:
+        ``feature`` (fitted on every ``every``-th frame of the training episodes, scored on those
+        of the held-out ones), ``keypoints`` (the same for the keypoint layer of a keypoint
+        encoder) and ``demo_first_frames`` (the feature of the episodes' first frames only: fitted
+        on the training demos', scored on the held-out demos'; what a plan is made from; None with
+        fewer than 2 of either)."""
+        s, names = self.store, self.spec.object_state_names
+        layers = ("feature", "keypoints") if encoder.keypoints is not None else ("feature",)
+        train, train_y, train_first = encode_layers(encoder, s, s.train_episodes, with_dct, layers, every=self.every)
+        val, val_y, val_first = encode_layers(encoder, s, s.val_episodes, with_dct, layers, every=self.every)
+        out = {layer: linear_probe(train[layer], train_y, val[layer], val_y, self.ridge, names=names).as_dict()
+               for layer in layers}
+        out["demo_first_frames"] = None  # a store of fewer than 2 training or held-out demos has none
+        if min(len(train_first), len(val_first)) >= 2:
+            out["demo_first_frames"] = linear_probe(train["feature"][train_first], train_y[train_first],
+                                                    val["feature"][val_first], val_y[val_first], self.ridge,
+                                                    names=names).as_dict()
+        return out
 
     def initial_encoder(self, payload: dict, trained: ObjectEncoder) -> ObjectEncoder:
         """The encoder the training run of ``payload`` started from (built once per settings and
@@ -223,20 +259,20 @@ class Prober:
         return self._initial[key]
 
     def variant(self, payload: dict, trained: ObjectEncoder, with_dct: bool) -> dict:
-        """``{"method", "trained", "untrained"[, "keypoints"]}`` of one variant's checkpoint."""
+        """``{"method", "trained", "untrained", "demo_first_frames"[, "keypoints"]}`` of one
+        variant's checkpoint (``Prober.probe``'s probes, trained and untrained)."""
         key = _initial_key(payload)
         if key is None or key not in self._untrained:
-            untrained = self.initial_encoder(payload, trained)
-            initial = {"feature": self.probe(untrained, with_dct)}
-            if untrained.keypoints is not None:
-                initial["keypoints"] = self.probe(untrained, with_dct, "keypoints")
+            initial = self.probe(self.initial_encoder(payload, trained), with_dct)
             if key is not None:
                 self._untrained[key] = initial
         else:
             initial = self._untrained[key]
-        res = {"method": payload["method"], "trained": self.probe(trained, with_dct), "untrained": initial["feature"]}
-        if trained.keypoints is not None:  # where the keypoints found the object, before the head
-            res["keypoints"] = {"trained": self.probe(trained, with_dct, "keypoints"), "untrained": initial["keypoints"]}
+        now = self.probe(trained, with_dct)
+        res = {"method": payload["method"], "trained": now["feature"], "untrained": initial["feature"],
+               "demo_first_frames": {"trained": now["demo_first_frames"], "untrained": initial["demo_first_frames"]}}
+        if "keypoints" in now:  # where the keypoints found the object, before the head
+            res["keypoints"] = {"trained": now["keypoints"], "untrained": initial["keypoints"]}
         return res
 
     def first_frames(self, payload: dict, trained: ObjectEncoder, with_dct: bool, image) -> dict:
@@ -274,10 +310,11 @@ def probe_variants(p: Any, spec, store: Store, variants: Sequence[tuple[str, Any
     each variant's probe logged to the tracker (``track``)."""
     from korol.tracking import make_tracker
 
-    ridge = p.evaluate.probe_ridge
+    ridge, every = p.evaluate.probe_ridge, p.evaluate.probe_frame_every
     seeds = range(p.evaluate.first_seed, p.evaluate.first_seed + first_frames)
-    prober = Prober(spec, store, ridge, seeds, distribution)
-    results: dict[str, Any] = {"task": spec.name, "ridge": ridge, "train_episodes": len(store.train_episodes),
+    prober = Prober(spec, store, ridge, seeds, distribution, every)
+    results: dict[str, Any] = {"task": spec.name, "ridge": ridge, "frame_every": every,
+                               "train_episodes": len(store.train_episodes),
                                "val_episodes": len(store.val_episodes), "variants": {}}
     if first_frames:
         results["first_frames"] = {"distribution": distribution, "cases": first_frames, "folds": 5,

@@ -274,7 +274,11 @@ class ObjectEncoder(nn.Module):
     def forward(self, image: torch.Tensor, goal: torch.Tensor | None = None) -> torch.Tensor:
         if self.training and self.shift:
             image = random_shift(image, self.shift)  # the keypoints' depth is read from the same shifted frame
-        pooled = self.pool(self.feature_map(image), image)
+        return self.from_pooled(self.pool(self.feature_map(image), image), goal)
+
+    def from_pooled(self, pooled: torch.Tensor, goal: torch.Tensor | None = None) -> torch.Tensor:
+        """Return the feature (B, m) from what ``pool`` gave (B, P) [and the goal (B, g)]: the
+        head's part of ``forward``, for callers that also read the pooled layer."""
         if self.harmonic is not None:
             if goal is None:
                 raise KorolError("this encoder was built for a task with a goal: pass the goal")

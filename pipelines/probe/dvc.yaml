@@ -28,6 +28,7 @@ stages:
       params:
         - base.methods
         - evaluate.probe_ridge
+        - evaluate.probe_frame_every
       metrics:
         - metrics/${item}/probe.json:
             cache: false
@@ -54,6 +55,7 @@ stages:
       - data/datasets/${item.task}.zarr
     params:
       - evaluate.probe_ridge
+      - evaluate.probe_frame_every
     metrics:
       - metrics/${item.task}/probe_${item.method}.json:
           cache: false
