@@ -47,6 +47,7 @@ evaluate:
   replan_every: 0        # 0: open loop (the reference); k: closed loop, re-plan every k steps
   closed_loop_replan_every: 10   # the evaluate_closed_loop stage of dvc.yaml
   videos: 1              # rollout GIFs per draw (the first cases); each costs 2.5 s of CPU on insertion
+  video_frame_every: 2   # a GIF shows every 2nd state at 10 frames/s: half the renders (docs/params.md)
   distributions: [paper, env]   # each gets its own results (metrics/<task>/<method>.json)
   probe_ridge: 1.0e-3    # linear probe: object feature -> ground-truth object state
   # the probe reads every k-th frame of each episode, its first included (door, the average-pool

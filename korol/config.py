@@ -108,6 +108,7 @@ class EvaluateParams(_Section):
     replan_every: int = Field(ge=0)  # 0: open loop, as the reference; k: re-plan every k steps
     closed_loop_replan_every: int = PositiveInt  # what dvc.yaml's evaluate_closed_loop stage uses
     videos: int = Field(ge=0)
+    video_frame_every: int = Field(1, gt=0)  # a GIF shows every k-th state (each frame a render)
     distributions: tuple[Distribution, ...] = Field(min_length=1)  # each gets its own results
     probe_ridge: float = Field(gt=0)  # the linear probe's ridge, on standardised features
     probe_frame_every: int = Field(1, gt=0)  # the probe reads every k-th frame of each episode (its first included)

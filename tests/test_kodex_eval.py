@@ -17,6 +17,7 @@ from korol.evaluation.evaluate import TIMINGS as _TIMINGS
 from korol.evaluation.evaluate import EvalConfig, evaluate, wilson_interval
 from korol.experts.generate import DemoConfig, generate_demos
 from korol.models.controller import load_controller, save_controller
+from korol.tasks import get_task
 from korol.training.controller import controller_pairs, fit_controller
 from stages.cli import app
 
@@ -186,6 +187,13 @@ def test_evaluate_kodex_end_to_end_and_workers_match_serial(door_kodex, repo: Pa
     assert (metrics["ci95_low"], metrics["ci95_high"]) == wilson_interval(sum(wins), 2)
     assert [c["seed"] for c in metrics["per_case"]] == [100000, 100001]
     assert len(metrics["videos"]) == 1 and Path(metrics["videos"][0]).stat().st_size > 1000
+    # evaluate.video_frame_every 2 (the default): the reset's state and every 2nd step's, 100 ms each
+    from PIL import Image, ImageSequence
+
+    with Image.open(metrics["videos"][0]) as gif:
+        durations = [frame.info["duration"] for frame in ImageSequence.Iterator(gif)]
+    horizon = get_task("door").horizon  # (repeated frames may be merged into one of a longer duration)
+    assert sum(durations) == (horizon // 2 + 1) * 100 and all(d % 100 == 0 for d in durations)
     # finer measures: the margin is the final hinge angle; the expert ran on the same cases
     for case in metrics["per_case"]:
         assert case["margin"] == pytest.approx(case["final"]["hinge"])

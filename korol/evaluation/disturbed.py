@@ -57,7 +57,7 @@ def evaluate_disturbed(p: Any, task: str, method: str, model: Path, controller: 
                       controller_state=controller_state, agent=agent, image_size=p.generate_demos.image_size,
                       horizon=cfg.horizon, distribution=distribution, expert_options=expert_options(p),
                       trigger_quantile=cfg.trigger_quantile, trigger_calibration=cfg.trigger_calibration,
-                      dataset=str(dataset))
+                      dataset=str(dataset), video_every=cfg.video_frame_every)
     trigger = calibrate_trigger(base)  # raises for a planner that predicts nothing it could watch
     configs = {"open": replace(base, trigger=None, trigger_quantile=0.0),
                "every_k": replace(base, trigger=None, trigger_quantile=0.0, replan_every=k),

@@ -76,6 +76,7 @@ class EvalConfig:
     trigger_calibration: str = "executions"  # of what the quantile is taken: executions | demos (calibrate_trigger)
     dataset: str | None = None  # the model's training store: the trigger is calibrated on its demos
     trigger: Trigger | None = None  # the calibrated trigger (``evaluate`` makes it once for every worker)
+    video_every: int = 1  # a rollout GIF shows every k-th state (its frame shown k x 50 ms)
 
 
 # the CaseResult fields that are wall times: they differ from run to run, the rest do not
@@ -154,7 +155,7 @@ class CaseRunner:
         horizon = self.cfg.horizon or self.spec.horizon
         if expert is None and self.expert is not None:
             expert = self.run_expert(seed, horizon)
-        env = RecordingEnv(self.env) if video is not None else self.env
+        env = RecordingEnv(self.env, self.cfg.video_every) if video is not None else self.env
         timer = _Timer()
         plan = margin = None
         finer: dict[str, Any] = {}
@@ -188,7 +189,7 @@ class CaseRunner:
             import imageio.v2 as imageio
 
             video.parent.mkdir(parents=True, exist_ok=True)
-            imageio.mimsave(video, env.rows["rgb"], duration=50, loop=0)  # ms per frame
+            imageio.mimsave(video, env.rows["rgb"], duration=50 * self.cfg.video_every, loop=0)  # ms per frame
         return CaseResult(int(seed), success, final, plan_s, sim_s, **finer)
 
     def close(self) -> None:

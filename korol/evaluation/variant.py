@@ -67,7 +67,7 @@ def evaluate_variant(p: Any, task: str, method: str, model: Path, controller: Pa
         agent=agent, image_size=p.generate_demos.image_size, horizon=cfg.horizon, replan_every=replan_every,
         expert_reference=not replan_every,  # the expert's own run per case gives the plan error (open loop only)
         expert_options=expert_options(p), expert_runs=str(expert_runs) if expert_runs and not replan_every else None,
-        perturb=cfg.perturb)
+        perturb=cfg.perturb, video_every=cfg.video_frame_every)
     run_name = (f"evaluate-{method}" + (f"-replan{replan_every}" if replan_every else "")
                 + ("-perturbed" if cfg.perturb else ""))
     with make_tracker(task, run_name, enabled=track, stage="evaluate", method=method,

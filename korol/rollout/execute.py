@@ -82,10 +82,13 @@ def observe(env: TaskEnv, agent: Agent) -> Observation:
 class RecordingEnv:
     """Delegates to an env and records every state it reaches, after the reset and each step:
     ``rows`` holds ``rgb``, ``depth``, ``robot_state``, ``object_state``, ``goal`` and
-    ``measure/<name>``, one entry per state (rollout GIFs, the episode viewer)."""
+    ``measure/<name>``, one entry per state (rollout GIFs, the episode viewer). ``every=k``
+    records the reset's state and every k-th step's only (a GIF's frames: each is a render)."""
 
-    def __init__(self, env: TaskEnv) -> None:
-        self._env = env
+    def __init__(self, env: TaskEnv, every: int = 1) -> None:
+        if every < 1:
+            raise KorolError(f"recording every {every} steps: expected 1 or more")
+        self._env, self._every, self._steps = env, every, 0
         self.rows: dict[str, list[Any]] = {}
 
     def __getattr__(self, name: str) -> Any:
@@ -99,14 +102,16 @@ class RecordingEnv:
             self.rows.setdefault(key, []).append(value)
 
     def reset(self, seed: int) -> Measures:
-        self.rows = {}
+        self.rows, self._steps = {}, 0
         measures = self._env.reset(seed)
         self._record(measures)
         return measures
 
     def step(self, action: np.ndarray) -> Measures:
         measures = self._env.step(action)
-        self._record(measures)
+        self._steps += 1
+        if self._steps % self._every == 0:
+            self._record(measures)
         return measures
 
 
