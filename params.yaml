@@ -116,8 +116,8 @@ methods:
     method: korol-multi
     tasks: *multi_tasks
     iterations_per_epoch: 80
-    # the average-pool encoder: the keypoint encoder trained in 6.9 against 19.1 min here but lost
-    # 34 to 40 points on door and tool (docs/params.md, "methods.korol-multi")
+    # the average-pool encoder: on the keypoint encoder it trained in 403 against 789 s here but lost
+    # 28 to 40 points on door and tool (docs/params.md, "methods.korol-multi")
   korol-multi-34:          # the paper's ResNet-34 and ResNet-50 rows (not in base.multi_task here)
     method: korol-multi
     tasks: *multi_tasks

@@ -101,9 +101,8 @@ PARTS: tuple[Part, ...] = (
          ("paper-200", "kodex"), "profile paper-200"),
     Part("Table 1, 200 demos: every row, every task", ADROIT, _paper("korol", 200), None,
          "not run here (profile paper: 256 px, 200 demos, a GPU machine)"),
-    _default("KOROL", "korol", "make repro; 64 px, the CPU schedule; the paper has no 50-demo column; "
-             "reports/results.csv holds the average-pool encoder's run (korol-average's settings): the next make "
-             "repro trains the keypoint encoder"),
+    _default("KOROL", "korol", "make repro; 64 px, the CPU schedule with the keypoint encoder, 25 cases per draw; "
+             "the paper has no 50-demo column"),
     _default("KODex", "kodex"),
     _default("BC w GT", "bc-gt"),
     _default("BC image", "bc-image"),
@@ -120,9 +119,9 @@ PARTS: tuple[Part, ...] = (
             "102-109 min a task (profiles/kinova-50.yaml)"),
     Part("Kinova, default profile: KOROL (40 training demos; paper: 50 demos, real robot)", KINOVA,
          _paper("korol", 50, KINOVA), ("results", "korol"),
-         "make repro: 50 generated, 10 held out, 50 cases; the average-pool encoder's run"),
+         "make repro: 50 generated, 10 held out, 25 cases, the keypoint encoder"),
     Part("Multi-task K_multi, ResNet-18 (paper: 800 demos)", ADROIT, PAPER_MULTI["resnet18"],
-         ("results", "korol-multi"), "make repro: 4 x 50 demos, 64 px"),
+         ("results", "korol-multi"), "make repro: 4 x 50 demos, 64 px, ResNet-18's average pool, 25 cases per draw"),
     Part("Multi-task K_multi, ResNet-34 (ResNet-50: 100 / 100 / 81.3 / 85.9)", ADROIT, PAPER_MULTI["resnet34"],
          None, "built (korol-multi-34, korol-multi-50), not run here"),
     Part("Ablation of the refit period M (door, 100 epochs; M = 1 / 10 / 20 / 50 / 100 / infinity)", ("door",),
