@@ -33,6 +33,7 @@ from korol.experts import make_expert  # noqa: E402
 from korol.experts.generate import DemoConfig, generate_demos  # noqa: E402
 from korol.tasks import get_task  # noqa: E402
 from korol.evaluation.variant import expert_options, run_settings  # noqa: E402
+from stages import paths  # noqa: E402
 
 
 def _mujoco_handles(env):
@@ -65,8 +66,8 @@ def raw_costs(task: str, image_size: int, seed: int = 0) -> dict[str, float]:
         env.render()  # the renderer and its GL context first
         per_step = int(np.median(substeps))
         runs = []  # the median of five passes: one pass varied 1.7x between runs of the bench
+        replay = [mujoco.MjData(model) for _ in states]  # stepped from the recorded states each pass
         for _ in range(5):
-            replay = [mujoco.MjData(model) for _ in states]
             for copy, state in zip(replay, states):
                 mujoco.mj_copyData(copy, model, state)
             start = time.perf_counter()
@@ -104,9 +105,9 @@ def bench_evaluation(task: str, method: str, cases: int, params, raw: dict[str, 
     spec = get_task(task)
     _, controller_state, agent = run_settings(params, method, task, closed_loop=False)
     # as the evaluate stage runs it: the expert's runs read from expert_runs' file where there is one
-    stored = Path(f"data/expert_runs/{task}.npz")
-    cfg = EvalConfig(task=task, method=method, model=f"models/{task}/{method}.pt",
-                     controller=f"models/{task}/controller.pt" if spec.actuation == "inverse_dynamics" else None,
+    stored = paths.expert_runs(task)
+    cfg = EvalConfig(task=task, method=method, model=str(paths.model(task, method)),
+                     controller=str(paths.controller(task)) if spec.actuation == "inverse_dynamics" else None,
                      controller_state=controller_state, agent=agent,
                      image_size=params.generate_demos.image_size, distribution="env", expert_reference=True,
                      expert_runs=str(stored) if stored.is_file() else None,
@@ -154,7 +155,7 @@ def main() -> None:
     print(f"one process, {torch.get_num_threads()} torch threads for training, 1 for simulation; "
           "ratio = the limit's time / the measured time")
     torch.set_num_threads(2)
-    m = measure(f"data/datasets/{args.task}.zarr", args.params, args.steps)
+    m = measure(str(paths.dataset(args.task)), args.params, args.steps)
     print(f"KOROL training step ({args.task})".ljust(34)
           + f"{m['step_s'] * 1e3:8.1f} ms/batch   limit {m['encoder_s'] * 1e3:7.1f} ms (encoder forward+backward)"
           f"  ratio {m['encoder_s'] / m['step_s']:5.2f}  ({m['setup']})", flush=True)
@@ -165,7 +166,7 @@ def main() -> None:
               f"RGB-D render {raw['render_s'] * 1e3:.1f} ms at {size}px", flush=True)
         print(bench_generation(task, args.demos, size, raw), flush=True)
         for method in args.methods.split(","):
-            if Path(f"models/{task}/{method}.pt").is_file():
+            if paths.model(task, method).is_file():
                 print(bench_evaluation(task, method, args.cases, params, raw), flush=True)
 
 

@@ -251,9 +251,9 @@ def test_the_probe_reads_every_kth_frame_and_the_demos_first_frames(tmp_path: Pa
     the frames are those of the full encoding; the keypoint layer and the feature come from one
     pass and equal their separate encodings; ``demo_first_frames`` is the probe of the episodes'
     first frames alone (fitted on the training demos', scored on the held-out ones)."""
-    import torch
-
     from types import SimpleNamespace
+
+    import torch
 
     from korol.evaluation.probe import Prober, encode_episodes, encode_layers, linear_probe
     from korol.models.encoder import ObjectEncoder
