@@ -13,13 +13,17 @@ base:
   # beside the expert); none by default, profiles/disturbance.yaml runs kodex and korol
   disturbed: []
   # multi-task variants (one model on several tasks' stores: train_multi), evaluated on each of
-  # multi_tasks with that task's controller
-  multi_task: [korol-multi, kodex-multi]
+  # multi_tasks with that task's controller; K_multi (korol-multi, 13 min of training here) runs in
+  # profiles/multi.yaml, at 50 demos a task (docs/params.md, "base.multi_task")
+  multi_task: [kodex-multi]
   multi_tasks: &multi_tasks [door, tool, relocation, reorientation]
   device: cpu            # cpu | cuda | auto
 
 generate_demos:
-  num_demos: 50          # the paper's larger Kinova count; KODex on insertion: 48% at 20, 98% at 50
+  # 20 training demos (build_dataset.val_fraction keeps 5): the paper's 20-demo Kinova column, and
+  # the hour on the 2-core CPU; 50 before (what the cut changed: docs/params.md, "num_demos";
+  # profiles kinova-50 and multi run 50)
+  num_demos: 25
   first_seed: 0
   max_attempts: 200      # demo seeds are first_seed .. first_seed + max_attempts - 1
   image_size: 64

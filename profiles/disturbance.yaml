@@ -1,5 +1,5 @@
 description: >-
-  Not in the paper: the default profile's models of door, relocation, toy-relocation and
+  Not in the paper: the default profile's models (at 50 demos) of door, relocation, toy-relocation and
   insertion (its demos, stores, controllers, KODex and KOROL with the default encoder) evaluated
   under disturbance. On the first of evaluate.distributions each case's object or goal is moved
   once (korol/tasks/disturbance.py); KODex and KOROL run open loop, re-planning every
@@ -18,5 +18,7 @@ params:
     disturbed: [kodex, korol]
     multi_task: []
     multi_tasks: []
+  generate_demos:
+    num_demos: 50       # 40 training demos, as its results were made (the default has 25 since)
   evaluate:
     cases: 50           # the default evaluates 25

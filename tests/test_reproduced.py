@@ -39,7 +39,7 @@ def test_rows_show_measured_values_gaps_and_seed_counts(tmp_path: Path) -> None:
     assert ranges == "60.0 / 90.0 / - / - (2 seeds)"
     _, _, _, reference, _, ranges, how = _row(table, "Table 1, 10 demos: KODex")
     assert reference == ranges == "-" and "not in paper-10.csv yet" in how
-    _, _, _, reference, _, _, how = _row(table, "50 demos, default profile: KOROL (paper: 200 demos)")
+    _, _, _, reference, _, _, how = _row(table, "20 training demos, default profile: KOROL (paper: 200 demos)")
     assert reference == "-" and "results.csv not made yet" in how
     with (tmp_path / "paper-10.csv").open("a") as f:  # a third seed that has reached door only
         f.write("door,korol-reference,open loop,paper,2,200,0.6\n")

@@ -331,3 +331,28 @@ def test_a_run_folders_gaps_are_said_once_when_every_task_lacks_the_same_variant
     assert _not_finished({"door": ["dp-gt"], "tool": ["dp-gt"]}) == "dp-gt on every task"
     assert _not_finished({"door": [], "tool": ["kodex", "dp-gt"]}) == "tool: kodex, dp-gt"
     assert _not_finished({"door": ["dp-gt"]}) == "door: dp-gt"
+
+
+def test_multi_task_variants_are_rows_of_the_tasks_they_ran_on(tmp_path: Path) -> None:
+    """A profile's multi-task variant (base.multi_task on base.multi_tasks) is read from each
+    task's ``<variant>.json`` like a single-task one, on the tasks its run names only; a run whose
+    own params did not train it leaves its seed out, and one that did but lacks the file fails."""
+    import yaml
+
+    for seed in (0, 1):
+        folder = tmp_path / str(seed) / "metrics"
+        for task in ("door", "tool"):
+            _metrics(folder, task, "korol", {"paper": 0.5})
+        _metrics(folder, "door", "korol-multi", {"paper": 0.25 + 0.5 * seed})
+        base = {"methods": ["korol"], "tasks": ["door", "tool"], "multi_task": ["korol-multi"] if seed else [],
+                "multi_tasks": ["door"]}
+        (tmp_path / str(seed) / "params.yaml").write_text(yaml.safe_dump({"base": base}))
+    runs = {s: tmp_path / str(s) / "metrics" for s in (0, 1)}
+    multi = {"door": ["korol-multi"]}
+    rows = {(r.task, r.method): r.rates for r in aggregate(runs, ["door", "tool"], ["korol"], multi=multi)}
+    assert rows == {("door", "korol"): {0: 0.5, 1: 0.5}, ("tool", "korol"): {0: 0.5, 1: 0.5},
+                    ("door", "korol-multi"): {1: 0.75}}
+    assert ("door", "korol-multi") not in {(r.task, r.method) for r in aggregate(runs, ["door"], ["korol"])}
+    (tmp_path / "1" / "metrics" / "door" / "korol-multi.json").unlink()
+    with pytest.raises(KorolError, match="seed 1: missing metrics files .*korol-multi.json"):
+        aggregate(runs, ["door", "tool"], ["korol"], multi=multi)

@@ -64,8 +64,9 @@ def _kinova(demos: int, row: str, variant: str, profile: str | None, note: str) 
 
 
 def _default(row: str, variant: str, note: str = "make repro") -> Part:
-    """A row of Table 1's 200-demo column beside the default profile's 50-demo run of ``variant``."""
-    return Part(f"50 demos, default profile: {row} (paper: 200 demos)", ADROIT, _paper(variant, 200),
+    """A row of Table 1's 200-demo column beside the default profile's run of ``variant`` (25 demos,
+    20 of them training)."""
+    return Part(f"20 training demos, default profile: {row} (paper: 200 demos)", ADROIT, _paper(variant, 200),
                 ("results", variant), note)
 
 
@@ -102,7 +103,7 @@ PARTS: tuple[Part, ...] = (
     Part("Table 1, 200 demos: every row, every task", ADROIT, _paper("korol", 200), None,
          "not run here (profile paper: 256 px, 200 demos, a GPU machine)"),
     _default("KOROL", "korol", "make repro; 64 px, the CPU schedule with the keypoint encoder, 25 cases per draw; "
-             "the paper has no 50-demo column"),
+             "the paper has no 20-demo column on ADROIT"),
     _default("KODex", "kodex"),
     _default("BC w GT", "bc-gt"),
     _default("BC image", "bc-image"),
@@ -117,11 +118,11 @@ PARTS: tuple[Part, ...] = (
     _kinova(50, "NDP w GT", "ndp-gt", "kinova-50", "profile kinova-50"),
     _kinova(50, "Diffusion Policy w GT", "dp-gt", "kinova-50", "profile kinova-50; its CPU scale, 3,000-3,400 steps, "
             "102-109 min a task (profiles/kinova-50.yaml)"),
-    Part("Kinova, default profile: KOROL (40 training demos; paper: 50 demos, real robot)", KINOVA,
-         _paper("korol", 50, KINOVA), ("results", "korol"),
-         "make repro: 50 generated, 10 held out, 25 cases, the keypoint encoder"),
+    Part("Kinova, default profile: KOROL (20 training demos; paper: 20 demos, real robot, 20 cases)", KINOVA,
+         _paper("korol", 20, KINOVA), ("results", "korol"),
+         "make repro: 25 generated, 5 held out, 25 cases, the keypoint encoder"),
     Part("Multi-task K_multi, ResNet-18 (paper: 800 demos)", ADROIT, PAPER_MULTI["resnet18"],
-         ("results", "korol-multi"), "make repro: 4 x 50 demos, 64 px, ResNet-18's average pool, 25 cases per draw"),
+         ("multi", "korol-multi"), "profile multi: 4 x 50 demos, 64 px, ResNet-18's average pool, 25 cases per draw"),
     Part("Multi-task K_multi, ResNet-34 (ResNet-50: 100 / 100 / 81.3 / 85.9)", ADROIT, PAPER_MULTI["resnet34"],
          None, "built (korol-multi-34, korol-multi-50), not run here"),
     Part("Ablation of the refit period M (door, 100 epochs; M = 1 / 10 / 20 / 50 / 100 / infinity)", ("door",),

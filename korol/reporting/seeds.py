@@ -58,29 +58,39 @@ def run_base(folder: Path) -> dict[str, Any] | None:
 
 
 def ran(folder: Path, tasks: Sequence[str], methods: Sequence[str],
-        closed_loop: Sequence[str] = ()) -> tuple[dict[str, list[str]], list[str]]:
+        closed_loop: Sequence[str] = (), multi: Mapping[str, Sequence[str]] | None = None,
+        ) -> tuple[dict[str, list[str]], list[str]]:
     """Return ``{task: variants of methods}`` that an experiment evaluated, and the variants of
     ``closed_loop`` it also ran re-planning, by its own ``params.yaml`` beside its ``metrics/`` (a
     profile may have gained tasks or variants since it ran: a first try with ``--set
-    base.tasks=[door]``); all of them when that file, or its list, is not there."""
+    base.tasks=[door]``); all of them when that file, or its list, is not there. ``multi`` is
+    ``{task: multi-task variants}`` (``base.multi_task`` on each of ``base.multi_tasks``): those
+    the run's own ``multi_task`` and ``multi_tasks`` name follow its single-task variants."""
     base = run_base(folder) or {}
+    multi = multi or {}
     ran_tasks, ran_methods = set(base.get("tasks", tasks)), set(base.get("methods", methods))
     ran_closed = set(base.get("closed_loop", closed_loop))
+    ran_multi = set(base.get("multi_task", [m for ms in multi.values() for m in ms]))
+    ran_multi_tasks = set(base.get("multi_tasks", multi))
     evaluated = [m for m in methods if m in ran_methods]
-    return {t: evaluated for t in tasks if t in ran_tasks}, [m for m in closed_loop if m in ran_closed]
+    return ({t: evaluated + [m for m in multi.get(t, ()) if m in ran_multi and t in ran_multi_tasks]
+             for t in tasks if t in ran_tasks},
+            [m for m in closed_loop if m in ran_closed])
 
 
 def aggregate(runs: Mapping[int, Path], tasks: Sequence[str], methods: Sequence[str],
               closed_loop: Sequence[str] = (),
-              only: Mapping[int, Mapping[str, Sequence[str]]] | None = None) -> list[SeedRow]:
+              only: Mapping[int, Mapping[str, Sequence[str]]] | None = None,
+              multi: Mapping[str, Sequence[str]] | None = None) -> list[SeedRow]:
     """Return one row per (task, method, mode, distribution) over the seeds of ``runs``; a
     missing metrics file of a variant that the experiment ran is an error naming it (one it did
     not run, by its own params, leaves its row without that seed). ``only`` restricts a seed to
-    ``{task: variants}`` (a run part-way through)."""
+    ``{task: variants}`` (a run part-way through); ``multi`` is ``{task: multi-task variants}``
+    as ``ran`` takes it (their files are ``<task>/<variant>.json`` too)."""
     only = only or {}
     table: dict[tuple[str, str, str, str], SeedRow] = {}
     for seed, folder in sorted(runs.items()):
-        evaluated, ran_closed = ran(Path(folder), tasks, methods, closed_loop)
+        evaluated, ran_closed = ran(Path(folder), tasks, methods, closed_loop, multi)
         for task, ran_methods in evaluated.items():
             if seed in only and task not in only[seed]:
                 continue
