@@ -99,7 +99,8 @@ def test_variant_checks(tmp_path: Path) -> None:
     result = CliRunner().invoke(app, ["train-multi", "--method", "korol", "--params", str(REPO / "params.yaml")])
     assert result.exit_code == 2 and "not a multi-task variant" in result.output
     result = CliRunner().invoke(app, ["train-multi", "--method", "korol-multi", "--params", str(REPO / "params.yaml"),
-                                      "--set", "methods.korol-multi.tasks=[door,tool]"])
+                                      "--set", "methods.korol-multi.tasks=[door,tool]",
+                                      "--set", "base.multi_task=[korol-multi]"])
     assert result.exit_code == 2 and "differ from base.multi_tasks" in result.output
     result = CliRunner().invoke(app, ["train-multi", "--method", "korol-multi", "--params", str(REPO / "params.yaml"),
                                       "--set", "base.tasks=[door,tool]"])
