@@ -356,3 +356,40 @@ def test_multi_task_variants_are_rows_of_the_tasks_they_ran_on(tmp_path: Path) -
     (tmp_path / "1" / "metrics" / "door" / "korol-multi.json").unlink()
     with pytest.raises(KorolError, match="seed 1: missing metrics files .*korol-multi.json"):
         aggregate(runs, ["door", "tool"], ["korol"], multi=multi)
+
+
+def test_the_multi_profiles_report_holds_its_multi_task_variants(repo: Path, tmp_path: Path) -> None:
+    """``report --profile profiles/multi.yaml --run 0=FOLDER``: K_multi and KODex's multi-task
+    variant are rows of each of the four tasks beside the single-task ones, in the profile's order."""
+    import yaml
+    from typer.testing import CliRunner
+
+    from stages.cli import app
+
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    shutil.copytree(repo / "profiles", tmp_path / "profiles")
+    shutil.copy(repo / "params.yaml", tmp_path / "params.yaml")
+    run = tmp_path / "seed0"
+    run.mkdir()
+    tasks, single, multi = ["door", "tool", "relocation", "reorientation"], ["kodex", "korol"], ["korol-multi",
+                                                                                              "kodex-multi"]
+    (run / "params.yaml").write_text(yaml.safe_dump({"base": {"seed": 0, "tasks": tasks, "methods": single,
+                                                              "multi_task": multi, "multi_tasks": tasks}}))
+    files = []
+    for i, task in enumerate(tasks):
+        for j, m in enumerate(single + multi):
+            _metrics(run / "metrics", task, m, {"paper": 0.1 * i + 0.01 * j})
+            files.append(f"metrics/{task}/{m}.json")
+    _lock_for(run, files, seed=0)
+    cwd = os.getcwd()
+    try:
+        os.chdir(tmp_path)
+        result = CliRunner().invoke(app, ["report", "--profile", "profiles/multi.yaml", "--params", "params.yaml",
+                                          "--out", "reports", "--run", f"0={run / 'metrics'}"])
+    finally:
+        os.chdir(cwd)
+    assert result.exit_code == 0, result.output
+    rows = read_csv(tmp_path / "reports" / "multi.csv")
+    assert {(r.task, r.method): r.rates for r in rows}[("relocation", "korol-multi")] == {0: pytest.approx(0.22)}
+    assert [r.method for r in rows if r.task == "door"] == ["kodex", "korol", "korol-multi", "kodex-multi"]
+    assert "variants no experiment ran yet: mean-plan" in (tmp_path / "reports" / "multi.md").read_text()
