@@ -67,6 +67,12 @@ class BaseParams(_Section):
     disturbed: tuple[str, ...] = ()  # of base.methods, the planners also evaluated under disturbance
     device: Literal["cpu", "cuda", "auto"]
 
+    @property
+    def multi_per_task(self) -> dict[str, list[str]]:
+        """``{task: the multi-task variants evaluated on it}``: ``multi_task`` on each of
+        ``multi_tasks`` (empty without a multi-task variant)."""
+        return {t: list(self.multi_task) for t in self.multi_tasks} if self.multi_task else {}
+
 
 class GenerateDemosParams(_Section):
     """``generate_demos``: expert rollouts and rendering."""

@@ -28,8 +28,8 @@ out.write_text(json.dumps({"task": "door", "method": method, "reference_method":
 """
 
 
-def _report(root: Path, *args: str):
-    """``korol-stage report --profile profiles/paper-10.yaml`` run in ``root`` (its CLI result)."""
+def _report(root: Path, *args: str, profile: str = "paper-10"):
+    """``korol-stage report --profile profiles/<profile>.yaml`` run in ``root`` (its CLI result)."""
     from typer.testing import CliRunner
 
     from stages.cli import app
@@ -37,7 +37,7 @@ def _report(root: Path, *args: str):
     cwd = os.getcwd()
     try:
         os.chdir(root)
-        return CliRunner().invoke(app, ["report", "--profile", "profiles/paper-10.yaml", "--params", "params.yaml",
+        return CliRunner().invoke(app, ["report", "--profile", f"profiles/{profile}.yaml", "--params", "params.yaml",
                                         "--out", "reports", *args])
     finally:
         os.chdir(cwd)
@@ -362,9 +362,6 @@ def test_the_multi_profiles_report_holds_its_multi_task_variants(repo: Path, tmp
     """``report --profile profiles/multi.yaml --run 0=FOLDER``: K_multi and KODex's multi-task
     variant are rows of each of the four tasks beside the single-task ones, in the profile's order."""
     import yaml
-    from typer.testing import CliRunner
-
-    from stages.cli import app
 
     subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
     shutil.copytree(repo / "profiles", tmp_path / "profiles")
@@ -381,13 +378,7 @@ def test_the_multi_profiles_report_holds_its_multi_task_variants(repo: Path, tmp
             _metrics(run / "metrics", task, m, {"paper": 0.1 * i + 0.01 * j})
             files.append(f"metrics/{task}/{m}.json")
     _lock_for(run, files, seed=0)
-    cwd = os.getcwd()
-    try:
-        os.chdir(tmp_path)
-        result = CliRunner().invoke(app, ["report", "--profile", "profiles/multi.yaml", "--params", "params.yaml",
-                                          "--out", "reports", "--run", f"0={run / 'metrics'}"])
-    finally:
-        os.chdir(cwd)
+    result = _report(tmp_path, "--run", f"0={run / 'metrics'}", profile="multi")
     assert result.exit_code == 0, result.output
     rows = read_csv(tmp_path / "reports" / "multi.csv")
     assert {(r.task, r.method): r.rates for r in rows}[("relocation", "korol-multi")] == {0: pytest.approx(0.22)}

@@ -35,7 +35,7 @@ def _folder_runs(specs, prof, p) -> tuple[dict[int, Path], dict[int, dict[str, l
         if base.get("seed") != seed:
             raise KorolError(f"--run {spec}: {folder.parent / 'params.yaml'} has base.seed {base.get('seed')}, "
                              f"not {seed}; name the run's own seed")
-        evaluated, closed = seeds.ran(folder, p.base.tasks, p.base.methods, p.base.closed_loop, _multi(p))
+        evaluated, closed = seeds.ran(folder, p.base.tasks, p.base.methods, p.base.closed_loop, p.base.multi_per_task)
         current = {c.resolve() for c in repo.current_outputs(folder.parent)}  # by its dvc.lock
         runs[seed] = folder
         done = {t: [m for m in methods if all((folder / t / f"{m}{suffix}.json").resolve() in current
@@ -44,12 +44,6 @@ def _folder_runs(specs, prof, p) -> tuple[dict[int, Path], dict[int, dict[str, l
         tasks[seed] = {t: done_t for t, done_t in done.items() if done_t}
         named[seed] = evaluated
     return runs, tasks, named
-
-
-def _multi(p) -> dict[str, list[str]]:
-    """``{task: the multi-task variants evaluated on it}``: ``base.multi_task`` on each of the
-    profile's tasks that ``base.multi_tasks`` names."""
-    return {t: list(p.base.multi_task) for t in p.base.multi_tasks if t in p.base.tasks and p.base.multi_task}
 
 
 def _not_finished(missing: dict[str, list[str]]) -> str:
@@ -81,6 +75,7 @@ def profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] =
 
     prof = load_profile(path, params, extra=extra)  # --set as the experiments got it (base.tasks=[door])
     p = load_params(params, prof.overrides)
+    multi = p.base.multi_per_task  # {task: multi-task variants}
     demos = p.generate_demos.num_demos - round(p.build_dataset.val_fraction * p.generate_demos.num_demos)
     rows, found = [], set()
     ran: dict[str, dict[str, list[str]]] = {}  # each run found: {task: the variants it evaluated}
@@ -90,13 +85,13 @@ def profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] =
             names = {seed: name for p_, seed, name, _ in prof.runs() if p_ == point}
             runs = repo.experiment_metrics(Path("."), names, Path(tmp), missing_ok=True)
             for seed, folder in runs.items():  # by its own params: a run of fewer tasks or variants
-                ran[names[seed]] = seeds.ran(folder, p.base.tasks, p.base.methods, multi=_multi(p))[0]  # closed loop: of methods
+                ran[names[seed]] = seeds.ran(folder, p.base.tasks, p.base.methods, multi=multi)[0]  # closed loop: of methods
             found |= {names[s] for s in runs}
             runs.update(folders)  # a seed's --run folder stands for its experiment
             ran.update({names[s]: folder_tasks[s] for s in folders})
             found |= {names[s] for s in folders if folder_tasks[s]}
             for row in seeds.aggregate(runs, p.base.tasks, p.base.methods, p.base.closed_loop, only=folder_tasks,
-                                       multi=_multi(p)):
+                                       multi=multi):
                 # the references and the expert run on the same cases whatever the swept value
                 row.method = f"{row.method} ({point})" if point and row.mode not in ("reference", "expert") else row.method
                 rows.append(row)
@@ -121,8 +116,7 @@ def profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] =
 
     def profiled(row, seed: int) -> bool:
         return (seed in prof.seeds and row.task in p.base.tasks
-                and _variant(row.method) in (*p.base.methods, *p.base.closed_loop, *_multi(p).get(row.task, ()),
-                                             "expert"))
+                and _variant(row.method) in (*p.base.methods, *p.base.closed_loop, *multi.get(row.task, ()), "expert"))
 
     def keep(row, seed: int) -> bool:
         return profiled(row, seed) and (
@@ -155,7 +149,7 @@ def profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] =
         raise KorolError(f"{path}: none of its experiments has run here (dvc exp list; korol-stage profile {path} --run)")
     absent = [name for _, _, name, _ in prof.runs() if name not in found | kept]
     reported = {_variant(r.method) for r in rows}
-    unrun = [m for m in (*p.base.methods, *(p.base.multi_task if _multi(p) else ()))
+    unrun = [m for m in (*p.base.methods, *(p.base.multi_task if multi else ()))
              if m not in reported]  # added to the profile after its runs
     text = (f"### Profile {prof.name}: {demos} training demos, {_count(len(found | kept), 'run')}"
             + (f" (not run yet: {', '.join(absent)})" if absent else "")

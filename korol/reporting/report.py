@@ -365,8 +365,7 @@ def write_report(p: Any, metrics: Path, out: Path, chart: Path, curves: Path, lo
     from korol.tasks import get_task
 
     tasks = list(p.base.tasks)
-    rows, missing = collect(metrics, tasks, p.base.methods, p.base.closed_loop,
-                            {t: p.base.multi_task for t in p.base.multi_tasks if p.base.multi_task})
+    rows, missing = collect(metrics, tasks, p.base.methods, p.base.closed_loop, p.base.multi_per_task)
     if missing:
         raise KorolError("missing metrics files (run their evaluate stage first): "
                          + ", ".join(str(m) for m in missing))
