@@ -301,6 +301,8 @@ def test_a_run_of_one_case_distribution_keeps_the_committed_rates_of_the_others(
     assert rows[("door", "kodex", "reference")] == {0: 0.8}
     modes = {r.mode for r in read_csv(tmp_path / "reports" / "paper-10.csv")}
     assert modes == {"open loop"}  # the `reference` distribution is not the flag of a reference method
+    # the committed report's order of distributions stays, whatever order the run evaluated them in
+    assert [r.distribution for r in read_csv(tmp_path / "reports" / "paper-10.csv")] == ["paper", "env", "reference"]
 
 
 def test_an_experiment_of_fewer_variants_keeps_the_committed_seed_of_the_rest(repo: Path, tmp_path: Path) -> None:

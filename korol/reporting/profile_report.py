@@ -122,7 +122,7 @@ def profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] =
         return profiled(row, seed) and (
             whole(row, seed) or (row.task, _variant(row.method), row.mode, row.distribution, seed) not in measured)
 
-    kept = set()
+    kept, recorded = set(), []
     if recorded_csv.is_file():
         recorded = seeds.read_csv(recorded_csv)
         kept = {prof.experiment_name(s, point_of(r)) for r in recorded for s in r.rates
@@ -135,9 +135,10 @@ def profile_report(path: Path, params: Path, out: Path, extra: tuple[str, ...] =
         gaps = {t: [m for m in ms if (t, m, seed) not in have] for t, ms in named.items()}
         if any(gaps.values()):
             unfinished[seed] = gaps
-    # the profile's order (tasks, then variants, swept values, distributions), whichever run came first
+    # the profile's order (tasks, then variants, swept values, distributions); the distributions in the
+    # committed report's order, then any new one, whichever run came first
     variants = [*p.base.methods, *p.base.closed_loop, *p.base.multi_task, "expert"]
-    dists = list(dict.fromkeys(r.distribution for r in rows))
+    dists = list(dict.fromkeys(r.distribution for r in (*recorded, *rows)))
     rows.sort(key=lambda r: (p.base.tasks.index(r.task), variants.index(_variant(r.method)),
                              labels.index(point_of(r)), r.mode, dists.index(r.distribution)))
     swept = prof.sweep_key.split(".")[1] if prof.sweep_key and prof.sweep_key.startswith("methods.") else None
